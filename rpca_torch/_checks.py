@@ -1,0 +1,119 @@
+"""Validation at the public boundary.
+
+Every public function calls these once, before any work; the internals assume
+their inputs are valid. Each message states the constraint that was broken.
+"""
+
+from __future__ import annotations
+
+import operator
+from typing import Optional, Sequence, Union
+
+import torch
+
+from ._types import WEIGHTINGS
+
+LengthsLike = Union[torch.Tensor, Sequence[int], None]
+
+
+def check_points(x: torch.Tensor, name: str = "x") -> None:
+    """Check that ``x`` is a floating (N, D) or (B, N, D) tensor with D in {2, 3}."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if not x.is_floating_point():
+        raise TypeError(
+            f"{name} must have a floating dtype (float16, bfloat16, float32 or float64), got {x.dtype}"
+        )
+    if x.dim() not in (2, 3):
+        raise ValueError(
+            f"{name} must have shape (N, D) or (B, N, D), got {x.dim()} dimensions: {tuple(x.shape)}"
+        )
+    if x.shape[-1] not in (2, 3):
+        raise ValueError(
+            f"{name} must hold 2-D or 3-D points (last dimension 2 or 3), got last dimension {x.shape[-1]}"
+        )
+
+
+def check_finite(x: torch.Tensor, valid: torch.Tensor, name: str = "x") -> None:
+    """Check that the real points of ``x`` (rows where ``valid``, (B, N)) are finite."""
+    bad = (~torch.isfinite(x)).any(-1) & valid
+    count = int(bad.sum())
+    if count:
+        raise ValueError(f"{name} holds {count} point(s) with NaN or Inf coordinates; all points must be finite")
+
+
+def check_k(k: int, minimum: int, name: str = "k") -> int:
+    """Return ``k`` as an int, or raise unless it is an integer >= ``minimum``."""
+    if isinstance(k, bool) or isinstance(k, torch.Tensor):
+        raise TypeError(f"{name} must be a Python integer >= {minimum}, got {k!r}")
+    try:
+        k = operator.index(k)
+    except TypeError:
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {type(k).__name__} {k!r}") from None
+    if k < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {k}")
+    return k
+
+
+def check_choice(value: str, choices: Sequence[str], name: str) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}; got {value!r}")
+    return value
+
+
+def check_weighting(weighting: str) -> str:
+    return check_choice(weighting, WEIGHTINGS, "weighting")
+
+
+def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tensor]:
+    """Return ``lengths`` as a (B,) int64 tensor on ``x``'s device, checking shape and range.
+
+    ``x`` must be the padded (B, N, D) input that the lengths describe.
+    """
+    if lengths is None:
+        return None
+    if x.dim() != 3:
+        raise ValueError(
+            f"lengths describes a padded (B, N, D) batch, but x has shape {tuple(x.shape)}; "
+            "use batch=... for a packed (N, D) input"
+        )
+    if not isinstance(lengths, torch.Tensor):
+        lengths = torch.as_tensor(lengths, device=x.device)
+    if lengths.device != x.device:
+        raise ValueError(f"lengths must be on the same device as x ({x.device}), got {lengths.device}")
+    if lengths.is_floating_point() or lengths.is_complex() or lengths.dtype == torch.bool:
+        raise TypeError(f"lengths must be an integer tensor, got {lengths.dtype}")
+    batch_size, num_points = x.shape[0], x.shape[1]
+    if lengths.shape != (batch_size,):
+        raise ValueError(f"lengths must have shape (B,) = ({batch_size},), got {tuple(lengths.shape)}")
+    if batch_size and (int(lengths.min()) < 0 or int(lengths.max()) > num_points):
+        raise ValueError(
+            f"lengths must lie in [0, N] = [0, {num_points}], got values in "
+            f"[{int(lengths.min())}, {int(lengths.max())}]"
+        )
+    return lengths.long()
+
+
+def check_batch(batch: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torch.Tensor]:
+    """Return the packed cloud ids ``batch`` as a (N,) int64 tensor, checking it against (N, D) ``x``."""
+    if batch is None:
+        return None
+    if x.dim() != 2:
+        raise ValueError(
+            f"batch describes a packed (N, D) input, but x has shape {tuple(x.shape)}; "
+            "use lengths=... for a padded (B, N, D) batch"
+        )
+    if not isinstance(batch, torch.Tensor):
+        raise TypeError(f"batch must be a torch.Tensor of cloud ids, got {type(batch).__name__}")
+    if batch.device != x.device:
+        raise ValueError(f"batch must be on the same device as x ({x.device}), got {batch.device}")
+    if batch.is_floating_point() or batch.is_complex() or batch.dtype == torch.bool:
+        raise TypeError(f"batch must be an integer tensor, got {batch.dtype}")
+    if batch.shape != (x.shape[0],):
+        raise ValueError(f"batch must have shape (N,) = ({x.shape[0]},), got {tuple(batch.shape)}")
+    if batch.numel():
+        if int(batch[0]) < 0:
+            raise ValueError(f"batch ids must be >= 0, got {int(batch.min())}")
+        if bool((batch[1:] < batch[:-1]).any()):
+            raise ValueError("batch must be sorted in non-decreasing order (the points of each cloud contiguous)")
+    return batch.long()

@@ -1,0 +1,63 @@
+"""Batching layouts: padded (B, N, D) + lengths and packed (N, D) + batch ids.
+
+The filter itself works on the padded layout; these helpers move between the two.
+"""
+
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+import torch
+
+
+def full_lengths(x: torch.Tensor) -> torch.Tensor:
+    """Lengths (B,) of a padded batch x (B, N, D) whose clouds all have N points."""
+    return torch.full((x.shape[0],), x.shape[1], dtype=torch.long, device=x.device)
+
+
+def lengths_to_mask(lengths: torch.Tensor, num_points: int) -> torch.Tensor:
+    """Mask (B, N), True for the first ``lengths[b]`` rows of cloud b.
+
+    >>> lengths_to_mask(torch.tensor([2, 0]), 3)
+    tensor([[ True,  True, False],
+            [False, False, False]])
+    """
+    return torch.arange(num_points, device=lengths.device) < lengths[:, None]
+
+
+def _positions(batch: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """Row of each packed point inside its own cloud, (N,)."""
+    starts = torch.cumsum(counts, 0) - counts
+    return torch.arange(batch.numel(), device=batch.device) - starts[batch]
+
+
+def packed_to_padded(
+    x: torch.Tensor, batch: torch.Tensor, num_clouds: Optional[int] = None
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Pad a packed cloud set.
+
+    Args:
+        x: (N, D) points of all clouds, cloud after cloud.
+        batch: (N,) sorted cloud id of each point.
+        num_clouds: B; defaults to ``batch.max() + 1`` (0 for an empty input).
+
+    Returns:
+        padded (B, M, D) with M the largest cloud size, zero padding, and lengths (B,).
+
+    >>> padded, lengths = packed_to_padded(torch.arange(6.).view(3, 2), torch.tensor([0, 0, 2]))
+    >>> padded.shape, lengths.tolist()
+    (torch.Size([3, 2, 2]), [2, 0, 1])
+    """
+    if num_clouds is None:
+        num_clouds = int(batch.max()) + 1 if batch.numel() else 0
+    counts = torch.bincount(batch, minlength=num_clouds)
+    width = int(counts.max()) if num_clouds else 0
+    padded = x.new_zeros(num_clouds, width, x.shape[-1])
+    padded = padded.index_put((batch, _positions(batch, counts)), x)
+    return padded, counts
+
+
+def padded_to_packed(padded: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`packed_to_padded`: (B, M, D) -> (N, D) in the order given by ``batch`` (N,)."""
+    counts = torch.bincount(batch, minlength=padded.shape[0])
+    return padded[batch, _positions(batch, counts)]

@@ -1,0 +1,179 @@
+"""The robust-PCA filter: one pass (:func:`rpca_pass`) and the full method (:func:`rpca_denoise`)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Optional, Tuple
+
+import torch
+
+from . import _checks
+from ._types import KNN_BACKENDS
+from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .linalg import smallest_eigenpair, weighted_mean_cov
+from .neighbors import knn_padded
+from .stages import feature_shift, robust_weights, shrink_back
+
+
+class RPCAResult(NamedTuple):
+    """Output of :func:`rpca_denoise`.
+
+    points: denoised points, the input's shape, dtype and device.
+    normals: unit normals estimated by the last pass, same shape (sign
+        arbitrary); zero for padding rows, for clouds of fewer than D points
+        and for neighbourhoods of identical points.
+    """
+
+    points: torch.Tensor
+    normals: torch.Tensor
+
+
+def rpca_pass(
+    points: torch.Tensor,
+    neighbours: torch.Tensor,
+    weighting: str = "inverse",
+    shift: bool = True,
+    shrink: bool = True,
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
+
+    Args:
+        points: (P, D) table of points.
+        neighbours: (M, k) indices into ``points``, -1 for an empty slot;
+            column 0 is the point being filtered, sorted as :func:`knn` returns.
+        weighting, shift, shrink: the stage switches of :func:`rpca_denoise`.
+
+    Returns:
+        filtered points (M, D) and unit normals (M, D), zero where the
+        neighbourhood has no extent.
+    """
+    mask = neighbours >= 0
+    neighbourhood = points[neighbours.clamp(min=0)]  # (M, k, D)
+    maskf = mask[..., None].to(points.dtype)
+    mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
+    centred = (neighbourhood - mean[:, None]) * maskf  # relative to m
+    weights = robust_weights(centred, mask, weighting)
+    weighted_mean, cov = weighted_mean_cov(centred, weights)
+    _, normal = smallest_eigenpair(cov)
+    fitted = feature_shift(weighted_mean, normal) if shift else weighted_mean
+    if shrink:
+        fitted = shrink_back(centred[:, 0], fitted, normal)
+    has_extent = cov.detach().abs().amax((-2, -1)) > 0
+    return mean + fitted, normal * has_extent[:, None]
+
+
+def rpca_denoise(
+    x: torch.Tensor,
+    k: int = 16,
+    lengths: Optional[torch.Tensor] = None,
+    batch: Optional[torch.Tensor] = None,
+    *,
+    weighting: str = "inverse",
+    shift: bool = True,
+    shrink: bool = True,
+    bias_correction: bool = True,
+    knn_backend: str = "auto",
+) -> RPCAResult:
+    """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
+
+    Per point p with its k nearest neighbours N(p) (p included):
+    robust weights w_i proportional to 1/|p_i - m| around the plain mean m;
+    weighted mean p_w and covariance C_w; the normal n = eigenvector of the
+    smallest eigenvalue of C_w; the feature-preserving shift
+    p' = p_w + t n with t = mean_i n . (p_i - p_w); and the shrinkage
+    prevention that projects p onto the plane through p' with normal n. With
+    ``bias_correction`` the pass F runs twice, neighbourhoods recomputed on
+    P1 = F(P), and the output is 2 P1 - F(P1).
+
+    Args:
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds
+            with ``batch``; D is 2 or 3. float16/bfloat16 are computed in
+            float32 and returned in their own dtype.
+        k: neighbourhood size, an integer >= 3; a cloud with fewer points
+            uses all of them.
+        lengths: (B,) number of real points of each padded cloud; padding
+            rows are returned unchanged.
+        batch: (N,) sorted cloud id of each point of a packed input.
+        weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
+        shift: apply the feature-preserving shift along the normal (off: p' = p_w).
+        shrink: apply the shrinkage prevention (off: the output is p').
+        bias_correction: the bootstrap correction 2 F(P) - F(F(P)).
+        knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
+
+    Returns:
+        :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
+        ``normals`` (same shape). Clouds of fewer than D points pass through
+        unchanged with zero normals. Gradients flow to ``x``; neighbourhoods
+        are constants.
+
+    >>> x = torch.randn(500, 3, generator=torch.Generator().manual_seed(0))
+    >>> x = x / x.norm(dim=-1, keepdim=True)
+    >>> res = rpca_denoise(x + 0.01 * torch.randn(500, 3), k=16)
+    >>> res.points.shape, res.normals.shape
+    (torch.Size([500, 3]), torch.Size([500, 3]))
+    """
+    _checks.check_points(x)
+    k = _checks.check_k(k, 3)
+    _checks.check_weighting(weighting)
+    _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
+    lengths = _checks.check_lengths(lengths, x)
+    batch = _checks.check_batch(batch, x)
+
+    if batch is not None:
+        padded, lengths = packed_to_padded(x, batch)
+    else:
+        padded = x if x.dim() == 3 else x.unsqueeze(0)
+        if lengths is None:
+            lengths = full_lengths(padded)
+    valid = lengths_to_mask(lengths, padded.shape[1])
+    _checks.check_finite(padded.detach(), valid)
+
+    points, normals = _denoise_padded(
+        padded, lengths, valid, k, weighting, shift, shrink, bias_correction, knn_backend
+    )
+    if batch is not None:
+        points, normals = padded_to_packed(points, batch), padded_to_packed(normals, batch)
+    elif x.dim() == 2:
+        points, normals = points[0], normals[0]
+    return RPCAResult(points, normals)
+
+
+def _denoise_padded(
+    x: torch.Tensor,
+    lengths: torch.Tensor,
+    valid: torch.Tensor,
+    k: int,
+    weighting: str,
+    shift: bool,
+    shrink: bool,
+    bias_correction: bool,
+    knn_backend: str,
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
+    batch_size, num_points, dim = x.shape
+    compute_dtype = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
+    work = x.to(compute_dtype)
+
+    # Rows that are filtered: real points of clouds with at least D points.
+    active = valid & (lengths >= dim)[:, None]
+    counts = active.sum(1, keepdim=True).clamp(min=1)
+    centre = torch.where(active[..., None], work, 0.0).sum(1, keepdim=True) / counts[..., None]
+    table = torch.where(active[..., None], work - centre, 0.0).reshape(-1, dim)
+    rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows
+    active_lengths = torch.where(lengths >= dim, lengths, 0)
+
+    def filter_pass(current: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            idx = knn_padded(current.detach().view(batch_size, num_points, dim), active_lengths, k, knn_backend)
+            offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
+            neighbours = torch.where(idx >= 0, idx + offsets, -1).view(-1, k)[rows]
+        filtered, normals = rpca_pass(current, neighbours, weighting, shift, shrink)
+        return current.index_put((rows,), filtered), torch.zeros_like(current).index_put((rows,), normals)
+
+    first, normals = filter_pass(table)
+    if bias_correction:
+        second, normals = filter_pass(first)
+        first = 2.0 * first - second
+
+    points = first.view(batch_size, num_points, dim) + centre
+    points = torch.where(active[..., None], points.to(x.dtype), x)
+    return points, normals.view(batch_size, num_points, dim).to(x.dtype)

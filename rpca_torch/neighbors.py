@@ -1,0 +1,211 @@
+"""Exact k-nearest-neighbour search with one signature and three backends.
+
+Conventions shared by every backend (so that they are interchangeable):
+
+* neighbours are sorted by distance and the query point itself comes first,
+  even when it has exact duplicates;
+* a cloud of L < k points gives each of its points all L points, and the
+  remaining k - L slots hold -1, as do the rows of padding;
+* indices count from the start of each cloud (padded input) or of the whole
+  tensor (packed input with ``batch``).
+
+Backends: ``"brute"`` (pure torch, any device, memory bounded by chunking the
+queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores) and
+``"torch_cluster"`` (torch-cluster's ``knn``, CPU and CUDA; optional extra
+``rpca-torch[cluster]``). ``"auto"`` picks by device and size, see
+:func:`resolve_backend`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Optional
+
+import numpy as np
+import torch
+
+from . import _checks
+from ._types import KNN_BACKENDS
+from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+
+# Pairwise distances held at once by the brute-force search (elements, not bytes).
+BRUTE_CHUNK_ELEMENTS = 1 << 24
+# On CPU, clouds at most this large go to "brute"; larger ones to "kdtree"
+# (measured with benchmarks/knn_backends.py, see docs/knn_backends.md).
+CPU_BRUTE_MAX_POINTS = 1024
+
+
+def has_torch_cluster() -> bool:
+    return importlib.util.find_spec("torch_cluster") is not None
+
+
+def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
+    """The backend that ``backend`` means for a batch on ``device`` whose largest cloud has ``max_points``.
+
+    ``"auto"``: on CUDA, torch-cluster when installed, else brute force; on
+    CPU, brute force for small clouds (one fused torch call beats building a
+    tree) and scipy's cKDTree otherwise, which was the fastest CPU backend at
+    every larger size we measured.
+    """
+    if backend == "auto":
+        if device.type == "cuda":
+            return "torch_cluster" if has_torch_cluster() else "brute"
+        return "brute" if max_points <= CPU_BRUTE_MAX_POINTS else "kdtree"
+    if backend == "torch_cluster" and not has_torch_cluster():
+        raise ImportError(
+            "knn backend 'torch_cluster' needs the torch-cluster package: "
+            "pip install --no-build-isolation 'rpca-torch[cluster]'"
+        )
+    if backend == "kdtree" and device.type != "cpu":
+        raise ValueError(f"knn backend 'kdtree' runs on CPU tensors only, got a tensor on {device}")
+    return backend
+
+
+def knn(
+    x: torch.Tensor,
+    k: int,
+    lengths: Optional[torch.Tensor] = None,
+    batch: Optional[torch.Tensor] = None,
+    backend: str = "auto",
+) -> torch.Tensor:
+    """Indices of the k nearest neighbours of every point, the point itself first.
+
+    Args:
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds
+            with ``batch``. D is 2 or 3.
+        k: number of neighbours, >= 1, the point itself included.
+        lengths: (B,) number of real points in each padded cloud.
+        batch: (N,) sorted cloud id of each point of a packed input.
+        backend: "auto", "brute", "kdtree" or "torch_cluster".
+
+    Returns:
+        (N, k) or (B, N, k) int64 indices, sorted by distance; -1 in the slots
+        a small cloud cannot fill and in padding rows. Padded indices count
+        within each cloud, packed ones within the whole of ``x``.
+
+    >>> x = torch.tensor([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]])
+    >>> knn(x, 2)
+    tensor([[0, 1],
+            [1, 0],
+            [2, 1]])
+    """
+    _checks.check_points(x)
+    k = _checks.check_k(k, 1)
+    _checks.check_choice(backend, KNN_BACKENDS, "backend")
+    lengths = _checks.check_lengths(lengths, x)
+    batch = _checks.check_batch(batch, x)
+    if batch is not None:
+        padded, lengths = packed_to_padded(x.detach(), batch)
+    else:
+        padded = x.detach() if x.dim() == 3 else x.detach().unsqueeze(0)
+        if lengths is None:
+            lengths = full_lengths(padded)
+    _checks.check_finite(padded, lengths_to_mask(lengths, padded.shape[1]))
+    idx = knn_padded(padded, lengths, k, backend)
+    if batch is not None:
+        starts = torch.cumsum(lengths, 0) - lengths
+        return padded_to_packed(torch.where(idx >= 0, idx + starts[:, None, None], idx), batch)
+    return idx if x.dim() == 3 else idx[0]
+
+
+def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str) -> torch.Tensor:
+    """:func:`knn` on a validated padded batch x (B, N, D) with lengths (B,): (B, N, k) indices."""
+    num_points = x.shape[1]
+    max_len = int(lengths.max()) if lengths.numel() else 0
+    backend = resolve_backend(backend, x.device, max_len)
+    width = min(k, max_len)
+    if width == 0:
+        return torch.full((*x.shape[:2], k), -1, dtype=torch.long, device=x.device)
+    if x.dtype in (torch.float16, torch.bfloat16):
+        x = x.float()
+    if backend == "brute":
+        idx = _knn_brute(x, lengths, width)
+    elif backend == "kdtree":
+        idx = _knn_kdtree(x, lengths, width)
+    else:
+        idx = _knn_torch_cluster(x, lengths, width)
+    if backend != "brute":
+        idx = _sort_self_first(x, idx)
+    if width < k:
+        idx = torch.nn.functional.pad(idx, (0, k - width), value=-1)
+    rows = lengths_to_mask(lengths, num_points)
+    return idx.masked_fill(~rows[..., None], -1)
+
+
+def _knn_brute(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
+    """Exact search by chunks of queries; distances computed directly, not through |a|^2 + |b|^2 - 2ab."""
+    batch_size, num_points, _ = x.shape
+    x = x - x.mean(1, keepdim=True)  # small coordinates keep the direct differences exact
+    outside = ~lengths_to_mask(lengths, num_points)[:, None, :]  # (B, 1, N)
+    chunk = max(1, BRUTE_CHUNK_ELEMENTS // max(1, batch_size * num_points))
+    out = []
+    for start in range(0, num_points, chunk):
+        queries = x[:, start : start + chunk]
+        dist = torch.cdist(queries, x, compute_mode="donot_use_mm_for_euclid_dist")  # (B, c, N)
+        dist = dist.masked_fill(outside, float("inf"))
+        rows = torch.arange(start, start + queries.shape[1], device=x.device)
+        dist[:, torch.arange(rows.numel(), device=x.device), rows] = -1.0  # self first, even among duplicates
+        dist, idx = torch.topk(dist, k, dim=-1, largest=False, sorted=True)
+        out.append(idx.masked_fill(torch.isinf(dist), -1))
+    return torch.cat(out, 1)
+
+
+def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
+    from scipy.spatial import cKDTree
+
+    batch_size, num_points, _ = x.shape
+    idx = np.full((batch_size, num_points, k), -1, dtype=np.int64)
+    points = x.detach().cpu().double().numpy()
+    for b, length in enumerate(lengths.tolist()):
+        if length == 0:
+            continue
+        cloud = points[b, :length]
+        kk = min(k, length)
+        _, found = cKDTree(cloud).query(cloud, k=kk, workers=-1)
+        idx[b, :length, :kk] = found.reshape(length, kk)
+    return torch.from_numpy(idx).to(x.device)
+
+
+def _knn_torch_cluster(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
+    import torch_cluster
+
+    batch_size, num_points, _ = x.shape
+    valid = lengths_to_mask(lengths, num_points)
+    points = x[valid]  # (M, D) packed real points
+    cloud = torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
+    edges = torch_cluster.knn(points, points, k, cloud, cloud, num_workers=torch.get_num_threads())
+    query, found = edges[0], edges[1]
+    order = torch.argsort(query, stable=True)
+    query, found = query[order], found[order]
+    counts = torch.bincount(query, minlength=points.shape[0])
+    slot = torch.arange(query.numel(), device=x.device) - (torch.cumsum(counts, 0) - counts)[query]
+    starts = torch.cumsum(lengths, 0) - lengths
+    packed = torch.full((points.shape[0], k), -1, dtype=torch.long, device=x.device)
+    packed[query, slot] = found - starts[cloud[found]]
+    idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
+    idx[valid] = packed
+    return idx
+
+
+def _sort_self_first(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Sort each row of idx (B, N, k) by distance and move the query point to the front.
+
+    When a point has k or more exact duplicates the search may return others
+    in its place; then the farthest of them (at distance 0 too) gives way.
+    """
+    batch_size, num_points, k = idx.shape
+    missing = idx < 0
+    safe = idx.clamp(min=0)
+    neighbours = torch.gather(x, 1, safe.view(batch_size, -1, 1).expand(-1, -1, x.shape[-1]))
+    dist = (neighbours.view(batch_size, num_points, k, -1) - x[:, :, None]).square().sum(-1)
+    dist = dist.masked_fill(missing, float("inf"))
+    dist, order = torch.sort(dist, dim=-1, stable=True)
+    idx = torch.gather(idx, -1, order)
+    self_idx = torch.arange(num_points, device=idx.device).view(1, -1, 1)
+    is_self = idx == self_idx
+    has_self = is_self.any(-1)
+    last = idx[..., -1:]
+    idx = torch.cat([idx[..., :-1], torch.where(has_self[..., None], last, self_idx)], -1)
+    is_self = idx == self_idx
+    order = torch.argsort((~is_self).to(torch.int8), dim=-1, stable=True)
+    return torch.gather(idx, -1, order)

@@ -1,0 +1,77 @@
+"""The paper's per-neighbourhood stages as small pure functions of tensors.
+
+All coordinates here are relative to the plain mean m of the neighbourhood,
+which keeps float32 exact for clouds far from the origin.
+"""
+
+from __future__ import annotations
+
+import torch
+
+# A distance to the mean below this fraction of the neighbourhood's mean
+# distance counts as this fraction: it bounds a weight to a finite multiple of
+# the others, scale-free, and gives identical points equal weights.
+WEIGHT_FLOOR = 1e-3
+
+
+def robust_weights(centred: torch.Tensor, mask: torch.Tensor, weighting: str) -> torch.Tensor:
+    """Weights of the neighbours (eq. 3): w_i proportional to 1/d_i, d_i = |p_i - m|, summing to 1.
+
+    Args:
+        centred: (..., k, D) neighbours minus their plain mean m.
+        mask: (..., k) True for real neighbours; at least one per row.
+        weighting: "inverse" (the paper) or "uniform" (classic PCA).
+
+    Returns:
+        (..., k) weights, zero where ``mask`` is False.
+
+    Written as u_i = f / max(d_i, f) with the floor f = WEIGHT_FLOOR * mean_i d_i,
+    which equals (1/d_i) up to the normalisation and stays in (0, 1], so it
+    neither overflows for tiny coordinates nor underflows for huge ones.
+
+    >>> robust_weights(torch.tensor([[-1.0, 0.0], [3.0, 0.0]]), torch.tensor([True, True]), "inverse")
+    tensor([0.7500, 0.2500])
+    """
+    maskf = mask.to(centred.dtype)
+    if weighting == "uniform":
+        return maskf / maskf.sum(-1, keepdim=True)
+    dist = torch.linalg.vector_norm(centred, dim=-1) * maskf
+    floor = WEIGHT_FLOOR * dist.sum(-1, keepdim=True) / maskf.sum(-1, keepdim=True)
+    floor = torch.where(floor > 0, floor, 1.0)  # all neighbours at m: any floor gives equal weights
+    inverse = floor / torch.maximum(dist, floor) * maskf
+    return inverse / inverse.sum(-1, keepdim=True)
+
+
+def feature_shift(weighted_mean: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+    """Shift the weighted mean along the normal (eq. 6-7): p' = p_w + t n.
+
+    t = mean_i n . (p_i - p_w) is the plain mean of the normal offsets; since
+    the mean of the p_i is m, t = n . (m - p_w) = -n . p_w in coordinates
+    relative to m. So p' is p_w projected onto the plane through m.
+
+    Args:
+        weighted_mean: (..., D) p_w - m.
+        normal: (..., D) unit normals n.
+
+    Returns:
+        (..., D) p' - m.
+    """
+    t = -(normal * weighted_mean).sum(-1, keepdim=True)
+    return weighted_mean + t * normal
+
+
+def shrink_back(point: torch.Tensor, fitted: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
+    """Shrinkage prevention (eq. 8-9): p' plus the tangential part of p - p'.
+
+    That is p projected onto the plane through p' with normal n.
+
+    Args:
+        point: (..., D) the original point p (any common origin).
+        fitted: (..., D) p' (same origin).
+        normal: (..., D) unit normals n.
+
+    Returns:
+        (..., D) p - ((p - p') . n) n.
+    """
+    offset = ((point - fitted) * normal).sum(-1, keepdim=True)
+    return point - offset * normal

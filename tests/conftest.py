@@ -1,0 +1,16 @@
+import pytest
+import torch
+from helpers import require_module
+
+
+@pytest.fixture(params=["brute", "kdtree", "torch_cluster"])
+def backend(request):
+    """Every k-NN backend; torch_cluster only where installed (required under CI)."""
+    if request.param == "torch_cluster":
+        require_module("torch_cluster")
+    return request.param
+
+
+@pytest.fixture
+def generator():
+    return torch.Generator().manual_seed(0)

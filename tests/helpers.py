@@ -1,0 +1,88 @@
+"""Helpers shared by the tests: optional-dependency policy, data paths, reference implementations.
+
+Under CI (CI=true) everything `make test` installs, torch-cluster included,
+and ../shared/data must be present: a test that would be skipped for their
+absence fails instead.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+DATA_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def skip_or_fail(reason: str) -> None:
+    if IN_CI:
+        pytest.fail(f"{reason}; CI must have it", pytrace=False)
+    pytest.skip(reason)
+
+
+def require_module(name: str) -> None:
+    if importlib.util.find_spec(name) is None:
+        skip_or_fail(f"optional dependency {name!r} is not installed")
+
+
+def data_path(*parts: str) -> Path:
+    path = DATA_DIR.joinpath(*parts)
+    if not path.exists():
+        skip_or_fail(f"shared test data {path} is missing")
+    return path
+
+
+def unit_sphere(n: int, generator: torch.Generator, dtype=torch.float64) -> torch.Tensor:
+    x = torch.randn(n, 3, generator=generator, dtype=dtype)
+    return x / x.norm(dim=-1, keepdim=True)
+
+
+def reference_knn(points: np.ndarray, k: int) -> list:
+    """Per point, the indices of its min(k, L) nearest points, itself first (plain loop)."""
+    out = []
+    for i, p in enumerate(points):
+        d2 = ((points - p) ** 2).sum(1)
+        d2[i] = -1.0
+        out.append(np.argsort(d2, kind="stable")[: min(k, len(points))])
+    return out
+
+
+def reference_pass(points: np.ndarray, k: int, weighting="inverse", shift=True, shrink=True, floor=1e-3):
+    """Steps 1-5 of the method, one point at a time, in float64 numpy."""
+    out = np.empty_like(points)
+    normals = np.empty_like(points)
+    for i, nb in enumerate(reference_knn(points, k)):
+        p, q = points[i], points[nb]
+        m = q.mean(0)
+        d = np.linalg.norm(q - m, axis=1)
+        if weighting == "uniform" or d.mean() == 0:
+            w = np.full(len(q), 1.0 / len(q))
+        else:
+            w = 1.0 / np.maximum(d, floor * d.mean())
+            w = w / w.sum()
+        pw = (w[:, None] * q).sum(0)
+        cov = np.zeros((q.shape[1], q.shape[1]))
+        for wi, qi in zip(w, q):
+            cov += wi * np.outer(qi - pw, qi - pw)
+        _, vecs = np.linalg.eigh(cov)
+        n = vecs[:, 0]
+        t = np.mean([n @ (qi - pw) for qi in q]) if shift else 0.0
+        fitted = pw + t * n
+        if shrink:
+            fitted = fitted + ((p - fitted) - ((p - fitted) @ n) * n)
+        out[i], normals[i] = fitted, n
+    return out, normals
+
+
+def reference_denoise(points: np.ndarray, k: int, bias_correction=True, **switches):
+    """The whole method on one cloud: F, and with bias correction 2 F(P) - F(F(P))."""
+    first, normals = reference_pass(points, k, **switches)
+    if not bias_correction:
+        return first, normals
+    second, normals = reference_pass(first, k, **switches)
+    return 2 * first - second, normals

@@ -1,0 +1,234 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from helpers import reference_denoise, unit_sphere
+
+from rpca_torch import rpca_denoise, rpca_pass
+from rpca_torch.batching import packed_to_padded
+
+
+def noisy_sphere(n, generator, sigma=0.01, dtype=torch.float64):
+    clean = unit_sphere(n, generator, dtype)
+    return clean + sigma * torch.randn(clean.shape, generator=generator, dtype=dtype)
+
+
+def random_cloud(n, dim, generator, dtype=torch.float64):
+    return torch.rand(n, dim, generator=generator, dtype=dtype)
+
+
+class TestSmoke:
+    def test_single_cloud(self, generator):
+        res = rpca_denoise(noisy_sphere(200, generator, dtype=torch.float32), k=8)
+        assert res.points.shape == (200, 3) and res.points.dtype == torch.float32
+        assert torch.isfinite(res.points).all()
+        assert torch.allclose(res.normals.norm(dim=-1), torch.ones(200), atol=1e-5)
+
+    def test_2d_curve(self, generator):
+        t = torch.rand(300, generator=generator, dtype=torch.float64) * 2 * math.pi
+        circle = torch.stack([t.cos(), t.sin()], -1)
+        noisy = circle + 0.01 * torch.randn(circle.shape, generator=generator, dtype=torch.float64)
+        out = rpca_denoise(noisy, k=10).points
+        before = (noisy.norm(dim=-1) - 1).abs().mean()
+        after = (out.norm(dim=-1) - 1).abs().mean()
+        assert after < 0.6 * before
+
+
+class TestReference:
+    """Equal, to float rounding, to the plain per-point loop of tests/helpers.py."""
+
+    @pytest.mark.parametrize("dim", [2, 3])
+    @pytest.mark.parametrize(
+        "switches",
+        [
+            {},
+            {"bias_correction": False},
+            {"shrink": False},
+            {"shift": False},
+            {"weighting": "uniform"},
+            {"weighting": "uniform", "shift": False, "shrink": False, "bias_correction": False},
+        ],
+        ids=["defaults", "no-bias", "no-shrink", "no-shift", "uniform", "plain-pca"],
+    )
+    def test_matches_reference_loop(self, generator, dim, switches):
+        x = random_cloud(60, dim, generator)
+        x[:, -1] *= 0.1  # a noisy sheet/strip: well-defined normals
+        expected, expected_normals = reference_denoise(x.numpy(), 7, **switches)
+        res = rpca_denoise(x, k=7, knn_backend="brute", **switches)
+        np.testing.assert_allclose(res.points.numpy(), expected, rtol=0, atol=1e-12)
+        cos = (res.normals.numpy() * expected_normals).sum(-1)
+        np.testing.assert_allclose(np.abs(cos), 1.0, atol=1e-9)
+
+    def test_matches_reference_with_duplicates(self, generator):
+        x = random_cloud(30, 3, generator)
+        x = torch.cat([x, x[:10], x[:3]])  # exact duplicates, some three times
+        expected, _ = reference_denoise(x.numpy(), 6)
+        out = rpca_denoise(x, k=6, knn_backend="brute").points
+        np.testing.assert_allclose(out.numpy(), expected, rtol=0, atol=1e-12)
+
+    def test_stage_switches_change_the_result(self, generator):
+        x = noisy_sphere(300, generator)
+        base = rpca_denoise(x, k=10).points
+        for switch in ({"shift": False}, {"shrink": False}, {"bias_correction": False}, {"weighting": "uniform"}):
+            assert not torch.allclose(rpca_denoise(x, k=10, **switch).points, base), switch
+
+    def test_uniform_weighting_makes_the_shift_vanish(self, generator):
+        x = noisy_sphere(300, generator)
+        a = rpca_denoise(x, k=10, weighting="uniform").points
+        b = rpca_denoise(x, k=10, weighting="uniform", shift=False).points
+        torch.testing.assert_close(a, b)
+
+
+class TestShapes:
+    @pytest.mark.parametrize("shape", [(0, 3), (0, 5, 3), (2, 0, 3), (0, 2), (3, 0, 2)])
+    def test_empty(self, shape):
+        x = torch.zeros(shape)
+        res = rpca_denoise(x, k=8)
+        assert res.points.shape == shape and res.normals.shape == shape
+
+    def test_batched_shape_dtype(self, generator):
+        x = torch.rand(4, 50, 3, generator=generator)
+        res = rpca_denoise(x, k=8)
+        assert res.points.shape == x.shape and res.points.dtype == x.dtype
+
+    def test_cloud_smaller_than_k_uses_all_points(self, generator):
+        x = random_cloud(5, 3, generator)
+        expected, _ = reference_denoise(x.numpy(), 5)
+        out = rpca_denoise(x, k=16).points
+        np.testing.assert_allclose(out.numpy(), expected, atol=1e-12)
+
+    @pytest.mark.parametrize("dim", [2, 3])
+    def test_cloud_smaller_than_dim_passes_through(self, generator, dim):
+        x = random_cloud(dim - 1, dim, generator)
+        res = rpca_denoise(x, k=8)
+        assert torch.equal(res.points, x)
+        assert torch.equal(res.normals, torch.zeros_like(x))
+
+    def test_identical_points_are_fixed_points(self):
+        x = torch.ones(10, 3) * 0.25
+        res = rpca_denoise(x, k=4)
+        assert torch.equal(res.points, x)
+        assert torch.equal(res.normals, torch.zeros_like(x))
+
+
+class TestBatches:
+    def _clouds(self, generator, sizes=(40, 25, 0, 2, 60)):
+        return [noisy_sphere(n, generator) for n in sizes]
+
+    def test_padded_equals_each_cloud_alone(self, generator):
+        clouds = self._clouds(generator)
+        lengths = torch.tensor([len(c) for c in clouds])
+        padded = torch.full((len(clouds), int(lengths.max()), 3), 7.0, dtype=torch.float64)
+        for b, cloud in enumerate(clouds):
+            padded[b, : len(cloud)] = cloud
+        res = rpca_denoise(padded, k=8, lengths=lengths)
+        for b, cloud in enumerate(clouds):
+            alone = rpca_denoise(cloud, k=8)
+            torch.testing.assert_close(res.points[b, : len(cloud)], alone.points, rtol=0, atol=1e-12)
+            torch.testing.assert_close(res.normals[b, : len(cloud)].abs(), alone.normals.abs(), atol=1e-9, rtol=0)
+            assert torch.equal(res.points[b, len(cloud) :], padded[b, len(cloud) :])  # padding untouched
+            assert not res.normals[b, len(cloud) :].any()
+
+    def test_padding_values_never_matter(self, generator):
+        x = noisy_sphere(50, generator).expand(2, -1, -1).clone()
+        lengths = torch.tensor([30, 30])
+        x[1, 30:] = float("nan")
+        res = rpca_denoise(x, k=8, lengths=lengths)
+        torch.testing.assert_close(res.points[0, :30], res.points[1, :30], rtol=0, atol=0)
+        assert torch.isnan(res.points[1, 30:]).all()
+
+    def test_packed_equals_padded(self, generator):
+        clouds = self._clouds(generator)
+        packed = torch.cat(clouds)
+        batch = torch.repeat_interleave(torch.arange(len(clouds)), torch.tensor([len(c) for c in clouds]))
+        res = rpca_denoise(packed, k=8, batch=batch)
+        padded, lengths = packed_to_padded(packed, batch)
+        padded_res = rpca_denoise(padded, k=8, lengths=lengths)
+        start = 0
+        for b, cloud in enumerate(clouds):
+            torch.testing.assert_close(res.points[start : start + len(cloud)], padded_res.points[b, : len(cloud)])
+            start += len(cloud)
+
+    def test_many_clouds_in_one_batch(self, generator):
+        x = torch.rand(64, 30, 3, generator=generator, dtype=torch.float64)
+        res = rpca_denoise(x, k=6).points
+        for b in (0, 17, 63):
+            torch.testing.assert_close(res[b], rpca_denoise(x[b], k=6).points, rtol=0, atol=1e-12)
+
+
+class TestInvariance:
+    """Translation, rotation, uniform scaling and permutation commute with the filter."""
+
+    def test_translation_rotation_scaling(self, generator):
+        x = noisy_sphere(400, generator)
+        rotation, _ = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=torch.float64))
+        shift = torch.tensor([3.0, -2.0, 10.0], dtype=torch.float64)
+        transformed = 2.5 * x @ rotation.T + shift
+        expected = 2.5 * rpca_denoise(x, k=12).points @ rotation.T + shift
+        torch.testing.assert_close(rpca_denoise(transformed, k=12).points, expected, rtol=0, atol=1e-10)
+
+    def test_permutation(self, generator):
+        x = noisy_sphere(300, generator)
+        perm = torch.randperm(300, generator=generator)
+        torch.testing.assert_close(rpca_denoise(x[perm], k=12).points, rpca_denoise(x, k=12).points[perm])
+
+    @pytest.mark.parametrize("scale", [1e-6, 1e6])
+    def test_tiny_and_huge_coordinates(self, generator, scale):
+        x = noisy_sphere(300, generator, dtype=torch.float32)
+        out = rpca_denoise(x * scale, k=12).points / scale
+        torch.testing.assert_close(out, rpca_denoise(x, k=12).points, rtol=0, atol=1e-5)
+
+    def test_far_from_origin_in_float32(self, generator):
+        x = noisy_sphere(2000, generator, dtype=torch.float64)
+        offset = torch.tensor([1e5, -1e5, 1e5], dtype=torch.float64)
+        far = (x + offset).float()  # the input itself is quantised at ulp(1e5) ~ 0.008
+        near = (far.double() - offset).float()  # the same quantised cloud near the origin
+        out = rpca_denoise(far, k=16).points.double() - offset
+        ref = rpca_denoise(near, k=16).points.double()
+        ulp = torch.finfo(torch.float32).eps * 1e5
+        assert (out - ref).abs().max() < 2 * ulp
+
+
+class TestDtypes:
+    @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+    def test_half_precision_is_computed_in_float32(self, generator, dtype):
+        x = noisy_sphere(300, generator, dtype=torch.float32).to(dtype)
+        out = rpca_denoise(x, k=10).points
+        assert out.dtype == dtype
+        expected = rpca_denoise(x.float(), k=10).points.to(dtype)
+        torch.testing.assert_close(out, expected, rtol=0, atol=0)
+
+    def test_float32_close_to_float64(self, generator):
+        x = noisy_sphere(500, generator)
+        out32 = rpca_denoise(x.float(), k=12).points.double()
+        torch.testing.assert_close(out32, rpca_denoise(x, k=12).points, rtol=0, atol=1e-5)
+
+    def test_input_not_modified(self, generator):
+        x = noisy_sphere(100, generator)
+        copy = x.clone()
+        rpca_denoise(x, k=8)
+        assert torch.equal(x, copy)
+
+
+class TestQuality:
+    def test_sphere_error_halved(self):
+        """10,000 points on the unit sphere, Gaussian noise 0.01, k = 16: the issue's acceptance figure."""
+        g = torch.Generator().manual_seed(1)
+        clean = unit_sphere(10_000, g, torch.float32)
+        noisy = clean + 0.01 * torch.randn(clean.shape, generator=g)
+        out = rpca_denoise(noisy, k=16).points
+        before = (noisy.norm(dim=-1) - 1).abs().mean()
+        after = (out.norm(dim=-1) - 1).abs().mean()
+        assert after / before < 0.5
+
+
+class TestPass:
+    def test_rpca_pass_on_a_plane_recovers_it(self, generator):
+        xy = torch.rand(200, 2, generator=generator, dtype=torch.float64)
+        plane = torch.cat([xy, torch.zeros(200, 1, dtype=torch.float64)], -1)
+        from rpca_torch import knn
+
+        out, normals = rpca_pass(plane, knn(plane, 8))
+        torch.testing.assert_close(out, plane)
+        torch.testing.assert_close(normals.abs()[:, 2], torch.ones(200, dtype=torch.float64))
