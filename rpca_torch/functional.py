@@ -150,14 +150,15 @@ def _denoise_padded(
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     batch_size, num_points, dim = x.shape
+    if x.numel() == 0:
+        return x.clone(), torch.zeros_like(x)
     compute_dtype = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
     work = x.to(compute_dtype)
 
     # Rows that are filtered: real points of clouds with at least D points.
     active = valid & (lengths >= dim)[:, None]
-    counts = active.sum(1, keepdim=True).clamp(min=1)
-    centre = torch.where(active[..., None], work, 0.0).sum(1, keepdim=True) / counts[..., None]
-    table = torch.where(active[..., None], work - centre, 0.0).reshape(-1, dim)
+    centre, scale = _frame(work.detach(), active)
+    table = torch.where(active[..., None], (work - centre) / scale, 0.0).reshape(-1, dim)
     rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows
     active_lengths = torch.where(lengths >= dim, lengths, 0)
 
@@ -174,6 +175,21 @@ def _denoise_padded(
         second, normals = filter_pass(first)
         first = 2.0 * first - second
 
-    points = first.view(batch_size, num_points, dim) + centre
+    points = first.view(batch_size, num_points, dim) * scale + centre
     points = torch.where(active[..., None], points.to(x.dtype), x)
     return points, normals.view(batch_size, num_points, dim).to(x.dtype)
+
+
+def _frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Centre (B, 1, D) and radius (B, 1, 1) of each cloud's active points (B, N, D).
+
+    The filter runs on (x - centre) / radius: float32 then keeps its precision
+    far from the origin and squared distances neither underflow nor overflow.
+    The filter commutes with translation and scaling, so these are constants
+    for autograd.
+    """
+    inside = active[..., None]
+    count = active.sum(1).clamp(min=1).view(-1, 1, 1)
+    centre = torch.where(inside, x, 0.0).sum(1, keepdim=True) / count
+    radius = torch.where(inside, x - centre, 0.0).abs().amax((1, 2), keepdim=True)
+    return centre, torch.where(radius > 0, radius, 1.0)

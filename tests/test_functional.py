@@ -173,7 +173,7 @@ class TestInvariance:
         perm = torch.randperm(300, generator=generator)
         torch.testing.assert_close(rpca_denoise(x[perm], k=12).points, rpca_denoise(x, k=12).points[perm])
 
-    @pytest.mark.parametrize("scale", [1e-6, 1e6])
+    @pytest.mark.parametrize("scale", [1e-30, 1e-6, 1e6, 1e30])
     def test_tiny_and_huge_coordinates(self, generator, scale):
         x = noisy_sphere(300, generator, dtype=torch.float32)
         out = rpca_denoise(x * scale, k=12).points / scale

@@ -1,0 +1,63 @@
+import pickle
+
+import pytest
+import torch
+from helpers import unit_sphere
+
+from rpca_torch import RPCADenoiser, rpca_denoise
+
+
+@pytest.fixture
+def cloud(generator):
+    clean = unit_sphere(400, generator, torch.float32)
+    return clean + 0.01 * torch.randn(clean.shape, generator=generator)
+
+
+@pytest.mark.parametrize(
+    "switches",
+    [{}, {"weighting": "uniform", "shift": False}, {"shrink": False, "bias_correction": False}],
+)
+def test_module_equals_function(cloud, switches):
+    den = RPCADenoiser(k=12, **switches)
+    torch.testing.assert_close(den(cloud), rpca_denoise(cloud, 12, **switches).points, rtol=0, atol=0)
+
+
+def test_module_with_lengths_and_batch(cloud):
+    den = RPCADenoiser(k=8)
+    padded = torch.stack([cloud, cloud.flip(0)])
+    lengths = torch.tensor([400, 150])
+    torch.testing.assert_close(den(padded, lengths=lengths), rpca_denoise(padded, 8, lengths).points)
+    batch = torch.repeat_interleave(torch.tensor([0, 1]), torch.tensor([250, 150]))
+    torch.testing.assert_close(den(cloud, batch=batch), rpca_denoise(cloud, 8, batch=batch).points)
+
+
+def test_module_holds_no_state_and_pickles():
+    den = RPCADenoiser(k=10, weighting="uniform")
+    assert list(den.parameters()) == [] and den.state_dict() == {}
+    assert repr(pickle.loads(pickle.dumps(den))) == repr(den)
+
+
+def test_repr_names_every_hyperparameter():
+    assert repr(RPCADenoiser(k=10, shrink=False, knn_backend="kdtree")) == (
+        "RPCADenoiser(k=10, weighting='inverse', shift=True, shrink=False, "
+        "bias_correction=True, knn_backend='kdtree')"
+    )
+
+
+def test_in_a_sequential_with_gradients(cloud):
+    model = torch.nn.Sequential(RPCADenoiser(k=8), torch.nn.Linear(3, 4))
+    x = cloud.clone().requires_grad_()
+    model(x).sum().backward()
+    assert x.grad.shape == x.shape and torch.isfinite(x.grad).all()
+    assert model[1].weight.grad is not None
+
+
+def test_follows_dtype(cloud):
+    den = RPCADenoiser(k=8).double()
+    assert den(cloud.double()).dtype == torch.float64
+
+
+def test_compiled_equals_eager(cloud):
+    den = RPCADenoiser(k=12, knn_backend="brute")
+    compiled = torch.compile(den)
+    torch.testing.assert_close(compiled(cloud), den(cloud), rtol=1e-5, atol=1e-5)

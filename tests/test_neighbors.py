@@ -1,0 +1,130 @@
+import numpy as np
+import pytest
+import torch
+from helpers import reference_knn, unit_sphere
+
+from rpca_torch import knn
+from rpca_torch.neighbors import resolve_backend
+
+
+def neighbour_distances(x, idx):
+    """Distances (N, k) from each point to its listed neighbours, inf for empty slots."""
+    d = (x[idx.clamp(min=0)] - x[:, None]).norm(dim=-1)
+    return d.masked_fill(idx < 0, float("inf"))
+
+
+class TestAgainstReference:
+    @pytest.mark.parametrize("dim", [2, 3])
+    def test_matches_reference_loop(self, backend, generator, dim):
+        x = torch.rand(300, dim, generator=generator, dtype=torch.float64)
+        idx = knn(x, 10, backend=backend)
+        expected = np.stack(reference_knn(x.numpy(), 10))
+        np.testing.assert_array_equal(idx.numpy(), expected)
+
+    def test_float32_agrees_up_to_ties(self, backend, generator):
+        x = unit_sphere(3000, generator, torch.float32)
+        idx = knn(x, 16, backend=backend)
+        ref = knn(x.double(), 16, backend="kdtree")
+        d = neighbour_distances(x.double(), idx)
+        d_ref = neighbour_distances(x.double(), ref)
+        torch.testing.assert_close(d, d_ref, rtol=1e-5, atol=1e-7)
+        assert (idx[:, 0] == torch.arange(3000)).all()
+
+    def test_backends_agree_on_padded_batch(self, backend, generator):
+        x = torch.rand(3, 80, 3, generator=generator)
+        lengths = torch.tensor([80, 5, 0])
+        idx = knn(x, 8, lengths=lengths, backend=backend)
+        ref = knn(x, 8, lengths=lengths, backend="brute")
+        assert torch.equal(idx, ref)
+
+
+class TestConventions:
+    def test_self_first_with_many_duplicates(self, backend):
+        x = torch.zeros(20, 3)
+        x[10:] = 1.0
+        idx = knn(x, 4, backend=backend)
+        assert torch.equal(idx[:, 0], torch.arange(20))
+        assert (idx[:10] < 10).all() and (idx[10:] >= 10).all()
+        assert all(len(set(row.tolist())) == 4 for row in idx)
+
+    def test_small_cloud_fills_with_minus_one(self, backend):
+        x = torch.rand(3, 2)
+        idx = knn(x, 5, backend=backend)
+        assert idx.shape == (3, 5)
+        assert (idx[:, 3:] == -1).all()
+        assert all(sorted(row[:3].tolist()) == [0, 1, 2] for row in idx)
+
+    def test_padding_rows_are_minus_one_and_indices_per_cloud(self, backend, generator):
+        x = torch.rand(2, 10, 3, generator=generator)
+        idx = knn(x, 3, lengths=torch.tensor([10, 6]), backend=backend)
+        assert (idx[1, 6:] == -1).all()
+        assert idx[1, :6].max() < 6
+        assert torch.equal(idx[1, :6], knn(x[1, :6], 3, backend=backend))
+
+    def test_packed_indices_are_global(self, backend, generator):
+        x = torch.rand(15, 3, generator=generator)
+        batch = torch.tensor([0] * 5 + [2] * 10)
+        idx = knn(x, 4, batch=batch, backend=backend)
+        assert torch.equal(idx[:5], knn(x[:5], 4, backend=backend))
+        assert torch.equal(idx[5:], knn(x[5:], 4, backend=backend) + 5)
+
+    @pytest.mark.parametrize("shape", [(0, 3), (0, 4, 3), (2, 0, 2)])
+    def test_empty(self, backend, shape):
+        idx = knn(torch.zeros(shape), 4, backend=backend)
+        assert idx.shape == (*shape[:-1], 4) and idx.dtype == torch.long
+
+    def test_half_precision(self, backend, generator):
+        x = torch.rand(100, 3, generator=generator)
+        idx = knn(x.half(), 6, backend=backend)
+        assert idx.shape == (100, 6) and (idx[:, 0] == torch.arange(100)).all()
+
+    def test_brute_chunking_is_exact(self, monkeypatch, generator):
+        import rpca_torch.neighbors as nb
+
+        x = torch.rand(2, 500, 3, generator=generator)
+        whole = knn(x, 9, backend="brute")
+        monkeypatch.setattr(nb, "BRUTE_CHUNK_ELEMENTS", 1000)  # one query at a time
+        assert torch.equal(knn(x, 9, backend="brute"), whole)
+
+
+class TestAuto:
+    def test_auto_on_cpu(self):
+        cpu = torch.device("cpu")
+        assert resolve_backend("auto", cpu, 100) == "brute"
+        assert resolve_backend("auto", cpu, 100_000) == "kdtree"
+
+    def test_auto_on_cuda_without_running_cuda(self, monkeypatch):
+        import rpca_torch.neighbors as nb
+
+        cuda = torch.device("cuda")
+        monkeypatch.setattr(nb, "has_torch_cluster", lambda: False)
+        assert resolve_backend("auto", cuda, 10) == "brute"
+        monkeypatch.setattr(nb, "has_torch_cluster", lambda: True)
+        assert resolve_backend("auto", cuda, 10) == "torch_cluster"
+
+    def test_kdtree_refuses_cuda(self):
+        with pytest.raises(ValueError, match="CPU tensors only"):
+            resolve_backend("kdtree", torch.device("cuda"), 10)
+
+    def test_missing_torch_cluster_is_explained(self, monkeypatch):
+        import rpca_torch.neighbors as nb
+
+        monkeypatch.setattr(nb, "has_torch_cluster", lambda: False)
+        with pytest.raises(ImportError, match="rpca-torch\\[cluster\\]"):
+            resolve_backend("torch_cluster", torch.device("cpu"), 10)
+
+
+class TestErrors:
+    def test_bad_k(self):
+        with pytest.raises(ValueError, match=">= 1"):
+            knn(torch.rand(5, 3), 0)
+
+    def test_bad_backend(self):
+        with pytest.raises(ValueError, match="backend must be one of"):
+            knn(torch.rand(5, 3), 2, backend="faiss")
+
+    def test_nan(self):
+        x = torch.rand(5, 3)
+        x[2, 1] = float("nan")
+        with pytest.raises(ValueError, match="1 point"):
+            knn(x, 2)
