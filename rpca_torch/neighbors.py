@@ -30,9 +30,11 @@ from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
-# On CPU, clouds at most this large go to "brute"; larger ones to "kdtree"
-# (measured with benchmarks/knn_backends.py, see docs/knn_backends.md).
-CPU_BRUTE_MAX_POINTS = 1024
+# On CPU, the largest cloud size up to which torch-cluster (when installed) is
+# the fastest, and up to which brute force beats building a tree; measured by
+# benchmarks/knn_backends.py, see docs/knn_backends.md.
+CPU_TORCH_CLUSTER_MAX_POINTS = 1024
+CPU_BRUTE_MAX_POINTS = 256
 
 
 def has_torch_cluster() -> bool:
@@ -42,14 +44,17 @@ def has_torch_cluster() -> bool:
 def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
     """The backend that ``backend`` means for a batch on ``device`` whose largest cloud has ``max_points``.
 
-    ``"auto"``: on CUDA, torch-cluster when installed, else brute force; on
-    CPU, brute force for small clouds (one fused torch call beats building a
-    tree) and scipy's cKDTree otherwise, which was the fastest CPU backend at
-    every larger size we measured.
+    ``"auto"``: on CUDA, torch-cluster when installed, else brute force. On
+    CPU, for clouds of up to 1024 points torch-cluster when installed (about
+    2x faster than cKDTree on batches of small clouds), else brute force up to
+    256 points; beyond, scipy's cKDTree, 2x faster than torch-cluster from
+    16K points on (docs/knn_backends.md).
     """
     if backend == "auto":
         if device.type == "cuda":
             return "torch_cluster" if has_torch_cluster() else "brute"
+        if max_points <= CPU_TORCH_CLUSTER_MAX_POINTS and has_torch_cluster():
+            return "torch_cluster"
         return "brute" if max_points <= CPU_BRUTE_MAX_POINTS else "kdtree"
     if backend == "torch_cluster" and not has_torch_cluster():
         raise ImportError(
@@ -124,8 +129,10 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str) -> 
         idx = _knn_kdtree(x, lengths, width)
     else:
         idx = _knn_torch_cluster(x, lengths, width)
+    if backend == "torch_cluster" and x.device.type != "cpu":
+        idx = _sort_by_distance(x, idx)  # the CPU search returns sorted rows; the CUDA order is not documented
     if backend != "brute":
-        idx = _sort_self_first(x, idx)
+        idx = _self_first(idx)
     if width < k:
         idx = torch.nn.functional.pad(idx, (0, k - width), value=-1)
     rows = lengths_to_mask(lengths, num_points)
@@ -175,8 +182,9 @@ def _knn_torch_cluster(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.
     cloud = torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
     edges = torch_cluster.knn(points, points, k, cloud, cloud, num_workers=torch.get_num_threads())
     query, found = edges[0], edges[1]
-    order = torch.argsort(query, stable=True)
-    query, found = query[order], found[order]
+    if bool((query[1:] < query[:-1]).any()):  # both CPU and CUDA kernels return rows grouped by query
+        order = torch.argsort(query, stable=True)
+        query, found = query[order], found[order]
     counts = torch.bincount(query, minlength=points.shape[0])
     slot = torch.arange(query.numel(), device=x.device) - (torch.cumsum(counts, 0) - counts)[query]
     starts = torch.cumsum(lengths, 0) - lengths
@@ -187,25 +195,30 @@ def _knn_torch_cluster(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.
     return idx
 
 
-def _sort_self_first(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Sort each row of idx (B, N, k) by distance and move the query point to the front.
-
-    When a point has k or more exact duplicates the search may return others
-    in its place; then the farthest of them (at distance 0 too) gives way.
-    """
+def _sort_by_distance(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Sort each row of idx (B, N, k) by distance to its query point; empty slots (-1) last."""
     batch_size, num_points, k = idx.shape
-    missing = idx < 0
-    safe = idx.clamp(min=0)
-    neighbours = torch.gather(x, 1, safe.view(batch_size, -1, 1).expand(-1, -1, x.shape[-1]))
+    neighbours = torch.gather(x, 1, idx.clamp(min=0).view(batch_size, -1, 1).expand(-1, -1, x.shape[-1]))
     dist = (neighbours.view(batch_size, num_points, k, -1) - x[:, :, None]).square().sum(-1)
-    dist = dist.masked_fill(missing, float("inf"))
-    dist, order = torch.sort(dist, dim=-1, stable=True)
-    idx = torch.gather(idx, -1, order)
-    self_idx = torch.arange(num_points, device=idx.device).view(1, -1, 1)
-    is_self = idx == self_idx
-    has_self = is_self.any(-1)
-    last = idx[..., -1:]
-    idx = torch.cat([idx[..., :-1], torch.where(has_self[..., None], last, self_idx)], -1)
-    is_self = idx == self_idx
-    order = torch.argsort((~is_self).to(torch.int8), dim=-1, stable=True)
+    order = torch.sort(dist.masked_fill(idx < 0, float("inf")), dim=-1, stable=True).indices
     return torch.gather(idx, -1, order)
+
+
+def _self_first(idx: torch.Tensor) -> torch.Tensor:
+    """Move the query point to the front of its distance-sorted row of idx (B, N, k).
+
+    Only a point with exact duplicates can lack it there. When it has k or more
+    the search may even return others in its place; then the last of them (at
+    distance 0 too) gives way.
+    """
+    self_idx = torch.arange(idx.shape[1], device=idx.device).expand(idx.shape[:2])
+    wrong = idx[..., 0] != self_idx
+    if not bool(wrong.any()):
+        return idx
+    rows, own = idx[wrong], self_idx[wrong][:, None]  # (R, k), (R, 1)
+    has_self = (rows == own).any(-1, keepdim=True)
+    rows = torch.cat([rows[:, :-1], torch.where(has_self, rows[:, -1:], own)], -1)
+    order = torch.argsort((rows != own).to(torch.int8), dim=-1, stable=True)
+    idx = idx.clone()
+    idx[wrong] = torch.gather(rows, -1, order)
+    return idx

@@ -5,7 +5,8 @@ import pytest
 import torch
 from helpers import reference_denoise, unit_sphere
 
-from rpca_torch import rpca_denoise, rpca_pass
+from rpca_torch import rpca_denoise
+from rpca_torch.functional import rpca_pass
 from rpca_torch.batching import packed_to_padded
 
 

@@ -88,9 +88,15 @@ class TestConventions:
 
 
 class TestAuto:
-    def test_auto_on_cpu(self):
+    def test_auto_on_cpu(self, monkeypatch):
+        import rpca_torch.neighbors as nb
+
         cpu = torch.device("cpu")
+        monkeypatch.setattr(nb, "has_torch_cluster", lambda: False)
         assert resolve_backend("auto", cpu, 100) == "brute"
+        assert resolve_backend("auto", cpu, 1000) == "kdtree"
+        monkeypatch.setattr(nb, "has_torch_cluster", lambda: True)
+        assert resolve_backend("auto", cpu, 1000) == "torch_cluster"
         assert resolve_backend("auto", cpu, 100_000) == "kdtree"
 
     def test_auto_on_cuda_without_running_cuda(self, monkeypatch):

@@ -1,0 +1,35 @@
+# Each target sets up its own virtual environment in .venv.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+# The CPU wheel on this machine's disk; a bare "torch" would pull a multi-GB CUDA build.
+TORCH := torch==2.13.0
+
+.PHONY: demo test bench-knn clean
+
+# torch first, then the package, so that pip never resolves torch on its own.
+$(VENV)/.base: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip setuptools wheel
+	$(PIP) install --quiet $(TORCH)
+	$(PIP) install --quiet -e '.[viz]'
+	touch $@
+
+# torch-cluster has no wheel on PyPI: it compiles against the installed torch
+# (about 12 minutes on 2 cores once; pip caches the built wheel).
+$(VENV)/.test: $(VENV)/.base
+	$(PIP) install --quiet --no-build-isolation -e '.[viz,test,cluster]'
+	touch $@
+
+demo: $(VENV)/.base
+	$(PY) -m rpca_torch.demo --output-dir out/demo
+
+test: $(VENV)/.test
+	$(PY) -m pytest
+
+bench-knn: $(VENV)/.test
+	$(PY) benchmarks/knn_backends.py
+
+clean:
+	rm -rf $(VENV) out

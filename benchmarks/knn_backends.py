@@ -1,0 +1,84 @@
+"""Time each k-NN backend at several cloud sizes, to justify what knn_backend="auto" picks.
+
+    python benchmarks/knn_backends.py [--quick] [--output docs/knn_backends.md]
+
+Points are uniform on the unit sphere (float32, k = 16); each figure is the
+median of several runs after a warm-up, all backends measured in this one
+process so their ratios are comparable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from rpca_torch import knn
+from rpca_torch.neighbors import has_torch_cluster
+
+
+def timed(fn, repeats):
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def sphere(batch, n, generator):
+    x = torch.randn(batch, n, 3, generator=generator)
+    return x / x.norm(dim=-1, keepdim=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    parser.add_argument("--output", type=Path, default=Path("docs/knn_backends.md"))
+    args = parser.parse_args()
+
+    backends = ["brute", "kdtree"] + (["torch_cluster"] if has_torch_cluster() else [])
+    cases = [(1, 256), (1, 512), (1, 1024), (1, 4096), (1, 16384), (1, 65536), (256, 256), (256, 2048), (16, 4096)]
+    if not args.quick:
+        cases += [(1, 262144), (1, 1_000_000)]
+    generator = torch.Generator().manual_seed(0)
+    rows = []
+    for batch, n in cases:
+        x = sphere(batch, n, generator)
+        times = {}
+        for backend in backends:
+            if backend == "brute" and batch * n * n > 4e10:
+                times[backend] = None  # quadratic: minutes, not informative
+                continue
+            repeats = 1 if batch * n >= 262144 else (3 if args.quick else 5)
+            times[backend] = timed(lambda: knn(x, 16, backend=backend), repeats)
+        best = min((t, b) for b, t in times.items() if t is not None)[1]
+        rows.append((batch, n, times, best))
+        cells = "  ".join(f"{b}={t * 1e3:9.1f} ms" if t is not None else f"{b}=      n/a" for b, t in times.items())
+        print(f"B={batch:<3} N={n:<8} {cells}  fastest: {best}", flush=True)
+
+    lines = [
+        "# k-NN backends on CPU",
+        "",
+        f"`python benchmarks/knn_backends.py{' --quick' if args.quick else ''}`; {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} torch threads, torch {torch.__version__}; k = 16, float32, points on the unit sphere; "
+        "median wall time of the full `knn()` call (search, sorting, self-first fix).",
+        "",
+        "| clouds B | points per cloud N | " + " | ".join(f"{b} (ms)" for b in backends) + " | fastest |",
+        "|---:|---:|" + "---:|" * len(backends) + "---|",
+    ]
+    for batch, n, times, best in rows:
+        cells = " | ".join(f"{times[b] * 1e3:.1f}" if times[b] is not None else "n/a" for b in backends)
+        lines.append(f"| {batch} | {n} | {cells} | {best} |")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
