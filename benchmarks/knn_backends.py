@@ -75,6 +75,13 @@ def main() -> None:
     for batch, n, times, best in rows:
         cells = " | ".join(f"{times[b] * 1e3:.1f}" if times[b] is not None else "n/a" for b in backends)
         lines.append(f"| {batch} | {n} | {cells} | {best} |")
+    lines += [
+        "",
+        "`knn_backend=\"auto\"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to",
+        "1024 points (it wins on batches of many small clouds; on single clouds of 512-1024 points it ties with",
+        "cKDTree); without it brute force up to 256 points; cKDTree for everything larger, where it is about 2x",
+        "faster than torch-cluster. Brute force grows quadratically and is only a fallback beyond a few hundred points.",
+    ]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.output}")
