@@ -16,7 +16,8 @@ import pytest
 import torch
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
-DATA_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# ../shared/data beside the checkout; RPCA_TORCH_DATA points elsewhere (e.g. from a clone in /tmp).
+DATA_DIR = Path(os.environ.get("RPCA_TORCH_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
 def skip_or_fail(reason: str) -> None:
