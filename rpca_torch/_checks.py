@@ -79,13 +79,8 @@ def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tenso
         )
     if not isinstance(lengths, torch.Tensor):
         lengths = torch.as_tensor(lengths, device=x.device)
-    if lengths.device != x.device:
-        raise ValueError(f"lengths must be on the same device as x ({x.device}), got {lengths.device}")
-    if lengths.is_floating_point() or lengths.is_complex() or lengths.dtype == torch.bool:
-        raise TypeError(f"lengths must be an integer tensor, got {lengths.dtype}")
     batch_size, num_points = x.shape[0], x.shape[1]
-    if lengths.shape != (batch_size,):
-        raise ValueError(f"lengths must have shape (B,) = ({batch_size},), got {tuple(lengths.shape)}")
+    _check_index_vector(lengths, "lengths", "(B,)", batch_size, x)
     if batch_size and (int(lengths.min()) < 0 or int(lengths.max()) > num_points):
         raise ValueError(
             f"lengths must lie in [0, N] = [0, {num_points}], got values in "
@@ -105,15 +100,20 @@ def check_batch(batch: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torc
         )
     if not isinstance(batch, torch.Tensor):
         raise TypeError(f"batch must be a torch.Tensor of cloud ids, got {type(batch).__name__}")
-    if batch.device != x.device:
-        raise ValueError(f"batch must be on the same device as x ({x.device}), got {batch.device}")
-    if batch.is_floating_point() or batch.is_complex() or batch.dtype == torch.bool:
-        raise TypeError(f"batch must be an integer tensor, got {batch.dtype}")
-    if batch.shape != (x.shape[0],):
-        raise ValueError(f"batch must have shape (N,) = ({x.shape[0]},), got {tuple(batch.shape)}")
+    _check_index_vector(batch, "batch", "(N,)", x.shape[0], x)
     if batch.numel():
         if int(batch[0]) < 0:
             raise ValueError(f"batch ids must be >= 0, got {int(batch.min())}")
         if bool((batch[1:] < batch[:-1]).any()):
             raise ValueError("batch must be sorted in non-decreasing order (the points of each cloud contiguous)")
     return batch.long()
+
+
+def _check_index_vector(t: torch.Tensor, name: str, symbol: str, size: int, x: torch.Tensor) -> None:
+    """An integer vector of ``size`` entries on x's device."""
+    if t.device != x.device:
+        raise ValueError(f"{name} must be on the same device as x ({x.device}), got {t.device}")
+    if t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+        raise TypeError(f"{name} must be an integer tensor, got {t.dtype}")
+    if t.shape != (size,):
+        raise ValueError(f"{name} must have shape {symbol} = ({size},), got {tuple(t.shape)}")
