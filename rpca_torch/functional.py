@@ -9,9 +9,14 @@ import torch
 from . import _checks
 from ._types import KNN_BACKENDS
 from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
-from .linalg import smallest_eigenpair, weighted_mean_cov
-from .neighbors import knn_padded
+from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
+from .neighbors import knn_padded, spatial_order
 from .stages import feature_shift, robust_weights, shrink_back
+
+
+# Neighbourhoods per chunk: at k = 16 about 40 MB of temporaries, and faster
+# than larger chunks, which fall out of the caches (benchmarks/speed.py).
+DEFAULT_CHUNK_SIZE = 1 << 16
 
 
 class RPCAResult(NamedTuple):
@@ -33,6 +38,8 @@ def rpca_pass(
     weighting: str = "inverse",
     shift: bool = True,
     shrink: bool = True,
+    eigen_solver: str = "auto",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
 
@@ -40,20 +47,50 @@ def rpca_pass(
         points: (P, D) table of points.
         neighbours: (M, k) indices into ``points``, -1 for an empty slot;
             column 0 is the point being filtered, sorted as :func:`knn` returns.
-        weighting, shift, shrink: the stage switches of :func:`rpca_denoise`.
+        weighting, shift, shrink, eigen_solver: as in :func:`rpca_denoise`.
+        chunk_size: neighbourhoods processed at once; bounds the temporaries
+            to about 40 * chunk_size * k * D bytes without changing the result.
 
     Returns:
         filtered points (M, D) and unit normals (M, D), zero where the
         neighbourhood has no extent.
     """
-    mask = neighbours >= 0
-    neighbourhood = points[neighbours.clamp(min=0)]  # (M, k, D)
-    maskf = mask[..., None].to(points.dtype)
-    mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
-    centred = (neighbourhood - mean[:, None]) * maskf  # relative to m
+    solver = resolve_eigen_solver(eigen_solver, points.shape[-1])
+    complete = bool((neighbours >= 0).all())
+    pieces = [
+        _pass_chunk(points, neighbours[start : start + chunk_size], complete, weighting, shift, shrink, solver)
+        for start in range(0, neighbours.shape[0], chunk_size)
+    ]
+    if not pieces:
+        return points.new_zeros(0, points.shape[-1]), points.new_zeros(0, points.shape[-1])
+    filtered, normals = zip(*pieces)
+    return torch.cat(filtered), torch.cat(normals)
+
+
+def _pass_chunk(
+    points: torch.Tensor,
+    neighbours: torch.Tensor,
+    complete: bool,
+    weighting: str,
+    shift: bool,
+    shrink: bool,
+    solver: str,
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """:func:`rpca_pass` on one chunk of neighbourhoods; ``complete``: no empty slots."""
+    if complete:
+        mask = None
+        neighbourhood = points[neighbours]  # (M, k, D)
+        mean = neighbourhood.mean(-2)
+        centred = neighbourhood - mean[:, None]  # relative to m
+    else:
+        mask = neighbours >= 0
+        neighbourhood = points[neighbours.clamp(min=0)]
+        maskf = mask[..., None].to(points.dtype)
+        mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
+        centred = (neighbourhood - mean[:, None]) * maskf
     weights = robust_weights(centred, mask, weighting)
     weighted_mean, cov = weighted_mean_cov(centred, weights)
-    _, normal = smallest_eigenpair(cov)
+    _, normal = smallest_eigenpair(cov, solver)
     fitted = feature_shift(weighted_mean, normal) if shift else weighted_mean
     if shrink:
         fitted = shrink_back(centred[:, 0], fitted, normal)
@@ -72,6 +109,8 @@ def rpca_denoise(
     shrink: bool = True,
     bias_correction: bool = True,
     knn_backend: str = "auto",
+    eigen_solver: str = "auto",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
 
@@ -98,6 +137,9 @@ def rpca_denoise(
         shrink: apply the shrinkage prevention (off: the output is p').
         bias_correction: the bootstrap correction 2 F(P) - F(F(P)).
         knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
+        eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
+            both share one tie-safe backward.
+        chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
 
     Returns:
         :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
@@ -115,6 +157,8 @@ def rpca_denoise(
     k = _checks.check_k(k, 3)
     _checks.check_weighting(weighting)
     _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
+    _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
+    chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
 
@@ -124,11 +168,10 @@ def rpca_denoise(
         padded = x if x.dim() == 3 else x.unsqueeze(0)
         if lengths is None:
             lengths = full_lengths(padded)
-    valid = lengths_to_mask(lengths, padded.shape[1])
-    _checks.check_finite(padded.detach(), valid)
+    _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
 
     points, normals = _denoise_padded(
-        padded, lengths, valid, k, weighting, shift, shrink, bias_correction, knn_backend
+        padded, lengths, k, weighting, shift, shrink, bias_correction, knn_backend, eigen_solver, chunk_size
     )
     if batch is not None:
         points, normals = padded_to_packed(points, batch), padded_to_packed(normals, batch)
@@ -140,13 +183,14 @@ def rpca_denoise(
 def _denoise_padded(
     x: torch.Tensor,
     lengths: torch.Tensor,
-    valid: torch.Tensor,
     k: int,
     weighting: str,
     shift: bool,
     shrink: bool,
     bias_correction: bool,
     knn_backend: str,
+    eigen_solver: str,
+    chunk_size: int,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     batch_size, num_points, dim = x.shape
@@ -155,19 +199,22 @@ def _denoise_padded(
     compute_dtype = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
     work = x.to(compute_dtype)
 
-    # Rows that are filtered: real points of clouds with at least D points.
-    active = valid & (lengths >= dim)[:, None]
-    centre, scale = _frame(work.detach(), active)
-    table = torch.where(active[..., None], (work - centre) / scale, 0.0).reshape(-1, dim)
-    rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows
+    # Filtered rows: the real points of clouds with at least D points. They are
+    # put in Z-order first, so that neighbourhoods lie close in memory.
     active_lengths = torch.where(lengths >= dim, lengths, 0)
+    active = lengths_to_mask(active_lengths, num_points)
+    centre, scale = _frame(work.detach(), active)
+    normalised = torch.where(active[..., None], (work - centre) / scale, 0.0)
+    order = spatial_order(normalised.detach(), active_lengths)  # (B, N), active rows first
+    table = torch.gather(normalised, 1, order[..., None].expand(-1, -1, dim)).reshape(-1, dim)
+    rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows, after sorting
 
     def filter_pass(current: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
             idx = knn_padded(current.detach().view(batch_size, num_points, dim), active_lengths, k, knn_backend)
             offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
             neighbours = torch.where(idx >= 0, idx + offsets, -1).view(-1, k)[rows]
-        filtered, normals = rpca_pass(current, neighbours, weighting, shift, shrink)
+        filtered, normals = rpca_pass(current, neighbours, weighting, shift, shrink, eigen_solver, chunk_size)
         return current.index_put((rows,), filtered), torch.zeros_like(current).index_put((rows,), normals)
 
     first, normals = filter_pass(table)
@@ -175,9 +222,12 @@ def _denoise_padded(
         second, normals = filter_pass(first)
         first = 2.0 * first - second
 
-    points = first.view(batch_size, num_points, dim) * scale + centre
+    inverse = torch.empty_like(order).scatter_(1, order, torch.arange(num_points, device=x.device).expand_as(order))
+    unsort = inverse[..., None].expand(-1, -1, dim)
+    points = torch.gather(first.view(batch_size, num_points, dim), 1, unsort) * scale + centre
     points = torch.where(active[..., None], points.to(x.dtype), x)
-    return points, normals.view(batch_size, num_points, dim).to(x.dtype)
+    normals = torch.gather(normals.view(batch_size, num_points, dim), 1, unsort)
+    return points, normals.to(x.dtype)
 
 
 def _frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -6,6 +6,8 @@ which keeps float32 exact for clouds far from the origin.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 
 # A distance to the mean below this fraction of the neighbourhood's mean
@@ -14,12 +16,12 @@ import torch
 WEIGHT_FLOOR = 1e-3
 
 
-def robust_weights(centred: torch.Tensor, mask: torch.Tensor, weighting: str) -> torch.Tensor:
+def robust_weights(centred: torch.Tensor, mask: Optional[torch.Tensor], weighting: str) -> torch.Tensor:
     """Weights of the neighbours (eq. 3): w_i proportional to 1/d_i, d_i = |p_i - m|, summing to 1.
 
     Args:
         centred: (..., k, D) neighbours minus their plain mean m.
-        mask: (..., k) True for real neighbours; at least one per row.
+        mask: (..., k) True for real neighbours, at least one per row; None when all are.
         weighting: "inverse" (the paper) or "uniform" (classic PCA).
 
     Returns:
@@ -29,16 +31,21 @@ def robust_weights(centred: torch.Tensor, mask: torch.Tensor, weighting: str) ->
     which equals (1/d_i) up to the normalisation and stays in (0, 1], so it
     neither overflows for tiny coordinates nor underflows for huge ones.
 
-    >>> robust_weights(torch.tensor([[-1.0, 0.0], [3.0, 0.0]]), torch.tensor([True, True]), "inverse")
+    >>> robust_weights(torch.tensor([[-1.0, 0.0], [3.0, 0.0]]), None, "inverse")
     tensor([0.7500, 0.2500])
     """
-    maskf = mask.to(centred.dtype)
+    maskf = None if mask is None else mask.to(centred.dtype)
+    count = centred.shape[-2] if maskf is None else maskf.sum(-1, keepdim=True)
     if weighting == "uniform":
-        return maskf / maskf.sum(-1, keepdim=True)
-    dist = torch.linalg.vector_norm(centred, dim=-1) * maskf
-    floor = WEIGHT_FLOOR * dist.sum(-1, keepdim=True) / maskf.sum(-1, keepdim=True)
+        return centred.new_full(centred.shape[:-1], 1.0 / count) if maskf is None else maskf / count
+    dist = torch.linalg.vector_norm(centred, dim=-1)
+    if maskf is not None:
+        dist = dist * maskf
+    floor = WEIGHT_FLOOR * dist.sum(-1, keepdim=True) / count
     floor = torch.where(floor > 0, floor, 1.0)  # all neighbours at m: any floor gives equal weights
-    inverse = floor / torch.maximum(dist, floor) * maskf
+    inverse = floor / torch.maximum(dist, floor)
+    if maskf is not None:
+        inverse = inverse * maskf
     return inverse / inverse.sum(-1, keepdim=True)
 
 

@@ -15,7 +15,8 @@ def _loss_fn(**kwargs):
 
 
 class TestEigenpairBackward:
-    def test_matches_eigh_backward_for_distinct_eigenvalues(self, generator):
+    @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+    def test_matches_eigh_backward_for_distinct_eigenvalues(self, generator, solver):
         a = torch.randn(20, 3, 3, generator=generator, dtype=torch.float64)
         cov = (a @ a.transpose(-1, -2)).requires_grad_()
         weights_value = torch.randn(20, generator=generator, dtype=torch.float64)
@@ -25,20 +26,21 @@ class TestEigenpairBackward:
             sign = torch.sign(vectors[:, :1])  # eigh fixes no sign; make the objective sign-free
             return (weights_value * values).sum() + (weights_vector * vectors * sign).sum()
 
-        value, vector = smallest_eigenpair(cov)
+        value, vector = smallest_eigenpair(cov, solver)
         (ours,) = torch.autograd.grad(objective(value, vector), cov)
         values, vectors = torch.linalg.eigh(cov)
         (theirs,) = torch.autograd.grad(objective(values[:, 0], vectors[:, :, 0]), cov)
         theirs = 0.5 * (theirs + theirs.transpose(-1, -2))
         torch.testing.assert_close(ours, theirs)
 
-    def test_gradcheck(self, generator):
+    @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+    def test_gradcheck(self, generator, solver):
         a = torch.randn(4, 3, 3, generator=generator, dtype=torch.float64)
         sym = a + a.transpose(-1, -2)
 
         def fn(m):
             m = 0.5 * (m + m.transpose(-1, -2))
-            value, vector = smallest_eigenpair(m)
+            value, vector = smallest_eigenpair(m, solver)
             return value, vector * torch.sign(vector[..., :1]).detach()
 
         assert torch.autograd.gradcheck(fn, (sym.requires_grad_(),))
@@ -48,9 +50,10 @@ class TestEigenpairBackward:
         [torch.eye(3), torch.zeros(3, 3), torch.diag(torch.tensor([0.0, 1.0, 1.0])), torch.diag(torch.tensor([0.0, 0.0, 1.0]))],
         ids=["identity", "zero", "plane", "line"],
     )
-    def test_finite_on_ties(self, cov):
+    @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+    def test_finite_on_ties(self, cov, solver):
         cov = cov.double().requires_grad_()
-        value, vector = smallest_eigenpair(cov)
+        value, vector = smallest_eigenpair(cov, solver)
         (value + vector.sum()).backward()
         assert torch.isfinite(cov.grad).all()
 
@@ -61,10 +64,13 @@ class TestGradcheck:
         [{}, {"weighting": "uniform"}, {"shift": False}, {"shrink": False}, {"bias_correction": False}],
         ids=["defaults", "uniform", "no-shift", "no-shrink", "no-bias"],
     )
-    def test_random_cloud(self, generator, switches):
-        x = torch.rand(14, 3, generator=generator, dtype=torch.float64)
+    @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+    def test_random_cloud(self, generator, switches, solver):
+        # 30 points: in smaller clouds with shrink=False many points share a neighbourhood, so
+        # F(P) holds duplicates whose second-pass normals are undefined (not differentiable).
+        x = torch.rand(30, 3, generator=generator, dtype=torch.float64)
         x[:, 2] *= 0.2
-        assert torch.autograd.gradcheck(_loss_fn(k=6, **switches), (x.requires_grad_(),))
+        assert torch.autograd.gradcheck(_loss_fn(k=6, eigen_solver=solver, **switches), (x.requires_grad_(),))
 
     def test_2d(self, generator):
         x = torch.rand(12, 2, generator=generator, dtype=torch.float64)
@@ -91,20 +97,24 @@ DEGENERATE = {
 
 
 class TestDegenerateGradients:
-    @pytest.mark.parametrize("name", sorted(DEGENERATE))
+    @pytest.mark.parametrize(
+        "name, solver",
+        [(name, solver) for name in sorted(DEGENERATE) for solver in ("eigh", "closed_form") if not name.endswith("2d") or solver == "eigh"],
+    )
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-    def test_finite(self, name, dtype):
+    def test_finite(self, name, dtype, solver):
         x = DEGENERATE[name]().to(dtype).requires_grad_()
         with torch.autograd.detect_anomaly():
-            out = rpca_denoise(x, k=9).points  # k = 9: the 3 x 3 stencil, where l_1 = l_2 exactly
+            out = rpca_denoise(x, k=9, eigen_solver=solver).points  # k = 9: the 3 x 3 stencil, where l_1 = l_2 exactly
             out.square().sum().backward()
         assert torch.isfinite(x.grad).all()
 
-    def test_planar_grid_gradient_is_exact(self):
+    @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+    def test_planar_grid_gradient_is_exact(self, solver):
         """On a plane the filter is the identity for in-plane motion and moves tilted points only
         along the normal, so the gradient of sum(out^2) is 2 x, a case torch.linalg.eigh makes NaN."""
         x = _grid().requires_grad_()
-        rpca_denoise(x, k=9).points.square().sum().backward()
+        rpca_denoise(x, k=9, eigen_solver=solver).points.square().sum().backward()
         torch.testing.assert_close(x.grad, 2 * x.detach())
 
     def test_padded_batch_with_degenerate_cloud(self):
