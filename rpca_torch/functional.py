@@ -79,12 +79,12 @@ def _pass_chunk(
     """:func:`rpca_pass` on one chunk of neighbourhoods; ``complete``: no empty slots."""
     if complete:
         mask = None
-        neighbourhood = points[neighbours]  # (M, k, D)
+        neighbourhood = points.index_select(0, neighbours.view(-1)).view(*neighbours.shape, -1)  # (M, k, D)
         mean = neighbourhood.mean(-2)
         centred = neighbourhood - mean[:, None]  # relative to m
     else:
         mask = neighbours >= 0
-        neighbourhood = points[neighbours.clamp(min=0)]
+        neighbourhood = points.index_select(0, neighbours.clamp(min=0).view(-1)).view(*neighbours.shape, -1)
         maskf = mask[..., None].to(points.dtype)
         mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
         centred = (neighbourhood - mean[:, None]) * maskf
@@ -111,6 +111,7 @@ def rpca_denoise(
     knn_backend: str = "auto",
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    recompute_knn: bool = True,
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
 
@@ -140,6 +141,8 @@ def rpca_denoise(
         eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
             both share one tie-safe backward.
         chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
+        recompute_knn: with bias correction, search neighbourhoods again on P1 (the paper);
+            False reuses those of P, one search instead of two.
 
     Returns:
         :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
@@ -171,7 +174,7 @@ def rpca_denoise(
     _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
 
     points, normals = _denoise_padded(
-        padded, lengths, k, weighting, shift, shrink, bias_correction, knn_backend, eigen_solver, chunk_size
+        padded, lengths, k, weighting, shift, shrink, bias_correction, knn_backend, eigen_solver, chunk_size, recompute_knn
     )
     if batch is not None:
         points, normals = padded_to_packed(points, batch), padded_to_packed(normals, batch)
@@ -191,6 +194,7 @@ def _denoise_padded(
     knn_backend: str,
     eigen_solver: str,
     chunk_size: int,
+    recompute_knn: bool,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     batch_size, num_points, dim = x.shape
@@ -208,18 +212,28 @@ def _denoise_padded(
     order = spatial_order(normalised.detach(), active_lengths)  # (B, N), active rows first
     table = torch.gather(normalised, 1, order[..., None].expand(-1, -1, dim)).reshape(-1, dim)
     rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows, after sorting
+    every_row_active = rows.numel() == batch_size * num_points
 
-    def filter_pass(current: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def neighbourhoods(current: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            idx = knn_padded(current.detach().view(batch_size, num_points, dim), active_lengths, k, knn_backend)
-            offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
-            neighbours = torch.where(idx >= 0, idx + offsets, -1).view(-1, k)[rows]
+            current_padded = current.detach().view(batch_size, num_points, dim)
+            idx = knn_padded(current_padded, active_lengths, k, knn_backend, z_ordered=True)
+            if batch_size > 1:  # per-cloud indices -> rows of the table
+                offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
+                idx = torch.where(idx >= 0, idx + offsets, -1)
+            idx = idx.view(-1, k)
+            return idx if every_row_active else idx[rows]
+
+    def filter_pass(current: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         filtered, normals = rpca_pass(current, neighbours, weighting, shift, shrink, eigen_solver, chunk_size)
+        if every_row_active:
+            return filtered, normals
         return current.index_put((rows,), filtered), torch.zeros_like(current).index_put((rows,), normals)
 
-    first, normals = filter_pass(table)
+    neighbours = neighbourhoods(table)
+    first, normals = filter_pass(table, neighbours)
     if bias_correction:
-        second, normals = filter_pass(first)
+        second, normals = filter_pass(first, neighbourhoods(first) if recompute_knn else neighbours)
         first = 2.0 * first - second
 
     inverse = torch.empty_like(order).scatter_(1, order, torch.arange(num_points, device=x.device).expand_as(order))

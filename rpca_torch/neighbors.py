@@ -113,8 +113,11 @@ def knn(
     return idx if x.dim() == 3 else idx[0]
 
 
-def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str) -> torch.Tensor:
-    """:func:`knn` on a validated padded batch x (B, N, D) with lengths (B,): (B, N, k) indices."""
+def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_ordered: bool = False) -> torch.Tensor:
+    """:func:`knn` on a validated padded batch x (B, N, D) with lengths (B,): (B, N, k) indices.
+
+    ``z_ordered``: the clouds are already sorted by :func:`spatial_order`.
+    """
     num_points = x.shape[1]
     max_len = int(lengths.max()) if lengths.numel() else 0
     backend = resolve_backend(backend, x.device, max_len)
@@ -126,7 +129,7 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str) -> 
     if backend == "brute":
         idx = _knn_brute(x, lengths, width)
     elif backend == "kdtree":
-        idx = _knn_kdtree(x, lengths, width)
+        idx = _knn_kdtree(x, lengths, width, z_ordered)
     else:
         idx = _knn_torch_cluster(x, lengths, width)
     if backend == "torch_cluster" and x.device.type != "cpu":
@@ -135,8 +138,9 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str) -> 
         idx = _self_first(idx)
     if width < k:
         idx = torch.nn.functional.pad(idx, (0, k - width), value=-1)
-    rows = lengths_to_mask(lengths, num_points)
-    return idx.masked_fill(~rows[..., None], -1)
+    if bool((lengths < num_points).any()):
+        idx = idx.masked_fill(~lengths_to_mask(lengths, num_points)[..., None], -1)
+    return idx
 
 
 def spatial_order(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -193,21 +197,62 @@ def _knn_brute(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat(out, 1)
 
 
-def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
+def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool) -> torch.Tensor:
+    """One cKDTree over all clouds, moved apart along the first axis further than any is wide,
+    so that each point's own cloud comes first; neighbours from other clouds are dropped."""
     from scipy.spatial import cKDTree
 
     batch_size, num_points, _ = x.shape
+    lengths_np = lengths.cpu().numpy()
+    valid = lengths_to_mask(lengths.cpu(), num_points).numpy()
+    points = x.detach().cpu().double().numpy()[valid]  # (M, D), cloud after cloud
+    cloud = np.repeat(np.arange(batch_size), lengths_np)
+    starts = np.cumsum(lengths_np) - lengths_np
+    if batch_size > 1:
+        offsets = _separating_offsets(points, cloud, batch_size)
+        if offsets is None:  # clouds of very different sizes: the shifts would cost the small ones precision
+            return torch.cat([_knn_kdtree(x[b : b + 1], lengths[b : b + 1], k, z_ordered) for b in range(batch_size)])
+        points = points + offsets[:, None] * np.eye(points.shape[1])[0]
+    # Queries run in Z-order: 3x faster on large clouds than in random order.
+    queries = None if z_ordered else (spatial_order(x.detach().cpu(), lengths.cpu()).numpy() + starts[:, None])[valid]
+    tree = cKDTree(points)
+    found = tree.query(points if queries is None else points[queries], k=min(k, len(points)), workers=-1)[1]
+    packed = found.reshape(len(points), -1)
+    if queries is not None:
+        packed = np.empty_like(packed)
+        packed[queries] = found.reshape(len(points), -1)
+    if batch_size > 1:
+        owner = cloud[packed]
+        packed = np.where(owner == cloud[:, None], packed - starts[owner], -1)
+    if packed.shape[1] < k:
+        packed = np.pad(packed, ((0, 0), (0, k - packed.shape[1])), constant_values=-1)
+    if (lengths_np == num_points).all():  # no padding: packed is already (B, N, k) row-major
+        return torch.from_numpy(packed).view(batch_size, num_points, k).to(x.device)
     idx = np.full((batch_size, num_points, k), -1, dtype=np.int64)
-    points = x.detach().cpu().double().numpy()
-    order = spatial_order(x.detach().cpu(), lengths.cpu()).numpy()  # queries in Z-order: 3x faster
-    for b, length in enumerate(lengths.tolist()):
-        if length == 0:
-            continue
-        cloud, queries = points[b, :length], order[b, :length]
-        kk = min(k, length)
-        _, found = cKDTree(cloud).query(cloud[queries], k=kk, workers=-1)
-        idx[b, queries, :kk] = found.reshape(length, kk)
+    idx[valid] = packed
     return torch.from_numpy(idx).to(x.device)
+
+
+def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> Optional[np.ndarray]:
+    """Shift (M,) along the first axis for each point, placing the clouds one after another
+    with gaps larger than the widest cloud's diameter; None if the clouds' diameters differ by
+    more than 1000x (the largest gap would cost the smallest cloud too much precision) or all
+    clouds are single repeated points (no scale to size a gap by)."""
+    counts = np.bincount(cloud, minlength=batch_size)
+    present = counts > 0
+    starts = (np.cumsum(counts) - counts)[present]
+    lowest = np.zeros((batch_size, points.shape[1]))
+    extent = np.zeros((batch_size, points.shape[1]))
+    lowest[present] = np.minimum.reduceat(points, starts)  # clouds are contiguous in points
+    extent[present] = np.maximum.reduceat(points, starts) - lowest[present]
+    diameter = np.linalg.norm(extent, axis=1)
+    largest = diameter.max()
+    if largest == 0 or diameter[diameter > 0].min() < 1e-3 * largest:
+        return None
+    gap = 2.0 * largest
+    widths = extent[:, 0] + gap
+    begin = np.cumsum(widths) - widths
+    return (begin - lowest[:, 0])[cloud]
 
 
 def _knn_torch_cluster(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:

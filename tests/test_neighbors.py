@@ -38,6 +38,27 @@ class TestAgainstReference:
         assert torch.equal(idx, ref)
 
 
+class TestBatchedKdtree:
+    """cKDTree serves a batch with one tree over clouds moved apart; results equal each cloud alone."""
+
+    @pytest.mark.parametrize("scales", [(1.0, 1.0, 1.0), (1.0, 1e-6, 1e3), (0.0, 1.0, 0.0), (0.0, 0.0, 0.0)])
+    def test_equals_each_cloud_alone(self, generator, scales):
+        x = torch.rand(3, 60, 3, generator=generator, dtype=torch.float64)
+        x = x * torch.tensor(scales, dtype=torch.float64)[:, None, None] + torch.tensor([[[5.0, 0, 0]], [[5.0, 0, 0]], [[-3.0, 0, 0]]], dtype=torch.float64)
+        lengths = torch.tensor([60, 7, 40])
+        idx = knn(x, 9, lengths=lengths, backend="kdtree")
+        for b, length in enumerate(lengths.tolist()):
+            alone = knn(x[b, :length], 9, backend="kdtree")
+            same = neighbour_distances(x[b, :length], idx[b, :length]) == neighbour_distances(x[b, :length], alone)
+            assert same.all(), (b, scales)
+
+    def test_overlapping_clouds_never_mix(self, generator):
+        x = torch.rand(1, 50, 3, generator=generator).expand(4, -1, -1)  # four copies at the same place
+        idx = knn(x, 5, lengths=torch.tensor([50, 50, 3, 50]), backend="kdtree")
+        assert torch.equal(idx[0], idx[1]) and torch.equal(idx[0], idx[3])
+        assert (idx[2, :3, 3:] == -1).all() and (idx[2, :3, :3] < 3).all()
+
+
 class TestConventions:
     def test_self_first_with_many_duplicates(self, backend):
         x = torch.zeros(20, 3)
