@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple, Optional, Tuple
 
 import torch
+from torch.profiler import record_function
 
 from . import _checks
 from ._types import KNN_BACKENDS
@@ -76,26 +77,32 @@ def _pass_chunk(
     shrink: bool,
     solver: str,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
-    """:func:`rpca_pass` on one chunk of neighbourhoods; ``complete``: no empty slots."""
-    if complete:
-        mask = None
-        neighbourhood = points.index_select(0, neighbours.view(-1)).view(*neighbours.shape, -1)  # (M, k, D)
-        mean = neighbourhood.mean(-2)
-        centred = neighbourhood - mean[:, None]  # relative to m
-    else:
-        mask = neighbours >= 0
-        neighbourhood = points.index_select(0, neighbours.clamp(min=0).view(-1)).view(*neighbours.shape, -1)
-        maskf = mask[..., None].to(points.dtype)
-        mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
-        centred = (neighbourhood - mean[:, None]) * maskf
-    weights = robust_weights(centred, mask, weighting)
-    weighted_mean, cov = weighted_mean_cov(centred, weights)
-    _, normal = smallest_eigenpair(cov, solver)
-    fitted = feature_shift(weighted_mean, normal) if shift else weighted_mean
-    if shrink:
-        fitted = shrink_back(centred[:, 0], fitted, normal)
-    has_extent = cov.detach().abs().amax((-2, -1)) > 0
-    return mean + fitted, normal * has_extent[:, None]
+    """:func:`rpca_pass` on one chunk of neighbourhoods; ``complete``: no empty slots.
+
+    The profiler ranges name the stages that benchmarks/speed.py times.
+    """
+    with record_function("rpca_torch.statistics"):
+        if complete:
+            mask = None
+            neighbourhood = points.index_select(0, neighbours.view(-1)).view(*neighbours.shape, -1)  # (M, k, D)
+            mean = neighbourhood.mean(-2)
+            centred = neighbourhood - mean[:, None]  # relative to m
+        else:
+            mask = neighbours >= 0
+            neighbourhood = points.index_select(0, neighbours.clamp(min=0).view(-1)).view(*neighbours.shape, -1)
+            maskf = mask[..., None].to(points.dtype)
+            mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
+            centred = (neighbourhood - mean[:, None]) * maskf
+        weights = robust_weights(centred, mask, weighting)
+        weighted_mean, cov = weighted_mean_cov(centred, weights)
+    with record_function("rpca_torch.eigen"):
+        _, normal = smallest_eigenpair(cov, solver)
+    with record_function("rpca_torch.stages"):
+        fitted = feature_shift(weighted_mean, normal) if shift else weighted_mean
+        if shrink:
+            fitted = shrink_back(centred[:, 0], fitted, normal)
+        has_extent = cov.detach().abs().amax((-2, -1)) > 0
+        return mean + fitted, normal * has_extent[:, None]
 
 
 def rpca_denoise(
@@ -215,7 +222,7 @@ def _denoise_padded(
     every_row_active = rows.numel() == batch_size * num_points
 
     def neighbourhoods(current: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad():
+        with torch.no_grad(), record_function("rpca_torch.knn"):
             current_padded = current.detach().view(batch_size, num_points, dim)
             idx = knn_padded(current_padded, active_lengths, k, knn_backend, z_ordered=True)
             if batch_size > 1:  # per-cloud indices -> rows of the table

@@ -53,11 +53,11 @@ def reference_knn(points: np.ndarray, k: int) -> list:
     return out
 
 
-def reference_pass(points: np.ndarray, k: int, weighting="inverse", shift=True, shrink=True, floor=1e-3):
-    """Steps 1-5 of the method, one point at a time, in float64 numpy."""
+def reference_pass(points: np.ndarray, k: int, weighting="inverse", shift=True, shrink=True, floor=1e-3, neighbours=None):
+    """Steps 1-5 of the method, one point at a time, in float64 numpy (neighbours: given, or searched)."""
     out = np.empty_like(points)
     normals = np.empty_like(points)
-    for i, nb in enumerate(reference_knn(points, k)):
+    for i, nb in enumerate(reference_knn(points, k) if neighbours is None else neighbours):
         p, q = points[i], points[nb]
         m = q.mean(0)
         d = np.linalg.norm(q - m, axis=1)
@@ -80,10 +80,11 @@ def reference_pass(points: np.ndarray, k: int, weighting="inverse", shift=True, 
     return out, normals
 
 
-def reference_denoise(points: np.ndarray, k: int, bias_correction=True, **switches):
+def reference_denoise(points: np.ndarray, k: int, bias_correction=True, recompute_knn=True, **switches):
     """The whole method on one cloud: F, and with bias correction 2 F(P) - F(F(P))."""
     first, normals = reference_pass(points, k, **switches)
     if not bias_correction:
         return first, normals
-    second, normals = reference_pass(first, k, **switches)
+    reused = None if recompute_knn else reference_knn(points, k)
+    second, normals = reference_pass(first, k, neighbours=reused, **switches)
     return 2 * first - second, normals

@@ -50,6 +50,7 @@ def test_numpy_integer_k_is_accepted():
     [
         ({"weighting": "median"}, "weighting must be one of 'inverse', 'uniform'"),
         ({"knn_backend": "faiss"}, "knn_backend must be one of"),
+        ({"eigen_solver": "jacobi"}, "eigen_solver must be one of"),
     ],
 )
 def test_bad_choices(kwargs, message):
@@ -57,6 +58,17 @@ def test_bad_choices(kwargs, message):
         rpca_denoise(torch.rand(10, 3), **kwargs)
     with pytest.raises(ValueError, match=message):
         RPCADenoiser(**kwargs)
+
+
+def test_closed_form_needs_3d():
+    with pytest.raises(ValueError, match="3 x 3 matrices only"):
+        rpca_denoise(torch.rand(10, 2), eigen_solver="closed_form")
+
+
+@pytest.mark.parametrize("chunk_size", [0, 2.5])
+def test_bad_chunk_size(chunk_size):
+    with pytest.raises((ValueError, TypeError), match="chunk_size must be an integer >= 1"):
+        rpca_denoise(torch.rand(10, 3), chunk_size=chunk_size)
 
 
 class TestLengths:

@@ -49,8 +49,9 @@ class TestReference:
             {"shift": False},
             {"weighting": "uniform"},
             {"weighting": "uniform", "shift": False, "shrink": False, "bias_correction": False},
+            {"recompute_knn": False},
         ],
-        ids=["defaults", "no-bias", "no-shrink", "no-shift", "uniform", "plain-pca"],
+        ids=["defaults", "no-bias", "no-shrink", "no-shift", "uniform", "plain-pca", "reuse-knn"],
     )
     def test_matches_reference_loop(self, generator, dim, switches):
         x = random_cloud(60, dim, generator)
@@ -79,6 +80,28 @@ class TestReference:
         a = rpca_denoise(x, k=10, weighting="uniform").points
         b = rpca_denoise(x, k=10, weighting="uniform", shift=False).points
         torch.testing.assert_close(a, b)
+
+
+class TestChunksAndSolvers:
+    def test_chunking_never_changes_the_result(self, generator):
+        x = noisy_sphere(500, generator, dtype=torch.float32)
+        whole = rpca_denoise(x, k=12, chunk_size=10_000)
+        for chunk in (1, 7, 128):
+            res = rpca_denoise(x, k=12, chunk_size=chunk)
+            assert torch.equal(res.points, whole.points) and torch.equal(res.normals, whole.normals)
+
+    def test_solvers_agree(self, generator):
+        x = noisy_sphere(1000, generator, dtype=torch.float32)
+        eigh = rpca_denoise(x, k=12, eigen_solver="eigh").points
+        closed = rpca_denoise(x, k=12, eigen_solver="closed_form").points
+        torch.testing.assert_close(closed, eigh, rtol=0, atol=1e-6)
+
+    def test_reusing_neighbourhoods_changes_only_the_second_pass(self, generator):
+        x = noisy_sphere(400, generator)
+        reuse = rpca_denoise(x, k=10, recompute_knn=False).points
+        assert not torch.allclose(reuse, rpca_denoise(x, k=10).points)
+        single = dict(bias_correction=False)
+        assert torch.equal(rpca_denoise(x, k=10, recompute_knn=False, **single).points, rpca_denoise(x, k=10, **single).points)
 
 
 class TestShapes:

@@ -31,6 +31,16 @@ def test_module_with_lengths_and_batch(cloud):
     torch.testing.assert_close(den(cloud, batch=batch), rpca_denoise(cloud, 8, batch=batch).points)
 
 
+def test_repr_shows_engineering_options_only_when_set():
+    assert repr(RPCADenoiser(chunk_size=1024, recompute_knn=False)).endswith("knn_backend='auto', chunk_size=1024, recompute_knn=False)")
+
+
+def test_module_passes_every_option(cloud):
+    den = RPCADenoiser(k=8, eigen_solver="eigh", chunk_size=50, recompute_knn=False)
+    expected = rpca_denoise(cloud, 8, eigen_solver="eigh", chunk_size=50, recompute_knn=False).points
+    assert torch.equal(den(cloud), expected)
+
+
 def test_module_holds_no_state_and_pickles():
     den = RPCADenoiser(k=10, weighting="uniform")
     assert list(den.parameters()) == [] and den.state_dict() == {}

@@ -108,6 +108,34 @@ class TestConventions:
         assert torch.equal(knn(x, 9, backend="brute"), whole)
 
 
+class TestSpatialOrder:
+    def test_permutation_with_padding_last(self, generator):
+        from rpca_torch.neighbors import spatial_order
+
+        x = torch.rand(2, 50, 3, generator=generator)
+        order = spatial_order(x, torch.tensor([50, 20]))
+        assert torch.equal(order.sort(1).values, torch.arange(50).expand(2, -1))
+        assert torch.equal(order[1, 20:], torch.arange(20, 50))
+        assert (order[1, :20] < 20).all()
+
+    @pytest.mark.parametrize("dim", [2, 3])
+    def test_neighbours_in_space_are_neighbours_in_memory(self, generator, dim):
+        from rpca_torch.neighbors import spatial_order
+
+        x = torch.rand(1, 4096, dim, generator=generator)
+        sorted_x = x[0, spatial_order(x, torch.tensor([4096]))[0]]
+        step = (sorted_x[1:] - sorted_x[:-1]).norm(dim=-1).median()
+        shuffled = (x[0, 1:] - x[0, :-1]).norm(dim=-1).median()
+        assert step < shuffled / 5
+
+    def test_queries_in_any_order_give_the_same_neighbours(self, generator):
+        from rpca_torch.neighbors import knn_padded
+
+        x = torch.rand(1, 300, 3, generator=generator)
+        lengths = torch.tensor([300])
+        assert torch.equal(knn_padded(x, lengths, 8, "kdtree", z_ordered=True), knn_padded(x, lengths, 8, "kdtree"))
+
+
 class TestAuto:
     def test_auto_on_cpu(self, monkeypatch):
         import rpca_torch.neighbors as nb

@@ -1,0 +1,310 @@
+"""Speed and memory of rpca_torch against its peers, measured side by side in one run.
+
+    python benchmarks/speed.py [--quick] [--output docs/speed.md] [--device cpu|cuda]
+
+1. One cloud of N = 1e4, 1e5, 1e6 points (a noisy sphere and a sample of the
+   Stanford bunny), k = 16, float32, the full filter with its defaults: wall
+   time, time per stage, peak memory; the same with recompute_knn=False.
+2. Peers on the same points: Open3D estimate_normals (KNN 16), CGAL
+   jet_smooth_point_set (k = 16), PCL MovingLeastSquares (order 2, through
+   Debian's python3-pcl in /usr/bin/python3), scipy cKDTree's query alone,
+   torch-cluster's knn alone. A peer that is not installed is reported so.
+3. 256 clouds of 2048 points as one padded batch against a Python loop.
+4. loss.backward() time over forward time (1e5 points, and the batch).
+5. Linear growth: time per point at 1e6 over time per point at 1e4.
+
+Every figure is the median of several runs after a warm-up (one run in --quick),
+all in this process except peak memory and PCL (own processes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from rpca_torch import knn, rpca_denoise
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
+STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")
+
+
+def timed(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def sphere(n: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, 3, generator=g)
+    return x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+
+
+def bunny(n: int, seed: int = 0):
+    path = DATA / "meshes" / "stanford-bunny.obj"
+    if not path.exists():
+        return None
+    from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
+
+    points, _ = sample_mesh(normalise_mesh(load_mesh(path)), n, method="uniform", seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    return (points + 0.01 * torch.randn(points.shape, generator=g, dtype=points.dtype)).float()
+
+
+def stage_times(x: torch.Tensor, **kwargs) -> dict:
+    """Seconds spent in each profiler range of one run, and the rest."""
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        start = time.perf_counter()
+        rpca_denoise(x, 16, **kwargs)
+        total = time.perf_counter() - start
+    events = {e.key: e.cpu_time_total / 1e6 for e in prof.key_averages() if e.key in STAGES}
+    out = {name.split(".")[1]: events.get(name, 0.0) for name in STAGES}
+    out["rest"] = max(0.0, total - sum(out.values()))
+    return out
+
+
+PEAK_MEMORY = """
+import resource, sys, time, torch
+from rpca_torch import rpca_denoise
+n, chunk = int(sys.argv[1]), int(sys.argv[2])
+g = torch.Generator().manual_seed(0)
+x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+out = rpca_denoise(x, 16, chunk_size=chunk).points
+torch.save(out, sys.argv[3])
+print(before / 1024, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def peak_memory(n: int, chunk: int, out: Path):
+    res = subprocess.run([sys.executable, "-c", PEAK_MEMORY, str(n), str(chunk), str(out)], capture_output=True, text=True, check=True)
+    before, peak = map(float, res.stdout.split())
+    return before, peak
+
+
+PCL_MLS = """
+import sys, time, numpy as np, pcl
+x = np.load(sys.argv[1]).astype(np.float32)
+cloud = pcl.PointCloud(x)
+mls = cloud.make_moving_least_squares()
+mls.set_search_radius(float(sys.argv[2]))
+mls.set_polynomial_order(2)
+mls.set_polynomial_fit(True)
+times = []
+for _ in range(int(sys.argv[3]) + 1):
+    start = time.perf_counter(); mls.process(); times.append(time.perf_counter() - start)
+print(sorted(times[1:])[len(times[1:]) // 2])
+"""
+
+
+def peer_pcl(points: np.ndarray, repeats: int):
+    if not Path("/usr/bin/python3").exists():
+        return None
+    check = subprocess.run(["/usr/bin/python3", "-c", "import pcl"], capture_output=True)
+    if check.returncode != 0:
+        return None
+    from scipy.spatial import cKDTree
+
+    radius = float(np.mean(cKDTree(points).query(points[:2000], k=16)[0][:, -1]))  # ~16 neighbours
+    with tempfile.TemporaryDirectory() as tmp:
+        np.save(Path(tmp) / "x.npy", points)
+        res = subprocess.run(["/usr/bin/python3", "-c", PCL_MLS, str(Path(tmp) / "x.npy"), str(radius), str(repeats)], capture_output=True, text=True)
+    return float(res.stdout) if res.returncode == 0 else None
+
+
+def peers(x: torch.Tensor, repeats: int) -> dict:
+    points = x.double().numpy()
+    out = {}
+    try:
+        import open3d as o3d
+
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        out["Open3D estimate_normals"] = timed(lambda: cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16)), repeats)
+    except ImportError:
+        out["Open3D estimate_normals"] = None
+    try:
+        from CGAL.CGAL_Point_set_3 import Point_set_3
+        from CGAL.CGAL_Point_set_processing_3 import jet_smooth_point_set
+
+        flat = points.ravel().tolist()
+
+        def jet():
+            ps = Point_set_3()
+            ps.insert_range(flat)
+            jet_smooth_point_set(ps, 16)
+
+        out["CGAL jet_smooth_point_set"] = timed(jet, repeats)
+    except ImportError:
+        out["CGAL jet_smooth_point_set"] = None
+    out["PCL MovingLeastSquares"] = peer_pcl(points, repeats)
+    from scipy.spatial import cKDTree
+
+    out["cKDTree build + query"] = timed(lambda: cKDTree(points).query(points, k=16, workers=-1), repeats)
+    try:
+        import torch_cluster
+
+        out["torch_cluster.knn"] = timed(lambda: torch_cluster.knn(x, x, 16, num_workers=torch.get_num_threads()), repeats)
+    except ImportError:
+        out["torch_cluster.knn"] = None
+    return out
+
+
+def batch_vs_loop(repeats: int, device: str) -> dict:
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(256, 2048, 3, generator=g)
+    x = (x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(x.shape, generator=g)).to(device)
+    batch = timed(lambda: rpca_denoise(x, 16), repeats)
+    loop = timed(lambda: [rpca_denoise(cloud, 16) for cloud in x], repeats)
+    return {"batch_s": batch, "loop_s": loop, "batch_clouds_per_s": 256 / batch, "loop_clouds_per_s": 256 / loop}
+
+
+def backward_ratio(x: torch.Tensor, repeats: int) -> dict:
+    x = x.clone().requires_grad_()
+    forward = timed(lambda: rpca_denoise(x, 16).points, repeats)
+
+    def backward_only():
+        loss = rpca_denoise(x, 16).points.square().sum()
+        start = time.perf_counter()
+        loss.backward()
+        return time.perf_counter() - start
+
+    backward_only()
+    backward = statistics.median(backward_only() for _ in range(max(1, repeats)))
+    return {"forward_s": forward, "backward_s": backward, "ratio": backward / forward}
+
+
+def fmt(t):
+    return "n/a" if t is None else (f"{t * 1e3:.1f} ms" if t < 1 else f"{t:.2f} s")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="N up to 1e5, one run per figure: under 3 minutes")
+    parser.add_argument("--output", type=Path, default=ROOT / "docs" / "speed.md")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    device = torch.device(args.device)
+    repeats = 1 if args.quick else 3
+    sizes = [10_000, 100_000] if args.quick else [10_000, 100_000, 1_000_000]
+    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)", "device": str(device)}
+    if device.type == "cuda":
+        report["device"] += f" ({torch.cuda.get_device_name(device)})"
+    print(report, flush=True)
+
+    single = []
+    for n in sizes:
+        for shape, make in (("sphere", sphere), ("bunny", bunny)):
+            x = make(n)
+            if x is None:
+                continue
+            x = x.to(device)
+            row = {"shape": shape, "n": n}
+            row["rpca_denoise"] = timed(lambda: rpca_denoise(x, 16), repeats)
+            row["recompute_knn=False"] = timed(lambda: rpca_denoise(x, 16, recompute_knn=False), repeats)
+            if device.type == "cpu":
+                row["stages"] = stage_times(x)
+                row["peers"] = peers(x, repeats)
+            single.append(row)
+            print(shape, n, {k: v for k, v in row.items() if k not in ("shape", "n")}, flush=True)
+    report["single"] = single
+
+    if device.type == "cpu":
+        memory = []
+        with tempfile.TemporaryDirectory() as tmp:
+            n = sizes[-1]
+            chunked = peak_memory(n, 1 << 16, Path(tmp) / "a.pt")
+            unchunked = peak_memory(n, n, Path(tmp) / "b.pt")
+            identical = torch.equal(torch.load(Path(tmp) / "a.pt"), torch.load(Path(tmp) / "b.pt"))
+            memory = {"n": n, "chunked_mb": chunked, "unchunked_mb": unchunked, "identical": identical}
+        report["memory"] = memory
+        print("memory", memory, flush=True)
+
+    report["batch"] = batch_vs_loop(repeats, args.device)
+    print("batch", report["batch"], flush=True)
+    report["backward"] = {
+        "cloud_1e5": backward_ratio(sphere(100_000).to(device), repeats),
+        "batch_256x2048": backward_ratio(sphere(256 * 2048).view(256, 2048, 3).to(device), repeats),
+    }
+    print("backward", report["backward"], flush=True)
+    spheres = {row["n"]: row["rpca_denoise"] for row in single if row["shape"] == "sphere"}
+    report["growth"] = {f"{n}": spheres[n] / n / (spheres[sizes[0]] / sizes[0]) for n in sizes}
+
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.with_suffix(".json").write_text(json.dumps(report, indent=1, default=str))
+    args.output.write_text(render(report, args))
+    print(f"wrote {args.output} and {args.output.with_suffix('.json')}")
+
+
+def render(report: dict, args) -> str:
+    cmd = "python benchmarks/speed.py" + (" --quick" if args.quick else "") + (f" --device {args.device}" if args.device != "cpu" else "")
+    lines = [f"# Speed (`{cmd}`)", "", f"Machine: {report['machine']}; device: {report['device']}. k = 16, float32.", ""]
+    single = report["single"]
+    if single and "peers" in single[0]:
+        peer_names = list(single[0]["peers"])
+        lines += [
+            "## One cloud: rpca_torch (both passes) and peers, same points, same run",
+            "",
+            "| shape | N | rpca_denoise | recompute_knn=False | " + " | ".join(peer_names) + " | rpca / Open3D |",
+            "|---|---:|---:|---:|" + "---:|" * len(peer_names) + "---:|",
+        ]
+        for row in single:
+            o3d = row["peers"].get("Open3D estimate_normals")
+            ratio = f"{row['rpca_denoise'] / o3d:.2f}" if o3d else "n/a"
+            cells = " | ".join(fmt(row["peers"][p]) for p in peer_names)
+            lines.append(f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | {cells} | {ratio} |")
+        lines += ["", "## Where the time goes (one profiled run of the defaults)", "", "| shape | N | knn | statistics | eigen | stages | rest |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for row in single:
+            st = row["stages"]
+            lines.append(f"| {row['shape']} | {row['n']:,} | " + " | ".join(fmt(st[s]) for s in ("knn", "statistics", "eigen", "stages", "rest")) + " |")
+    else:
+        lines += ["| shape | N | rpca_denoise | recompute_knn=False |", "|---|---:|---:|---:|"]
+        for row in single:
+            lines.append(f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} |")
+    if "memory" in report:
+        m = report["memory"]
+        lines += [
+            "",
+            f"## Peak memory, {m['n']:,} points (process peak RSS: before the call -> after)",
+            "",
+            f"- chunk_size = 65536 (default): {m['chunked_mb'][0]:.0f} MB -> {m['chunked_mb'][1]:.0f} MB",
+            f"- unchunked (chunk_size = N): {m['unchunked_mb'][0]:.0f} MB -> {m['unchunked_mb'][1]:.0f} MB",
+            f"- results identical: {m['identical']}",
+        ]
+    b = report["batch"]
+    lines += [
+        "",
+        "## 256 clouds of 2048 points",
+        "",
+        f"- one padded batch: {fmt(b['batch_s'])} ({b['batch_clouds_per_s']:.0f} clouds/s)",
+        f"- Python loop over the clouds: {fmt(b['loop_s'])} ({b['loop_clouds_per_s']:.0f} clouds/s)",
+        f"- speed-up: {b['loop_s'] / b['batch_s']:.2f}x",
+        "",
+        "## Backward over forward",
+        "",
+    ]
+    for name, r in report["backward"].items():
+        lines.append(f"- {name}: forward {fmt(r['forward_s'])}, backward {fmt(r['backward_s'])}, ratio {r['ratio']:.2f}")
+    lines += ["", "## Growth in N (sphere): time per point relative to N = 1e4", ""]
+    lines += [f"- N = {int(n):,}: {g:.2f}" for n, g in report["growth"].items()]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
