@@ -214,7 +214,7 @@ def _denoise_padded(
     # put in Z-order first, so that neighbourhoods lie close in memory.
     active_lengths = torch.where(lengths >= dim, lengths, 0)
     active = lengths_to_mask(active_lengths, num_points)
-    centre, scale = _frame(work.detach(), active)
+    centre, scale = cloud_frame(work.detach(), active)
     normalised = torch.where(active[..., None], (work - centre) / scale, 0.0)
     order = spatial_order(normalised.detach(), active_lengths)  # (B, N), active rows first
     table = torch.gather(normalised, 1, order[..., None].expand(-1, -1, dim)).reshape(-1, dim)
@@ -251,7 +251,7 @@ def _denoise_padded(
     return points, normals.to(x.dtype)
 
 
-def _frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def cloud_frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     """Centre (B, 1, D) and radius (B, 1, 1) of each cloud's active points (B, N, D).
 
     The filter runs on (x - centre) / radius: float32 then keeps its precision

@@ -135,7 +135,7 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_o
     if backend == "torch_cluster" and x.device.type != "cpu":
         idx = _sort_by_distance(x, idx)  # the CPU search returns sorted rows; the CUDA order is not documented
     if backend != "brute":
-        idx = _self_first(idx)
+        idx = self_first(idx)
     if width < k:
         idx = torch.nn.functional.pad(idx, (0, k - width), value=-1)
     if bool((lengths < num_points).any()):
@@ -286,14 +286,16 @@ def _sort_by_distance(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(idx, -1, order)
 
 
-def _self_first(idx: torch.Tensor) -> torch.Tensor:
-    """Move the query point to the front of its distance-sorted row of idx (B, N, k).
+def self_first(idx: torch.Tensor, self_idx: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Move the query point to the front of its distance-sorted row of idx (..., N, k).
 
+    self_idx (..., N): each row's own index; by default its position 0..N-1.
     Only a point with exact duplicates can lack it there. When it has k or more
     the search may even return others in its place; then the last of them (at
     distance 0 too) gives way.
     """
-    self_idx = torch.arange(idx.shape[1], device=idx.device).expand(idx.shape[:2])
+    if self_idx is None:
+        self_idx = torch.arange(idx.shape[-2], device=idx.device).expand(idx.shape[:-1])
     wrong = idx[..., 0] != self_idx
     if not bool(wrong.any()):
         return idx

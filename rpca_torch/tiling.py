@@ -1,0 +1,121 @@
+"""The filter on clouds too large to search at once: spatial tiles with an exact halo.
+
+Each pass runs tile by tile. A tile is a run of points consecutive in Z-order;
+its neighbour search looks at the points within a halo h of the tile's
+bounding box. h starts from an estimate and grows until every point of the
+tile has its k-th neighbour within h, which proves that the halo held all its
+true neighbours. So each pass, and the result, equal the untiled run (up to
+the order of exact distance ties), while the search memory is that of one tile.
+"""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+import torch
+
+from . import _checks
+from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, cloud_frame, rpca_pass
+from .linalg import EIGEN_SOLVERS
+from .neighbors import self_first, spatial_order
+
+
+@torch.no_grad()
+def rpca_denoise_tiled(
+    x: torch.Tensor,
+    k: int = 16,
+    *,
+    max_tile_points: int = 1_000_000,
+    weighting: str = "inverse",
+    shift: bool = True,
+    shrink: bool = True,
+    bias_correction: bool = True,
+    eigen_solver: str = "auto",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    recompute_knn: bool = True,
+) -> RPCAResult:
+    """:func:`rpca_torch.rpca_denoise` on one large cloud x (N, D), tile by tile.
+
+    The neighbour search is scipy's cKDTree on the CPU (the filter itself runs
+    on x's device); no gradients. Memory grows with ``max_tile_points``, not N.
+
+    Returns:
+        :class:`RPCAResult`, points and normals (N, D), as the untiled call gives.
+    """
+    _checks.check_points(x)
+    if x.dim() != 2:
+        raise ValueError(f"rpca_denoise_tiled takes one cloud of shape (N, D), got {tuple(x.shape)}")
+    k = _checks.check_k(k, 3)
+    max_tile_points = _checks.check_k(max_tile_points, 1, "max_tile_points")
+    chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
+    _checks.check_weighting(weighting)
+    _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
+    _checks.check_finite(x, torch.ones(x.shape[0], dtype=torch.bool, device=x.device)[None])
+    num_points, dim = x.shape
+    if num_points < dim:
+        return RPCAResult(x.clone(), torch.zeros_like(x))
+
+    work = x.to(torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype)
+    everything = torch.ones(1, num_points, dtype=torch.bool, device=x.device)
+    centre, scale = cloud_frame(work[None], everything)
+    table = (work - centre[0]) / scale[0]
+    order = spatial_order(table[None], torch.tensor([num_points], device=x.device))[0]
+    table = table[order]
+    tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
+    switches = (weighting, shift, shrink, eigen_solver, chunk_size)
+
+    first, normals, neighbours = _tiled_pass(table, tiles, k, switches, None)
+    if bias_correction:
+        second, normals, _ = _tiled_pass(first, tiles, k, switches, None if recompute_knn else neighbours)
+        first = 2.0 * first - second
+
+    inverse = torch.empty_like(order)
+    inverse[order] = torch.arange(num_points, device=x.device)
+    points = (first[inverse] * scale[0] + centre[0]).to(x.dtype)
+    return RPCAResult(points, normals[inverse].to(x.dtype))
+
+
+def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse):
+    """One pass F over the Z-ordered table (N, D), tile by tile; also each tile's neighbours."""
+    filtered = torch.empty_like(table)
+    normals = torch.empty_like(table)
+    points = table.cpu().double().numpy() if reuse is None else None
+    found = []
+    for t, (start, end) in enumerate(tiles):
+        neighbours = _tile_neighbours(points, start, end, k).to(table.device) if reuse is None else reuse[t]
+        filtered[start:end], normals[start:end] = rpca_pass(table, neighbours, *switches)
+        found.append(neighbours)
+    return filtered, normals, found
+
+
+def _tile_neighbours(points: np.ndarray, start: int, end: int, k: int) -> torch.Tensor:
+    """Exact k nearest neighbours (end - start, k), as rows of points (N, D), of the rows start:end."""
+    from scipy.spatial import cKDTree
+
+    tile = points[start:end]
+    kk = min(k, len(points))
+    lowest, highest = tile.min(0), tile.max(0)
+    halo = _halo_estimate(tile, kk)
+    while True:
+        gap = np.maximum(np.maximum(lowest - points, points - highest), 0.0)
+        inside = np.flatnonzero(np.linalg.norm(gap, axis=1) <= halo)
+        dist, local = cKDTree(points[inside]).query(tile, k=kk, workers=-1)
+        dist, local = dist.reshape(len(tile), kk), local.reshape(len(tile), kk)
+        farthest = dist[:, -1].max()
+        if farthest <= halo:  # every k-th neighbour lies within the halo: none is missing
+            break
+        halo = farthest  # >= each point's true k-th distance, so the next round is exact
+    idx = self_first(torch.from_numpy(inside[local]), torch.arange(start, end))
+    if kk < k:
+        idx = torch.nn.functional.pad(idx, (0, k - kk), value=-1)
+    return idx
+
+
+def _halo_estimate(tile: np.ndarray, k: int) -> float:
+    """Twice the largest k-th neighbour distance within the tile over a sample of its points."""
+    from scipy.spatial import cKDTree
+
+    sample = tile[np.random.default_rng(0).choice(len(tile), min(len(tile), 2048), replace=False)]
+    dist = cKDTree(tile).query(sample, k=min(k, len(tile)))[0]
+    return 2.0 * float(np.max(dist))

@@ -1,0 +1,47 @@
+import pytest
+import torch
+from helpers import unit_sphere
+
+from rpca_torch import rpca_denoise
+from rpca_torch.tiling import rpca_denoise_tiled
+
+
+@pytest.fixture
+def cloud(generator):
+    clean = unit_sphere(3000, generator)
+    return clean + 0.01 * torch.randn(clean.shape, generator=generator, dtype=clean.dtype)
+
+
+@pytest.mark.parametrize("tile", [200, 999, 3000])
+@pytest.mark.parametrize("switches", [{}, {"recompute_knn": False}, {"bias_correction": False, "shrink": False}])
+def test_tiled_equals_untiled(cloud, tile, switches):
+    whole = rpca_denoise(cloud, k=16, **switches)
+    tiled = rpca_denoise_tiled(cloud, k=16, max_tile_points=tile, **switches)
+    torch.testing.assert_close(tiled.points, whole.points, rtol=0, atol=1e-12)
+    torch.testing.assert_close(tiled.normals.abs(), whole.normals.abs(), rtol=0, atol=1e-9)
+
+
+def test_tiles_of_an_uneven_cloud(generator):
+    """Dense and sparse parts side by side: the halo estimate of a tile must grow to stay exact."""
+    dense = torch.rand(2000, 3, generator=generator, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.01], dtype=torch.float64)
+    sparse = torch.rand(100, 3, generator=generator, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.01], dtype=torch.float64) + torch.tensor([1.5, 0.0, 0.0], dtype=torch.float64)
+    x = torch.cat([dense, sparse])
+    torch.testing.assert_close(rpca_denoise_tiled(x, k=8, max_tile_points=150).points, rpca_denoise(x, k=8).points, rtol=0, atol=1e-12)
+
+
+def test_2d_and_small_clouds(generator):
+    x = torch.rand(500, 2, generator=generator, dtype=torch.float64)
+    torch.testing.assert_close(rpca_denoise_tiled(x, k=6, max_tile_points=64).points, rpca_denoise(x, k=6).points, rtol=0, atol=1e-12)
+    tiny = torch.rand(5, 3, generator=generator, dtype=torch.float64)
+    torch.testing.assert_close(rpca_denoise_tiled(tiny, k=16, max_tile_points=2).points, rpca_denoise(tiny, k=16).points, rtol=0, atol=1e-12)
+    assert torch.equal(rpca_denoise_tiled(tiny[:2], k=4).points, tiny[:2])
+
+
+def test_float32(cloud):
+    x = cloud.float()
+    torch.testing.assert_close(rpca_denoise_tiled(x, max_tile_points=500).points, rpca_denoise(x).points, rtol=0, atol=1e-6)
+
+
+def test_rejects_batches():
+    with pytest.raises(ValueError, match=r"one cloud of shape \(N, D\)"):
+        rpca_denoise_tiled(torch.rand(2, 10, 3))
