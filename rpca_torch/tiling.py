@@ -1,8 +1,8 @@
 """The filter on clouds too large to search at once: spatial tiles with an exact halo.
 
 Each pass runs tile by tile. A tile is a run of points consecutive in Z-order;
-its neighbour search looks at the points within a halo h of the tile's
-bounding box. h starts from an estimate and grows until every point of the
+its neighbour search looks at the points inside the tile's bounding box
+grown by a halo h. h starts from an estimate and grows until every point of the
 tile has its k-th neighbour within h, which proves that the halo held all its
 true neighbours. So each pass, and the result, equal the untiled run (up to
 the order of exact distance ties), while the search memory is that of one tile.
@@ -65,9 +65,10 @@ def rpca_denoise_tiled(
     tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
     switches = (weighting, shift, shrink, eigen_solver, chunk_size)
 
-    first, normals, neighbours = _tiled_pass(table, tiles, k, switches, None)
+    keep = bias_correction and not recompute_knn
+    first, normals, neighbours = _tiled_pass(table, tiles, k, switches, None, keep)
     if bias_correction:
-        second, normals, _ = _tiled_pass(first, tiles, k, switches, None if recompute_knn else neighbours)
+        second, normals, _ = _tiled_pass(first, tiles, k, switches, neighbours, False)
         first = 2.0 * first - second
 
     inverse = torch.empty_like(order)
@@ -76,8 +77,9 @@ def rpca_denoise_tiled(
     return RPCAResult(points, normals[inverse].to(x.dtype))
 
 
-def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse):
-    """One pass F over the Z-ordered table (N, D), tile by tile; also each tile's neighbours."""
+def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool):
+    """One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods unless
+    ``reuse`` gives them; with ``keep``, also returns each tile's neighbourhoods (N k int64 in all)."""
     filtered = torch.empty_like(table)
     normals = torch.empty_like(table)
     points = table.cpu().double().numpy() if reuse is None else None
@@ -85,8 +87,9 @@ def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse):
     for t, (start, end) in enumerate(tiles):
         neighbours = _tile_neighbours(points, start, end, k).to(table.device) if reuse is None else reuse[t]
         filtered[start:end], normals[start:end] = rpca_pass(table, neighbours, *switches)
-        found.append(neighbours)
-    return filtered, normals, found
+        if keep:
+            found.append(neighbours)
+    return filtered, normals, found or None
 
 
 def _tile_neighbours(points: np.ndarray, start: int, end: int, k: int) -> torch.Tensor:
@@ -98,8 +101,8 @@ def _tile_neighbours(points: np.ndarray, start: int, end: int, k: int) -> torch.
     lowest, highest = tile.min(0), tile.max(0)
     halo = _halo_estimate(tile, kk)
     while True:
-        gap = np.maximum(np.maximum(lowest - points, points - highest), 0.0)
-        inside = np.flatnonzero(np.linalg.norm(gap, axis=1) <= halo)
+        # the bounding box grown by the halo: it holds every point within the halo of the tile
+        inside = np.flatnonzero(((points >= lowest - halo) & (points <= highest + halo)).all(1))
         dist, local = cKDTree(points[inside]).query(tile, k=kk, workers=-1)
         dist, local = dist.reshape(len(tile), kk), local.reshape(len(tile), kk)
         farthest = dist[:, -1].max()

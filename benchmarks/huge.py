@@ -1,0 +1,50 @@
+"""Peak memory and time for one huge cloud, tiled against untiled (each in its own process).
+
+    python benchmarks/huge.py [--points 10000000] [--tile 1000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+RUN = """
+import resource, sys, time, torch
+from rpca_torch import rpca_denoise
+from rpca_torch.tiling import rpca_denoise_tiled
+n, tile = int(sys.argv[1]), int(sys.argv[2])
+g = torch.Generator().manual_seed(0)
+x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+start = time.perf_counter()
+out = rpca_denoise_tiled(x, 16, max_tile_points=tile) if tile else rpca_denoise(x, 16)
+seconds = time.perf_counter() - start
+torch.save(out.points, sys.argv[3])
+print(f"{before:.2f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} {seconds:.1f}")
+"""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=10_000_000)
+    parser.add_argument("--tile", type=int, default=1_000_000)
+    args = parser.parse_args()
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    with tempfile.TemporaryDirectory() as tmp:
+        results = {}
+        for name, tile in (("tiled", args.tile), ("untiled", 0)):
+            out = subprocess.run([sys.executable, "-c", RUN, str(args.points), str(tile), f"{tmp}/{name}.pt"], capture_output=True, text=True, check=True)
+            before, peak, seconds = map(float, out.stdout.split())
+            results[name] = (before, peak, seconds)
+            print(f"{name:>8}: {seconds:.1f} s, peak RSS {before:.2f} GB before the call -> {peak:.2f} GB", flush=True)
+        diff = (torch.load(f"{tmp}/tiled.pt") - torch.load(f"{tmp}/untiled.pt")).abs().max().item()
+        print(f"{args.points:,} points, tiles of {args.tile:,}: largest difference tiled - untiled {diff:.3g}")
+
+
+if __name__ == "__main__":
+    main()

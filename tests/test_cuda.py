@@ -1,0 +1,45 @@
+"""The same filter on CUDA (run by benchmarks/gpu_check.sh on a GPU machine; skipped without a GPU)."""
+
+import pytest
+import torch
+from helpers import require_module, unit_sphere
+
+from rpca_torch import RPCADenoiser, knn, rpca_denoise
+
+pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+
+
+@pytest.fixture
+def cloud(generator):
+    clean = unit_sphere(2000, generator)
+    return clean + 0.01 * torch.randn(clean.shape, generator=generator, dtype=clean.dtype)
+
+
+@pytest.mark.parametrize("backend", ["brute", "torch_cluster"])
+def test_knn_on_cuda_matches_cpu(cloud, backend):
+    if backend == "torch_cluster":
+        require_module("torch_cluster")
+    idx = knn(cloud.cuda(), 16, backend=backend)
+    assert idx.device.type == "cuda"
+    assert torch.equal(idx.cpu(), knn(cloud, 16, backend="kdtree"))
+
+
+@pytest.mark.parametrize("solver", ["eigh", "closed_form"])
+def test_denoise_on_cuda_matches_cpu(cloud, solver):
+    out = rpca_denoise(cloud.cuda(), 16, eigen_solver=solver)
+    assert out.points.device.type == "cuda"
+    torch.testing.assert_close(out.points.cpu(), rpca_denoise(cloud, 16, eigen_solver=solver).points, rtol=0, atol=1e-10)
+
+
+def test_padded_batch_and_gradients_on_cuda(cloud):
+    x = torch.stack([cloud, cloud.flip(0)]).float().cuda().requires_grad_()
+    lengths = torch.tensor([2000, 1500], device="cuda")
+    out = RPCADenoiser(k=16)(x, lengths=lengths)
+    out.square().sum().backward()
+    assert torch.isfinite(x.grad).all()
+    torch.testing.assert_close(out[1, :1500].cpu(), rpca_denoise(x[1, :1500].detach().cpu(), 16).points, rtol=0, atol=1e-5)
+
+
+def test_half_precision_on_cuda(cloud):
+    out = rpca_denoise(cloud.half().cuda(), 16).points
+    assert out.dtype == torch.float16 and torch.isfinite(out).all()
