@@ -41,12 +41,19 @@ DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")
 
 
+def synchronize() -> None:
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
 def timed(fn, repeats: int) -> float:
     fn()
+    synchronize()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
+        synchronize()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
 
@@ -181,8 +188,10 @@ def backward_ratio(x: torch.Tensor, repeats: int) -> dict:
 
     def backward_only():
         loss = rpca_denoise(x, 16).points.square().sum()
+        synchronize()
         start = time.perf_counter()
         loss.backward()
+        synchronize()
         return time.perf_counter() - start
 
     backward_only()
