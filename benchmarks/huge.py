@@ -9,19 +9,22 @@ import argparse
 import subprocess
 import sys
 
+# VmHWM, not ru_maxrss: Linux carries a parent's ru_maxrss into its children.
 RUN = """
-import resource, sys, time, torch
+import sys, time, torch
 from rpca_torch import rpca_denoise
 from rpca_torch.tiling import rpca_denoise_tiled
 n, tile = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+def peak_gb():
+    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")) / 2**20
+before = peak_gb()
 start = time.perf_counter()
 out = rpca_denoise_tiled(x, 16, max_tile_points=tile) if tile else rpca_denoise(x, 16)
 seconds = time.perf_counter() - start
 torch.save(out.points, sys.argv[3])
-print(f"{before:.2f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} {seconds:.1f}")
+print(f"{before:.2f} {peak_gb():.2f} {seconds:.1f}")
 """
 
 

@@ -87,16 +87,19 @@ def stage_times(x: torch.Tensor, **kwargs) -> dict:
     return out
 
 
+# VmHWM, not ru_maxrss: Linux carries a parent's ru_maxrss into its children.
 PEAK_MEMORY = """
-import resource, sys, time, torch
+import sys, torch
 from rpca_torch import rpca_denoise
+def peak_mb():
+    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")) / 1024
 n, chunk = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak_mb()
 out = rpca_denoise(x, 16, chunk_size=chunk).points
 torch.save(out, sys.argv[3])
-print(before / 1024, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+print(before, peak_mb())
 """
 
 

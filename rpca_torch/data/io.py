@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Union
+from typing import Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -21,3 +21,21 @@ def save_ply(path: Union[str, Path], points: torch.Tensor, normals: Optional[tor
     for name, values in fields:
         vertex[name] = values
     PlyData([PlyElement.describe(vertex, "vertex")], text=not binary).write(str(path))
+
+
+def load_points(path: Union[str, Path]) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+    """Points (N, 3) float64 and normals (N, 3) or None from an XYZ/TXT (x y z [nx ny nz]), NPY
+    or PLY file."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        vertex = PlyData.read(str(path))["vertex"].data
+        points = np.stack([vertex[c] for c in "xyz"], 1)
+        names = vertex.dtype.names
+        normals = np.stack([vertex[c] for c in ("nx", "ny", "nz")], 1) if {"nx", "ny", "nz"} <= set(names) else None
+    else:
+        table = np.load(path) if suffix == ".npy" else np.loadtxt(path, ndmin=2)
+        points = table[:, :3]
+        normals = table[:, 3:6] if table.shape[1] >= 6 else None
+    to_tensor = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float64)  # noqa: E731
+    return to_tensor(points), None if normals is None else to_tensor(normals)

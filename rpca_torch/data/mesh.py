@@ -14,6 +14,8 @@ from typing import Tuple, Union
 import numpy as np
 import torch
 
+from .noise import unit_sphere
+
 
 @dataclass(frozen=True)
 class Mesh:
@@ -39,16 +41,9 @@ def load_mesh(path: Union[str, Path]) -> Mesh:
     return Mesh(torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64), torch.as_tensor(np.asarray(mesh.faces), dtype=torch.long))
 
 
-def unit_sphere_frame(points: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Centre (3,) and scale () that map points (N, 3) into the unit sphere, as in the PU-Net protocol:
-    the bounding-box centre goes to the origin and the farthest point to distance 1."""
-    centre = (points.amax(0) + points.amin(0)) / 2
-    return centre, (points - centre).norm(dim=-1).amax()
-
-
 def normalise_mesh(mesh: Mesh) -> Mesh:
-    """The mesh moved and scaled into the unit sphere (see :func:`unit_sphere_frame`)."""
-    centre, scale = unit_sphere_frame(mesh.vertices)
+    """The mesh moved and scaled into the unit sphere (the PU-Net protocol, see :func:`unit_sphere`)."""
+    _, centre, scale = unit_sphere(mesh.vertices)
     return Mesh((mesh.vertices - centre) / scale, mesh.faces)
 
 
