@@ -1,0 +1,183 @@
+"""End-to-end tests of the rpca-denoise command."""
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rpca_torch import rpca_denoise
+from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
+from rpca_torch.data.io import read_cloud
+
+
+def sphere_cloud(n, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((n, 3))
+    return x / np.linalg.norm(x, axis=1, keepdims=True) + 0.01 * rng.standard_normal((n, 3))
+
+
+def expected(points, **kwargs):
+    """What the command computes: the cloud centred on its bounding-box centre, float32."""
+    centre = (points.max(0) + points.min(0)) / 2
+    out = rpca_denoise(torch.as_tensor(points - centre, dtype=torch.float32), 16, **kwargs).points
+    return out.double().numpy() + centre
+
+
+@pytest.fixture
+def scans(tmp_path):
+    """A folder of clouds in several formats, one in a subfolder."""
+    root = tmp_path / "scans"
+    (root / "sub").mkdir(parents=True)
+    np.savetxt(root / "a.xyz", sphere_cloud(400, 0))
+    np.save(root / "b.npy", np.hstack([sphere_cloud(300, 1), np.arange(300)[:, None]]))
+    from plyfile import PlyData, PlyElement
+
+    v = np.empty(350, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")])
+    p = sphere_cloud(350, 2)
+    v["x"], v["y"], v["z"], v["red"] = p[:, 0], p[:, 1], p[:, 2], np.arange(350) % 256
+    PlyData([PlyElement.describe(v, "vertex")]).write(str(root / "sub" / "c.ply"))
+    return root
+
+
+def digests(folder):
+    return {p.relative_to(folder): hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*") if p.is_file()}
+
+
+def read_report(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_folder_recursive_keeps_relative_paths_and_values(scans, tmp_path):
+    out = tmp_path / "out"
+    assert main([str(scans), "-r", "-o", str(out), "--quiet"]) == EXIT_OK
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == ["a.xyz", "b.npy", "sub/c.ply"]
+    for name in ("a.xyz", "b.npy", "sub/c.ply"):
+        np.testing.assert_allclose(read_cloud(out / name).points, expected(read_cloud(scans / name).points), atol=2e-6)
+    np.testing.assert_array_equal(np.load(out / "b.npy")[:, 3], np.arange(300))  # the extra column survives
+
+
+def test_not_recursive_and_globs(scans, tmp_path):
+    assert main([str(scans), "-o", str(tmp_path / "o1"), "-q"]) == EXIT_OK
+    assert not (tmp_path / "o1" / "sub").exists()
+    assert main([str(scans / "*.xyz"), str(scans / "sub" / "*.ply"), "-o", str(tmp_path / "o2"), "-q"]) == EXIT_OK
+    assert sorted(p.name for p in (tmp_path / "o2").iterdir()) == ["a.xyz", "c.ply"]
+
+
+def test_corrupt_file_among_good_ones(scans, tmp_path):
+    (scans / "broken.xyz").write_text("1 2 3\n4 five 6\n")
+    (scans / "nan.npy").write_bytes(b"")
+    before = digests(scans)
+    report = tmp_path / "report.json"
+    code = main([str(scans), "-r", "-o", str(tmp_path / "out"), "--report", str(report), "-q"])
+    assert code == EXIT_FAILED
+    records = {Path(r["path"]).name: r for r in read_report(report)}
+    assert records["broken.xyz"]["status"] == "failed" and "non-numeric" in records["broken.xyz"]["error"]
+    assert records["nan.npy"]["status"] == "failed" and records["nan.npy"]["error"]
+    assert all(records[n]["status"] == "done" and records[n]["points"] > 0 for n in ("a.xyz", "b.npy", "c.ply"))
+    assert {"path", "status", "points", "seconds", "error"} <= set(records["a.xyz"])
+    assert (tmp_path / "out" / "sub" / "c.ply").exists() and not (tmp_path / "out" / "broken.xyz").exists()
+    assert digests(scans) == before  # inputs byte-identical
+
+
+def test_refuses_an_inputs_folder_unless_overwrite(scans, tmp_path):
+    before = digests(scans)
+    assert main([str(scans / "a.xyz"), "-o", str(scans), "-q"]) == EXIT_USAGE
+    report = tmp_path / "r.json"
+    assert main([str(scans / "a.xyz"), "-o", str(scans), "--overwrite", "--report", str(report), "-q"]) == EXIT_FAILED
+    assert "replace an input" in read_report(report)[0]["error"]
+    assert digests(scans) == before
+    assert main([str(scans / "a.xyz"), "-o", str(scans), "--overwrite", "--format", "ply", "-q"]) == EXIT_OK
+    assert (scans / "a.ply").exists()
+
+
+def test_existing_outputs(scans, tmp_path):
+    out, report = tmp_path / "out", tmp_path / "r.json"
+    assert main([str(scans / "a.xyz"), "-o", str(out), "-q"]) == EXIT_OK
+    stamp = (out / "a.xyz").stat().st_mtime_ns
+    assert main([str(scans / "a.xyz"), "-o", str(out), "-q"]) == EXIT_FAILED  # neither flag: never replaced silently
+    assert main([str(scans / "a.xyz"), "-o", str(out), "--skip-existing", "--report", str(report), "-q"]) == EXIT_OK
+    assert read_report(report)[0]["status"] == "skipped" and (out / "a.xyz").stat().st_mtime_ns == stamp
+    assert main([str(scans / "a.xyz"), "-o", str(out), "--overwrite", "-q"]) == EXIT_OK
+
+
+def test_options_reach_the_filter(scans, tmp_path):
+    out = tmp_path / "out"
+    args = [str(scans / "a.xyz"), "-o", str(out), "-q", "--k", "10", "--no-bias-correction", "--weighting", "uniform", "--no-shift", "--dtype", "float64"]
+    assert main(args) == EXIT_OK
+    points = read_cloud(scans / "a.xyz").points
+    centre = (points.max(0) + points.min(0)) / 2
+    ref = rpca_denoise(torch.as_tensor(points - centre), 10, bias_correction=False, weighting="uniform", shift=False).points.numpy() + centre
+    np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-12)
+
+
+def test_format_normals_batches_and_workers(scans, tmp_path):
+    single, batched = tmp_path / "single", tmp_path / "batched"
+    assert main([str(scans), "-r", "-o", str(single), "--format", "ply", "--normals", "-q"]) == EXIT_OK
+    assert main([str(scans), "-r", "-o", str(batched), "--format", "ply", "--normals", "--batch-size", "3", "--workers", "2", "-q"]) == EXIT_OK
+    for name in ("a.ply", "b.ply", "sub/c.ply"):
+        a, b = read_cloud(single / name), read_cloud(batched / name)
+        np.testing.assert_allclose(a.points, b.points, atol=1e-6)  # padding changes nothing
+        assert a.normals is not None
+        np.testing.assert_allclose(np.linalg.norm(a.normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_help_and_module_entry_point():
+    out = subprocess.run([sys.executable, "-m", "rpca_torch", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for option in ("--skip-existing", "--workers", "--batch-size", "--normals", "--format", "(default: 16)"):
+        assert option in out.stdout
+
+
+def test_no_inputs_found(tmp_path):
+    assert main([str(tmp_path / "*.xyz"), "-o", str(tmp_path / "out"), "-q"]) == EXIT_USAGE
+
+
+def test_interrupted_run_then_skip_existing(tmp_path):
+    """Kill a run part-way: every output present is complete, and --skip-existing finishes the rest."""
+    src, out = tmp_path / "src", tmp_path / "out"
+    src.mkdir()
+    for i in range(40):
+        np.save(src / f"cloud{i:02d}.npy", sphere_cloud(3000, i))
+    proc = subprocess.Popen([sys.executable, "-m", "rpca_torch", str(src), "-o", str(out), "-q"])
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("cloud*.npy"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished = sorted(out.glob("cloud*.npy"))
+    assert 3 <= len(finished) < 40
+    for path in finished:  # renamed into place only when complete
+        np.testing.assert_allclose(np.load(path), expected(np.load(src / path.name)), atol=2e-6)
+    report = tmp_path / "r.json"
+    assert main([str(src), "-o", str(out), "--skip-existing", "--report", str(report), "-q"]) == EXIT_OK
+    statuses = [r["status"] for r in read_report(report)]
+    assert statuses.count("skipped") == len(finished) and statuses.count("done") == 40 - len(finished)
+    assert len(list(out.glob("cloud*.npy"))) == 40
+
+
+def test_torchrun_two_processes(scans, tmp_path):
+    """Each file exactly once across two ranks; outputs identical to a one-process run."""
+    for i in range(5):
+        np.save(scans / f"extra{i}.npy", sphere_cloud(200 + 10 * i, 10 + i))
+    report = tmp_path / "report.json"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "rpca_torch",
+           str(scans), "-r", "-o", str(tmp_path / "multi"), "--report", str(report), "-q"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    records = read_report(report)
+    assert len(records) == 8 and len({r["path"] for r in records}) == 8 and all(r["status"] == "done" for r in records)
+    assert main([str(scans), "-r", "-o", str(tmp_path / "single"), "-q"]) == EXIT_OK
+    multi, single = tmp_path / "multi", tmp_path / "single"
+    files = sorted(p.relative_to(single) for p in single.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(multi) for p in multi.rglob("*") if p.is_file())
+    for name in files:
+        np.testing.assert_array_equal(read_cloud(multi / name).points, read_cloud(single / name).points)
