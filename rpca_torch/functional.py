@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional, Tuple
+from dataclasses import dataclass
+from typing import NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
 from torch.profiler import record_function
@@ -10,14 +11,41 @@ from torch.profiler import record_function
 from . import _checks
 from ._types import KNN_BACKENDS
 from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .adaptive import K_CRITERIA, choose_sizes, noise_scale, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
-from .stages import feature_shift, robust_weights, shrink_back
+from .stages import Strength, feature_shift, robust_weights, shrink_back
 
 
 # Neighbourhoods per chunk: at k = 16 about 40 MB of temporaries, and faster
 # than larger chunks, which fall out of the caches (benchmarks/speed.py).
 DEFAULT_CHUNK_SIZE = 1 << 16
+
+
+DEFAULT_K_CANDIDATES = (8, 12, 16, 24, 32, 48)
+# iterations="auto": a cloud is done when its noise ratio (noise_level / neighbourhood radius)
+# falls below this, within at most AUTO_MAX_ITERATIONS passes (calibrated on synthetic shapes,
+# see docs/beyond.md).
+AUTO_NOISE_RATIO = 0.06
+AUTO_MAX_ITERATIONS = 5
+
+
+class FilterParams(NamedTuple):
+    """The filter's continuous knobs; all ones is the paper's method. Floats, or 0-dim tensors
+    (RPCADenoiser(learnable=True) makes them parameters).
+
+    weight_exponent: alpha in the weights w_i proportional to d_i^-alpha.
+    shift: p' = p_w + shift * t n.
+    shrink: the output is p' + shrink * (tangential part of p - p').
+    bias: the bias correction's output is P_T + bias * (P_T - F(P_T)).
+    steps: one per iteration t: P_t = P_{t-1} + steps[t] * (F(P_{t-1}) - P_{t-1}); None: all 1.
+    """
+
+    weight_exponent: Strength = 1.0
+    shift: Strength = 1.0
+    shrink: Strength = 1.0
+    bias: Strength = 1.0
+    steps: Optional[Sequence[Strength]] = None
 
 
 class RPCAResult(NamedTuple):
@@ -41,6 +69,7 @@ def rpca_pass(
     shrink: bool = True,
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    params: FilterParams = FilterParams(),
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
 
@@ -51,6 +80,7 @@ def rpca_pass(
         weighting, shift, shrink, eigen_solver: as in :func:`rpca_denoise`.
         chunk_size: neighbourhoods processed at once; bounds the temporaries
             to about 40 * chunk_size * k * D bytes without changing the result.
+        params: weight_exponent, shift and shrink strengths (:class:`FilterParams`).
 
     Returns:
         filtered points (M, D) and unit normals (M, D), zero where the
@@ -59,7 +89,7 @@ def rpca_pass(
     solver = resolve_eigen_solver(eigen_solver, points.shape[-1])
     complete = bool((neighbours >= 0).all())
     pieces = [
-        _pass_chunk(points, neighbours[start : start + chunk_size], complete, weighting, shift, shrink, solver)
+        _pass_chunk(points, neighbours[start : start + chunk_size], complete, weighting, shift, shrink, solver, params)
         for start in range(0, neighbours.shape[0], chunk_size)
     ]
     if not pieces:
@@ -68,15 +98,7 @@ def rpca_pass(
     return torch.cat(filtered), torch.cat(normals)
 
 
-def _pass_chunk(
-    points: torch.Tensor,
-    neighbours: torch.Tensor,
-    complete: bool,
-    weighting: str,
-    shift: bool,
-    shrink: bool,
-    solver: str,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, solver, params: FilterParams):
     """:func:`rpca_pass` on one chunk of neighbourhoods; ``complete``: no empty slots.
 
     The profiler ranges name the stages that benchmarks/speed.py times.
@@ -93,32 +115,36 @@ def _pass_chunk(
             maskf = mask[..., None].to(points.dtype)
             mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
             centred = (neighbourhood - mean[:, None]) * maskf
-        weights = robust_weights(centred, mask, weighting)
+        weights = robust_weights(centred, mask, weighting, params.weight_exponent)
         weighted_mean, cov = weighted_mean_cov(centred, weights)
     with record_function("rpca_torch.eigen"):
         _, normal = smallest_eigenpair(cov, solver)
     with record_function("rpca_torch.stages"):
-        fitted = feature_shift(weighted_mean, normal) if shift else weighted_mean
+        fitted = feature_shift(weighted_mean, normal, params.shift) if shift else weighted_mean
         if shrink:
-            fitted = shrink_back(centred[:, 0], fitted, normal)
+            fitted = shrink_back(centred[:, 0], fitted, normal, params.shrink)
         has_extent = cov.detach().abs().amax((-2, -1)) > 0
         return mean + fitted, normal * has_extent[:, None]
 
 
 def rpca_denoise(
     x: torch.Tensor,
-    k: int = 16,
+    k: Union[int, str] = 16,
     lengths: Optional[torch.Tensor] = None,
     batch: Optional[torch.Tensor] = None,
     *,
     weighting: str = "inverse",
     shift: bool = True,
     shrink: bool = True,
-    bias_correction: bool = True,
+    bias_correction: Union[bool, str] = True,
+    iterations: Union[int, str] = 1,
     knn_backend: str = "auto",
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     recompute_knn: bool = True,
+    k_candidates: Sequence[int] = DEFAULT_K_CANDIDATES,
+    k_criterion: str = "eigenentropy",
+    params: FilterParams = FilterParams(),
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
 
@@ -129,33 +155,42 @@ def rpca_denoise(
     p' = p_w + t n with t = mean_i n . (p_i - p_w); and the shrinkage
     prevention that projects p onto the plane through p' with normal n. With
     ``bias_correction`` the pass F runs twice, neighbourhoods recomputed on
-    P1 = F(P), and the output is 2 P1 - F(P1).
+    P1 = F(P), and the output is 2 P1 - F(P1). The defaults are exactly that.
 
     Args:
         x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds
             with ``batch``; D is 2 or 3. float16/bfloat16 are computed in
             float32 and returned in their own dtype.
-        k: neighbourhood size, an integer >= 3; a cloud with fewer points
-            uses all of them.
+        k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses
+            all of them), or "adaptive": per point, the best of ``k_candidates``
+            by ``k_criterion``, chosen again at every pass.
         lengths: (B,) number of real points of each padded cloud; padding
             rows are returned unchanged.
         batch: (N,) sorted cloud id of each point of a packed input.
         weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
         shift: apply the feature-preserving shift along the normal (off: p' = p_w).
         shrink: apply the shrinkage prevention (off: the output is p').
-        bias_correction: the bootstrap correction 2 F(P) - F(F(P)).
+        bias_correction: True, the bootstrap correction P_T + beta (P_T - F(P_T))
+            with beta = params.bias (1: the paper's 2 P1 - F(P1)); False; or "auto":
+            beta = 1 for a cloud whose estimated noise ratio is below
+            AUTO_NOISE_RATIO after the passes, else 0.
+        iterations: passes T of F before the bias correction (1: the paper), or
+            "auto": per cloud, until its estimated noise ratio falls below
+            AUTO_NOISE_RATIO, at most AUTO_MAX_ITERATIONS.
         knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
         eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
             both share one tie-safe backward.
         chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
-        recompute_knn: with bias correction, search neighbourhoods again on P1 (the paper);
-            False reuses those of P, one search instead of two.
+        recompute_knn: search neighbourhoods again on each P_t (the paper);
+            False reuses those of P.
+        k_candidates, k_criterion: for k="adaptive" ("eigenentropy" or "surface_variation").
+        params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
 
     Returns:
         :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
         ``normals`` (same shape). Clouds of fewer than D points pass through
-        unchanged with zero normals. Gradients flow to ``x``; neighbourhoods
-        are constants.
+        unchanged with zero normals. Gradients flow to ``x`` (and to tensor
+        params); neighbourhoods and the "auto" decisions are constants.
 
     >>> x = torch.randn(500, 3, generator=torch.Generator().manual_seed(0))
     >>> x = x / x.norm(dim=-1, keepdim=True)
@@ -164,11 +199,10 @@ def rpca_denoise(
     (torch.Size([500, 3]), torch.Size([500, 3]))
     """
     _checks.check_points(x)
-    k = _checks.check_k(k, 3)
-    _checks.check_weighting(weighting)
-    _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
-    _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
-    chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
+    plan = _Plan.validated(
+        k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
+        recompute_knn, k_candidates, k_criterion, params,
+    )
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
 
@@ -180,9 +214,7 @@ def rpca_denoise(
             lengths = full_lengths(padded)
     _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
 
-    points, normals = _denoise_padded(
-        padded, lengths, k, weighting, shift, shrink, bias_correction, knn_backend, eigen_solver, chunk_size, recompute_knn
-    )
+    points, normals = _denoise_padded(padded, lengths, plan)
     if batch is not None:
         points, normals = padded_to_packed(points, batch), padded_to_packed(normals, batch)
     elif x.dim() == 2:
@@ -190,19 +222,55 @@ def rpca_denoise(
     return RPCAResult(points, normals)
 
 
-def _denoise_padded(
-    x: torch.Tensor,
-    lengths: torch.Tensor,
-    k: int,
-    weighting: str,
-    shift: bool,
-    shrink: bool,
-    bias_correction: bool,
-    knn_backend: str,
-    eigen_solver: str,
-    chunk_size: int,
-    recompute_knn: bool,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+@dataclass(frozen=True)
+class _Plan:
+    """The validated options of one :func:`rpca_denoise` call."""
+
+    k: int  # the search size: k, or the largest candidate
+    adaptive: bool
+    candidates: Tuple[int, ...]
+    criterion: str
+    weighting: str
+    shift: bool
+    shrink: bool
+    bias_correction: Union[bool, str]
+    iterations: Union[int, str]
+    knn_backend: str
+    eigen_solver: str
+    chunk_size: int
+    recompute_knn: bool
+    params: FilterParams
+
+    @classmethod
+    def validated(cls, k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver,
+                  chunk_size, recompute_knn, k_candidates, k_criterion, params) -> "_Plan":
+        adaptive = isinstance(k, str)
+        if adaptive:
+            if k != "adaptive":
+                raise TypeError(f"k must be an integer >= 3 or 'adaptive', got {k!r}")
+            candidates = tuple(sorted({_checks.check_k(c, 3, "k_candidates entries") for c in k_candidates}))
+            if not candidates:
+                raise ValueError("k_candidates must hold at least one size")
+            _checks.check_choice(k_criterion, K_CRITERIA, "k_criterion")
+            k = candidates[-1]
+        else:
+            k, candidates = _checks.check_k(k, 3), ()
+        _checks.check_weighting(weighting)
+        _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
+        _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
+        if isinstance(bias_correction, str):
+            _checks.check_choice(bias_correction, ("auto",), "bias_correction (a string)")
+        if isinstance(iterations, str):
+            _checks.check_choice(iterations, ("auto",), "iterations (a string)")
+        else:
+            iterations = _checks.check_k(iterations, 1, "iterations")
+        if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
+            raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
+        return cls(k, adaptive, candidates, k_criterion, weighting, bool(shift), bool(shrink), bias_correction,
+                   iterations, knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), bool(recompute_knn), params)
+
+
+def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: _Plan) -> Tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     batch_size, num_points, dim = x.shape
     if x.numel() == 0:
@@ -219,33 +287,80 @@ def _denoise_padded(
     order = spatial_order(normalised.detach(), active_lengths)  # (B, N), active rows first
     table = torch.gather(normalised, 1, order[..., None].expand(-1, -1, dim)).reshape(-1, dim)
     rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows, after sorting
+    cloud_of_row = rows // num_points
     every_row_active = rows.numel() == batch_size * num_points
 
     def neighbourhoods(current: torch.Tensor) -> torch.Tensor:
         with torch.no_grad(), record_function("rpca_torch.knn"):
             current_padded = current.detach().view(batch_size, num_points, dim)
-            idx = knn_padded(current_padded, active_lengths, k, knn_backend, z_ordered=True)
+            idx = knn_padded(current_padded, active_lengths, plan.k, plan.knn_backend, z_ordered=True)
             if batch_size > 1:  # per-cloud indices -> rows of the table
                 offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
                 idx = torch.where(idx >= 0, idx + offsets, -1)
-            idx = idx.view(-1, k)
-            return idx if every_row_active else idx[rows]
+            idx = idx.view(-1, plan.k)
+            idx = idx if every_row_active else idx[rows]
+            if plan.adaptive:
+                sizes = torch.cat([
+                    choose_sizes(current.detach(), idx[s : s + plan.chunk_size], plan.candidates, plan.criterion)
+                    for s in range(0, len(idx), plan.chunk_size)
+                ])
+                idx = truncate(idx, sizes)
+            return idx
+
+    def on_rows(current: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        return values if every_row_active else current.index_put((rows,), values)
 
     def filter_pass(current: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        filtered, normals = rpca_pass(current, neighbours, weighting, shift, shrink, eigen_solver, chunk_size)
-        if every_row_active:
-            return filtered, normals
-        return current.index_put((rows,), filtered), torch.zeros_like(current).index_put((rows,), normals)
+        filtered, normals = rpca_pass(current, neighbours, plan.weighting, plan.shift, plan.shrink, plan.eigen_solver, plan.chunk_size, plan.params)
+        return on_rows(current, filtered), on_rows(torch.zeros_like(current), normals)
 
-    neighbours = neighbourhoods(table)
-    first, normals = filter_pass(table, neighbours)
-    if bias_correction:
-        second, normals = filter_pass(first, neighbourhoods(first) if recompute_knn else neighbours)
-        first = 2.0 * first - second
+    def noise_ratio(current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        """Per row (M,), its cloud's noise level (1.4826 median plane residual) over its median radius."""
+        residual, radius = noise_scale(current.detach(), neighbours)
+        ratio = torch.zeros(batch_size, dtype=current.dtype, device=current.device)
+        for b in cloud_of_row.unique().tolist():
+            here = cloud_of_row == b
+            ratio[b] = 1.4826 * residual[here].median() / radius[here].median().clamp_min(torch.finfo(current.dtype).tiny)
+        return ratio[cloud_of_row]
+
+    first_neighbours = neighbourhoods(table)
+    current, neighbours = table, first_neighbours
+    auto_iterations = plan.iterations == "auto"
+    needs_ratio = auto_iterations or plan.bias_correction == "auto"
+    ratio = noise_ratio(current, neighbours) if needs_ratio else None
+    running = torch.ones(len(rows), dtype=torch.bool, device=x.device)  # rows of clouds still iterating
+    normals = torch.zeros_like(table)
+    for t in range(AUTO_MAX_ITERATIONS if auto_iterations else plan.iterations):
+        filtered, pass_normals = filter_pass(current, neighbours)
+        step = 1.0 if plan.params.steps is None else plan.params.steps[t]
+        if not (isinstance(step, float) and step == 1.0):
+            filtered = current + step * (filtered - current)
+        if auto_iterations:
+            keep = on_rows(torch.zeros_like(current[:, 0], dtype=torch.bool), running)[:, None]
+            filtered, pass_normals = torch.where(keep, filtered, current), torch.where(keep, pass_normals, normals)
+        current, normals = filtered, pass_normals
+        if plan.recompute_knn:
+            neighbours = neighbourhoods(current)
+        if needs_ratio:
+            ratio = torch.where(running, noise_ratio(current, neighbours), ratio)
+        if auto_iterations:
+            running = running & (ratio >= AUTO_NOISE_RATIO)
+            if not bool(running.any()):
+                break
+
+    if plan.bias_correction:
+        second, normals = filter_pass(current, neighbours)
+        if plan.bias_correction == "auto":
+            beta = on_rows(torch.zeros_like(current[:, :1]), (ratio < AUTO_NOISE_RATIO).to(current.dtype)[:, None])
+            current = current + beta * (current - second)
+        elif isinstance(plan.params.bias, float) and plan.params.bias == 1.0:
+            current = 2.0 * current - second
+        else:
+            current = current + plan.params.bias * (current - second)
 
     inverse = torch.empty_like(order).scatter_(1, order, torch.arange(num_points, device=x.device).expand_as(order))
     unsort = inverse[..., None].expand(-1, -1, dim)
-    points = torch.gather(first.view(batch_size, num_points, dim), 1, unsort) * scale + centre
+    points = torch.gather(current.view(batch_size, num_points, dim), 1, unsort) * scale + centre
     points = torch.where(active[..., None], points.to(x.dtype), x)
     normals = torch.gather(normals.view(batch_size, num_points, dim), 1, unsort)
     return points, normals.to(x.dtype)

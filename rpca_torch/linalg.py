@@ -101,6 +101,12 @@ def _eigvalsh3_scaled(a: torch.Tensor) -> torch.Tensor:
     return torch.stack([smallest, 3 * q - smallest - largest, largest], -1)
 
 
+def eigvalsh3(cov: torch.Tensor) -> torch.Tensor:
+    """Ascending eigenvalues (..., 3) of symmetric matrices (..., 3, 3), closed form, scale-normalised."""
+    a, scale = _scaled(cov)
+    return _eigvalsh3_scaled(a) * scale[..., None]
+
+
 def _smallest_eigenpair_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     """Eigenvalues (..., 3) and the smallest one's eigenvector (..., 3) of symmetric 3 x 3 matrices.
 
