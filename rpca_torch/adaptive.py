@@ -13,7 +13,10 @@ import torch
 
 from .linalg import eigvalsh3, smallest_eigenpair
 
-K_CRITERIA = ("eigenentropy", "surface_variation")
+K_CRITERIA = ("residual", "eigenentropy", "surface_variation")
+# "residual": a neighbourhood fits the noise while its plane residual is at most this many times
+# the cloud's median (measured on the mesh samples of benchmarks/quality.py, docs/beyond.md).
+RESIDUAL_SLACK = 2.0
 
 
 def prefix_eigenvalues(points: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int]) -> torch.Tensor:
@@ -42,14 +45,22 @@ def prefix_eigenvalues(points: torch.Tensor, neighbours: torch.Tensor, sizes: Se
         return eigvalsh3(cov) if dim == 3 else torch.linalg.eigvalsh(cov)
 
 
-def neighbourhood_scores(eigenvalues: torch.Tensor, criterion: str) -> torch.Tensor:
-    """Score (…,) of each candidate neighbourhood from its eigenvalues (…, D); lower is better.
+def candidate_scores(eigenvalues: torch.Tensor, criterion: str) -> torch.Tensor:
+    """Per neighbourhood and candidate (M, C), from the eigenvalues (M, C, D), what
+    :func:`choose_sizes` compares.
 
-    - "eigenentropy" (Weinmann et al. 2015): -sum e_i ln e_i of the normalised eigenvalues, lowest
-      for the most structured (flattest or most linear) neighbourhood.
-    - "surface_variation" (Pauly et al. 2002): l_0 / sum l_i, the normalised plane-fit residual.
+    - "residual": the plane-fit residual l_0 itself; the chosen size is the largest whose
+      residual is still explained by noise (at most RESIDUAL_SLACK times the cloud's median
+      residual at the middle size), so that flat parts get large neighbourhoods and edges,
+      corners and fine detail small ones.
+    - "eigenentropy" (Weinmann et al. 2015): -sum e_i ln e_i of the normalised eigenvalues,
+      lowest for the most structured neighbourhood; lower is chosen.
+    - "surface_variation" (Pauly et al. 2002): l_0 / sum l_i, the normalised plane-fit
+      residual; lower is chosen.
     """
     lam = eigenvalues.clamp(min=0)
+    if criterion == "residual":
+        return lam[..., 0]
     total = lam.sum(-1, keepdim=True)
     share = lam / torch.where(total > 0, total, 1.0)
     if criterion == "surface_variation":
@@ -57,16 +68,28 @@ def neighbourhood_scores(eigenvalues: torch.Tensor, criterion: str) -> torch.Ten
     return -(share * torch.log(share.clamp(min=torch.finfo(share.dtype).tiny))).sum(-1)
 
 
-def choose_sizes(points: torch.Tensor, neighbours: torch.Tensor, candidates: Sequence[int], criterion: str) -> torch.Tensor:
-    """Per neighbourhood (M,), the candidate size with the lowest score; a row with fewer real
-    neighbours than a candidate cannot pick it."""
-    available = (neighbours >= 0).sum(1)
-    usable = [c for c in candidates if c <= neighbours.shape[1]]
-    safe = torch.where(neighbours >= 0, neighbours, neighbours[:, :1])  # empty slots repeat the point
-    scores = neighbourhood_scores(prefix_eigenvalues(points, safe, usable), criterion)
-    sizes = torch.as_tensor(usable, device=points.device)
-    scores = scores.masked_fill(sizes[None, :] > available[:, None], float("inf"))
-    best = torch.where(torch.isfinite(scores).any(1), scores.argmin(1), 0)
+def choose_sizes(
+    scores: torch.Tensor, candidates: Sequence[int], criterion: str, available: torch.Tensor, cloud: torch.Tensor
+) -> torch.Tensor:
+    """Per neighbourhood (M,), the chosen candidate size (see :func:`candidate_scores`).
+
+    Args:
+        scores: (M, C) from :func:`candidate_scores`; candidates: the C ascending sizes.
+        available: (M,) real neighbours of each row (a row never gets more).
+        cloud: (M,) cloud id of each row (the "residual" reference is per cloud).
+    """
+    sizes = torch.as_tensor(candidates, device=scores.device)
+    allowed = sizes[None, :] <= available[:, None]
+    column = torch.arange(len(candidates), device=scores.device)
+    if criterion == "residual":
+        middle = len(candidates) // 2
+        reference = torch.zeros(int(cloud.max()) + 1 if len(cloud) else 0, dtype=scores.dtype, device=scores.device)
+        for b in cloud.unique().tolist():
+            reference[b] = scores[cloud == b, middle].median()
+        fits = (scores <= RESIDUAL_SLACK * reference[cloud][:, None]) & allowed
+        best = torch.where(fits, column, -1).amax(1).clamp(min=0)
+    else:
+        best = torch.where(allowed, scores, float("inf")).argmin(1)
     return torch.minimum(sizes[best], available)
 
 

@@ -11,7 +11,7 @@ from torch.profiler import record_function
 from . import _checks
 from ._types import KNN_BACKENDS
 from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
-from .adaptive import K_CRITERIA, choose_sizes, noise_scale, truncate
+from .adaptive import K_CRITERIA, candidate_scores, choose_sizes, noise_scale, prefix_eigenvalues, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import Strength, feature_shift, robust_weights, shrink_back
@@ -143,7 +143,7 @@ def rpca_denoise(
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     recompute_knn: bool = True,
     k_candidates: Sequence[int] = DEFAULT_K_CANDIDATES,
-    k_criterion: str = "eigenentropy",
+    k_criterion: str = "residual",
     params: FilterParams = FilterParams(),
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
@@ -183,7 +183,8 @@ def rpca_denoise(
         chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
         recompute_knn: search neighbourhoods again on each P_t (the paper);
             False reuses those of P.
-        k_candidates, k_criterion: for k="adaptive" ("eigenentropy" or "surface_variation").
+        k_candidates, k_criterion: for k="adaptive": "residual" (the largest candidate whose plane
+            residual the noise explains), "eigenentropy" or "surface_variation" (see rpca_torch.adaptive).
         params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
 
     Returns:
@@ -199,7 +200,7 @@ def rpca_denoise(
     (torch.Size([500, 3]), torch.Size([500, 3]))
     """
     _checks.check_points(x)
-    plan = _Plan.validated(
+    plan = DenoisePlan.validated(
         k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
         recompute_knn, k_candidates, k_criterion, params,
     )
@@ -223,7 +224,7 @@ def rpca_denoise(
 
 
 @dataclass(frozen=True)
-class _Plan:
+class DenoisePlan:
     """The validated options of one :func:`rpca_denoise` call."""
 
     k: int  # the search size: k, or the largest candidate
@@ -243,7 +244,7 @@ class _Plan:
 
     @classmethod
     def validated(cls, k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver,
-                  chunk_size, recompute_knn, k_candidates, k_criterion, params) -> "_Plan":
+                  chunk_size, recompute_knn, k_candidates, k_criterion, params) -> "DenoisePlan":
         adaptive = isinstance(k, str)
         if adaptive:
             if k != "adaptive":
@@ -270,7 +271,7 @@ class _Plan:
                    iterations, knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), bool(recompute_knn), params)
 
 
-def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: _Plan) -> Tuple[torch.Tensor, torch.Tensor]:
+def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> Tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     batch_size, num_points, dim = x.shape
     if x.numel() == 0:
@@ -300,11 +301,13 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: _Plan) -> Tupl
             idx = idx.view(-1, plan.k)
             idx = idx if every_row_active else idx[rows]
             if plan.adaptive:
-                sizes = torch.cat([
-                    choose_sizes(current.detach(), idx[s : s + plan.chunk_size], plan.candidates, plan.criterion)
+                safe = torch.where(idx >= 0, idx, idx[:, :1])  # empty slots repeat the point
+                usable = [c for c in plan.candidates if c <= idx.shape[1]]
+                scores = torch.cat([
+                    candidate_scores(prefix_eigenvalues(current.detach(), safe[s : s + plan.chunk_size], usable), plan.criterion)
                     for s in range(0, len(idx), plan.chunk_size)
                 ])
-                idx = truncate(idx, sizes)
+                idx = truncate(idx, choose_sizes(scores, usable, plan.criterion, (idx >= 0).sum(1), cloud_of_row))
             return idx
 
     def on_rows(current: torch.Tensor, values: torch.Tensor) -> torch.Tensor:

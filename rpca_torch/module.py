@@ -2,33 +2,42 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence, Union
 
 import torch
 from torch import nn
 
-from . import _checks
-from ._types import KNN_BACKENDS
-from .functional import DEFAULT_CHUNK_SIZE, rpca_denoise
-from .linalg import EIGEN_SOLVERS
+from .functional import DEFAULT_CHUNK_SIZE, DEFAULT_K_CANDIDATES, FilterParams, DenoisePlan, rpca_denoise
+
+# Named configurations; see the README ("Beyond the paper") for how they were chosen.
+PRESETS = {
+    "paper": {},
+    "auto": {"iterations": "auto", "bias_correction": "auto"},
+}
 
 
 class RPCADenoiser(nn.Module):
     """Robust-PCA point-cloud denoiser (Leal Narváez & Leal Narváez, GRAPP 2006).
 
-    Holds the hyperparameters of :func:`rpca_torch.rpca_denoise` and calls it;
-    it has no parameters or buffers, so it follows any device and dtype.
+    Holds the hyperparameters of :func:`rpca_torch.rpca_denoise` and calls it. With the
+    defaults it is the paper's method exactly and has no parameters; with ``learnable=True``
+    its continuous choices (:class:`rpca_torch.FilterParams`: the weights' exponent, the
+    shift and shrink strengths, the bias-correction strength and one step size per
+    iteration) become ``nn.Parameter``s, initialised to the paper's values.
 
     Args:
-        k: neighbourhood size (>= 3), the point itself included.
+        k: neighbourhood size (>= 3), the point itself included, or "adaptive".
         weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
         shift: feature-preserving shift along the normal (eq. 6-7).
         shrink: shrinkage prevention, the tangent-plane projection (eq. 8-9).
-        bias_correction: bootstrap bias correction 2 F(P) - F(F(P)) (eq. 10).
+        bias_correction: True (eq. 10), False, or "auto" (noise-aware).
         knn_backend: "auto", "brute", "kdtree" or "torch_cluster".
         eigen_solver: "auto" (closed form for D = 3), "eigh" or "closed_form".
         chunk_size: neighbourhoods processed at once (memory bound; the result does not change).
-        recompute_knn: search neighbourhoods again for the second pass (the paper); False reuses the first.
+        recompute_knn: search neighbourhoods again for every pass (the paper); False reuses the first.
+        iterations: passes before the bias correction (1: the paper), or "auto".
+        k_candidates, k_criterion: for k="adaptive".
+        learnable: make the continuous choices parameters (needs an integer ``iterations``).
 
     Shape:
         - x: (N, D), (B, N, D) with optional ``lengths`` (B,), or packed (N, D)
@@ -41,30 +50,67 @@ class RPCADenoiser(nn.Module):
         RPCADenoiser(k=8, weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto')
         >>> den(torch.rand(2, 100, 3)).shape
         torch.Size([2, 100, 3])
+        >>> RPCADenoiser.preset("auto")
+        RPCADenoiser(k=16, weighting='inverse', shift=True, shrink=True, bias_correction='auto', knn_backend='auto', iterations='auto')
     """
 
     def __init__(
         self,
-        k: int = 16,
+        k: Union[int, str] = 16,
         weighting: str = "inverse",
         shift: bool = True,
         shrink: bool = True,
-        bias_correction: bool = True,
+        bias_correction: Union[bool, str] = True,
         knn_backend: str = "auto",
         eigen_solver: str = "auto",
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         recompute_knn: bool = True,
+        iterations: Union[int, str] = 1,
+        k_candidates: Sequence[int] = DEFAULT_K_CANDIDATES,
+        k_criterion: str = "residual",
+        learnable: bool = False,
     ) -> None:
         super().__init__()
-        self.k = _checks.check_k(k, 3)
-        self.weighting = _checks.check_weighting(weighting)
-        self.shift = bool(shift)
-        self.shrink = bool(shrink)
-        self.bias_correction = bool(bias_correction)
-        self.knn_backend = _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
-        self.eigen_solver = _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
-        self.chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
-        self.recompute_knn = bool(recompute_knn)
+        plan = DenoisePlan.validated(
+            k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
+            recompute_knn, k_candidates, k_criterion, FilterParams(),
+        )
+        self.k = k if plan.adaptive else plan.k
+        self.weighting, self.shift, self.shrink = plan.weighting, plan.shift, plan.shrink
+        self.bias_correction, self.iterations = plan.bias_correction, plan.iterations
+        self.knn_backend, self.eigen_solver = plan.knn_backend, plan.eigen_solver
+        self.chunk_size, self.recompute_knn = plan.chunk_size, plan.recompute_knn
+        self.k_candidates, self.k_criterion = tuple(sorted(set(k_candidates))), plan.criterion
+        self.learnable = bool(learnable)
+        if self.learnable:
+            if self.iterations == "auto":
+                raise ValueError("learnable=True needs an integer number of iterations (one step size each)")
+            self.weight_exponent = nn.Parameter(torch.tensor(1.0))
+            self.shift_strength = nn.Parameter(torch.tensor(1.0))
+            self.shrink_strength = nn.Parameter(torch.tensor(1.0))
+            self.bias_strength = nn.Parameter(torch.tensor(1.0))
+            self.step_sizes = nn.Parameter(torch.ones(self.iterations))
+
+    @classmethod
+    def preset(cls, name: str = "auto", **overrides) -> "RPCADenoiser":
+        """A named configuration: "paper" (the defaults, the paper's method exactly) or "auto"
+        (noise-aware iterations and bias correction: the best measured, README); keyword
+        arguments override its settings."""
+        if name not in PRESETS:
+            raise ValueError(f"preset must be one of {', '.join(map(repr, PRESETS))}; got {name!r}")
+        return cls(**{**PRESETS[name], **overrides})
+
+    def filter_params(self) -> FilterParams:
+        """The continuous knobs passed to the filter: the parameters, or the paper's constants."""
+        if not self.learnable:
+            return FilterParams()
+        return FilterParams(
+            weight_exponent=self.weight_exponent.clamp(0.0, 4.0),
+            shift=self.shift_strength,
+            shrink=self.shrink_strength,
+            bias=self.bias_strength,
+            steps=list(self.step_sizes.unbind()),
+        )
 
     def forward(
         self,
@@ -73,6 +119,9 @@ class RPCADenoiser(nn.Module):
         batch: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
         """Denoised points, x's shape; see :func:`rpca_torch.rpca_denoise` for the layouts."""
+        params = self.filter_params()
+        if self.learnable:  # computed in x's dtype
+            params = FilterParams(*(p.to(x.dtype) for p in params[:4]), [s.to(x.dtype) for s in params.steps])
         return rpca_denoise(
             x,
             self.k,
@@ -82,19 +131,31 @@ class RPCADenoiser(nn.Module):
             shift=self.shift,
             shrink=self.shrink,
             bias_correction=self.bias_correction,
+            iterations=self.iterations,
             knn_backend=self.knn_backend,
             eigen_solver=self.eigen_solver,
             chunk_size=self.chunk_size,
             recompute_knn=self.recompute_knn,
+            k_candidates=self.k_candidates,
+            k_criterion=self.k_criterion,
+            params=params,
         ).points
 
     def extra_repr(self) -> str:
-        """The paper's hyperparameters always; the engineering ones where they differ from the defaults."""
+        """The paper's hyperparameters always; the others where they differ from the defaults."""
         text = (
-            f"k={self.k}, weighting={self.weighting!r}, shift={self.shift}, shrink={self.shrink}, "
-            f"bias_correction={self.bias_correction}, knn_backend={self.knn_backend!r}"
+            f"k={self.k!r}, weighting={self.weighting!r}, shift={self.shift}, shrink={self.shrink}, "
+            f"bias_correction={self.bias_correction!r}, knn_backend={self.knn_backend!r}"
         )
-        extras = {"eigen_solver": "auto", "chunk_size": DEFAULT_CHUNK_SIZE, "recompute_knn": True}
+        extras = {
+            "eigen_solver": "auto",
+            "chunk_size": DEFAULT_CHUNK_SIZE,
+            "recompute_knn": True,
+            "iterations": 1,
+            "k_candidates": DEFAULT_K_CANDIDATES,
+            "k_criterion": "residual",
+            "learnable": False,
+        }
         for name, default in extras.items():
             if getattr(self, name) != default:
                 text += f", {name}={getattr(self, name)!r}"
