@@ -37,7 +37,7 @@ import torch
 from baselines import PCLWorker, bilateral_filter, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
 from scipy.spatial import cKDTree
 
-from rpca_torch import rpca_denoise
+from rpca_torch import RPCADenoiser, rpca_denoise
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import chamfer_distance, point_to_mesh_distance
@@ -55,6 +55,27 @@ def rpca(**switches):
     return run
 
 
+def rpca_module(module: RPCADenoiser, search_k: bool = True):
+    def run(points: np.ndarray, k: int) -> np.ndarray:
+        if search_k:
+            module.k = k
+        with torch.no_grad():
+            return module(torch.as_tensor(points, dtype=torch.float32)).double().numpy()
+
+    run.searches_k = search_k
+    return run
+
+
+def learned_module() -> RPCADenoiser:
+    """The strengths fitted by benchmarks/train.py (docs/learned.json)."""
+    values = json.loads((ROOT / "docs" / "learned.json").read_text())
+    module = RPCADenoiser(learnable=True, iterations=len(values["step_sizes"]))
+    with torch.no_grad():
+        for name, value in values.items():
+            getattr(module, name).copy_(torch.as_tensor(value))
+    return module
+
+
 def methods(pcl: PCLWorker) -> dict:
     """name -> f(points, k); None as f means the noisy input itself."""
     table = {
@@ -65,6 +86,11 @@ def methods(pcl: PCLWorker) -> dict:
         "  shift=False": rpca(shift=False),
         "  shrink=False": rpca(shrink=False),
         "  bias_correction=False": rpca(bias_correction=False),
+        "k='adaptive' (residual criterion)": rpca_module(RPCADenoiser(k="adaptive"), search_k=False),
+        "iterations='auto'": rpca(iterations="auto"),
+        "bias_correction='auto'": rpca(bias_correction="auto"),
+        "learned strengths (benchmarks/train.py)": rpca_module(learned_module()),
+        "preset('auto')": rpca_module(RPCADenoiser.preset("auto")),
         "bilateral filter": bilateral_filter,
     }
     if cgal_available():
@@ -136,7 +162,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 meshes, 10K points, 2 %% noise, k in {8, 16, 32}")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "quality.md")
+    parser.add_argument("--reuse", action="store_true", help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) instead of running them again")
     args = parser.parse_args()
+    previous = {}
+    if args.reuse and args.output.with_suffix(".json").exists():
+        previous = {(r["group"], r["shape"], r["noise"], r["method"]): r for r in json.loads(args.output.with_suffix(".json").read_text())}
     k_grid = K_GRID[:3] if args.quick else K_GRID
     start_all = time.perf_counter()
     pcl = PCLWorker()
@@ -145,10 +175,15 @@ def main() -> None:
     for case in cases(args.quick):
         second_name, second = case["second"]
         for name, fn in table.items():
+            key = (case["group"], case["name"], case["noise"], name)
+            if key in previous:
+                rows.append(previous[key])
+                continue
             if fn is None:
                 out, seconds, k = case["noisy"], 0.0, None
             else:
-                k = min(k_grid, key=lambda kk: chamfer(fn(case["validation"], kk), case["clean"]))
+                searches = getattr(fn, "searches_k", True)
+                k = min(k_grid, key=lambda kk: chamfer(fn(case["validation"], kk), case["clean"])) if searches else None
                 start = time.perf_counter()
                 out = fn(case["noisy"], k)
                 seconds = getattr(fn, "seconds", None) if isinstance(fn, PCLWorker) else time.perf_counter() - start
@@ -188,7 +223,7 @@ def render(rows, method_names, args, total) -> str:
                 nrows = [r for r in mrows if r["noise"] == n]
                 cells += [f"{np.mean([r['chamfer'] for r in nrows]):.2f}", f"{np.mean([r['second'] for r in nrows]):.2f}"]
             ks = [r["k"] for r in mrows if r["k"] is not None]
-            k = max(set(ks), key=ks.count) if ks else "-"
+            k = max(set(ks), key=ks.count) if ks else ("adaptive" if "adaptive" in method else "-")
             seconds = np.mean([r["seconds"] for r in mrows if r["seconds"] is not None]) if mrows else 0
             lines.append(f"| {method.strip() if not method.startswith('  ') else '&nbsp;&nbsp;' + method.strip()} | " + " | ".join(cells) + f" | {k} | {seconds:.2f} |")
     return "\n".join(lines) + "\n"
