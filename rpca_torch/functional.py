@@ -23,10 +23,13 @@ DEFAULT_CHUNK_SIZE = 1 << 16
 
 
 DEFAULT_K_CANDIDATES = (8, 12, 16, 24, 32, 48)
-# iterations="auto": a cloud is done when its noise ratio (noise_level / neighbourhood radius)
-# falls below this, within at most AUTO_MAX_ITERATIONS passes (calibrated on synthetic shapes,
-# see docs/beyond.md).
+# iterations="auto": a cloud is done when its noise ratio (noise level over neighbourhood radius)
+# falls below AUTO_NOISE_RATIO, or stalls (falls by less than 1 - AUTO_STALL in a pass) below
+# AUTO_BIAS_RATIO, within AUTO_MAX_ITERATIONS passes; bias_correction="auto" corrects a cloud whose
+# ratio ends below AUTO_BIAS_RATIO. Calibrated on synthetic shapes, checked on real ones (docs/beyond.md).
 AUTO_NOISE_RATIO = 0.06
+AUTO_BIAS_RATIO = 0.1
+AUTO_STALL = 0.85
 AUTO_MAX_ITERATIONS = 5
 
 
@@ -172,11 +175,11 @@ def rpca_denoise(
         shrink: apply the shrinkage prevention (off: the output is p').
         bias_correction: True, the bootstrap correction P_T + beta (P_T - F(P_T))
             with beta = params.bias (1: the paper's 2 P1 - F(P1)); False; or "auto":
-            beta = 1 for a cloud whose estimated noise ratio is below
-            AUTO_NOISE_RATIO after the passes, else 0.
+            beta = 1 for a cloud whose estimated noise ratio (noise level over
+            neighbourhood radius) ends below AUTO_BIAS_RATIO, else 0.
         iterations: passes T of F before the bias correction (1: the paper), or
-            "auto": per cloud, until its estimated noise ratio falls below
-            AUTO_NOISE_RATIO, at most AUTO_MAX_ITERATIONS.
+            "auto": per cloud, until its noise ratio falls below AUTO_NOISE_RATIO
+            or stops falling (the last pass is then undone), at most AUTO_MAX_ITERATIONS.
         knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
         eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
             both share one tie-safe backward.
@@ -326,35 +329,43 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
             ratio[b] = 1.4826 * residual[here].median() / radius[here].median().clamp_min(torch.finfo(current.dtype).tiny)
         return ratio[cloud_of_row]
 
-    first_neighbours = neighbourhoods(table)
-    current, neighbours = table, first_neighbours
+    current, neighbours = table, neighbourhoods(table)
     auto_iterations = plan.iterations == "auto"
     needs_ratio = auto_iterations or plan.bias_correction == "auto"
     ratio = noise_ratio(current, neighbours) if needs_ratio else None
     running = torch.ones(len(rows), dtype=torch.bool, device=x.device)  # rows of clouds still iterating
     normals = torch.zeros_like(table)
     for t in range(AUTO_MAX_ITERATIONS if auto_iterations else plan.iterations):
+        previous = (current, normals, neighbours, ratio)
         filtered, pass_normals = filter_pass(current, neighbours)
         step = 1.0 if plan.params.steps is None else plan.params.steps[t]
         if not (isinstance(step, float) and step == 1.0):
             filtered = current + step * (filtered - current)
-        if auto_iterations:
-            keep = on_rows(torch.zeros_like(current[:, 0], dtype=torch.bool), running)[:, None]
-            filtered, pass_normals = torch.where(keep, filtered, current), torch.where(keep, pass_normals, normals)
+        if auto_iterations:  # clouds already done keep their state
+            moving = on_rows(torch.zeros_like(current[:, 0], dtype=torch.bool), running)[:, None]
+            filtered, pass_normals = torch.where(moving, filtered, current), torch.where(moving, pass_normals, normals)
         current, normals = filtered, pass_normals
         if plan.recompute_knn:
             neighbours = neighbourhoods(current)
         if needs_ratio:
             ratio = torch.where(running, noise_ratio(current, neighbours), ratio)
         if auto_iterations:
-            running = running & (ratio >= AUTO_NOISE_RATIO)
+            # Done: the ratio fell below AUTO_NOISE_RATIO. Stalled: it stopped falling while below
+            # AUTO_BIAS_RATIO, so what is left is curvature, not noise: the last pass is undone.
+            stalled = running & (ratio < AUTO_BIAS_RATIO) & (ratio > AUTO_STALL * previous[3])
+            undo = on_rows(torch.zeros_like(current[:, 0], dtype=torch.bool), stalled)[:, None]
+            current, normals = torch.where(undo, previous[0], current), torch.where(undo, previous[1], normals)
+            neighbours = torch.where(stalled[:, None], previous[2], neighbours)
+            ratio = torch.where(stalled, previous[3], ratio)
+            running = running & (ratio >= AUTO_NOISE_RATIO) & ~stalled
             if not bool(running.any()):
                 break
 
     if plan.bias_correction:
         second, normals = filter_pass(current, neighbours)
         if plan.bias_correction == "auto":
-            beta = on_rows(torch.zeros_like(current[:, :1]), (ratio < AUTO_NOISE_RATIO).to(current.dtype)[:, None])
+            corrected = (ratio < AUTO_BIAS_RATIO).to(current.dtype)[:, None]
+            beta = on_rows(torch.zeros_like(current[:, :1]), corrected)
             current = current + beta * (current - second)
         elif isinstance(plan.params.bias, float) and plan.params.bias == 1.0:
             current = 2.0 * current - second
