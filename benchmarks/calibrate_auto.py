@@ -6,7 +6,8 @@ Synthetic shapes only (sphere, cube, torus in the unit sphere; 10K and 50K point
 0.25 % to 3 %), so that the real shapes of the quality benchmark stay unseen. For each cloud: the
 noise ratio rho_t (1.4826 median plane residual over median 16-NN radius) after t passes, and the
 distance to the true surface after T = 1..5 passes with bias strength 0, 0.5 or 1. Prints each
-case's best (T, beta), the paper's default, and what the rule in rpca_torch.functional picks.
+case's best (T, beta), the paper's default, and what rpca_denoise(iterations="auto",
+bias_correction="auto") achieves.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import torch
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import noise_scale
 from rpca_torch.data import cube, sphere, torus
-from rpca_torch.functional import AUTO_BIAS_RATIO, AUTO_MAX_ITERATIONS, AUTO_NOISE_RATIO, AUTO_STALL
+from rpca_torch.functional import AUTO_MAX_ITERATIONS
 
 
 def noise_ratio(x: torch.Tensor) -> float:
@@ -25,19 +26,9 @@ def noise_ratio(x: torch.Tensor) -> float:
     return float(1.4826 * residual.median() / radius.median())
 
 
-def rule(rhos):
-    """The decision rpca_denoise(iterations="auto", bias_correction="auto") makes, from rho_0..rho_5."""
-    for t in range(1, AUTO_MAX_ITERATIONS + 1):
-        if rhos[t] < AUTO_NOISE_RATIO:
-            return t, 1.0
-        if rhos[t] < AUTO_BIAS_RATIO and rhos[t] > AUTO_STALL * rhos[t - 1]:
-            return t - 1 if t > 1 else 1, 1.0
-    return AUTO_MAX_ITERATIONS, float(rhos[AUTO_MAX_ITERATIONS] < AUTO_BIAS_RATIO)
-
-
 def main() -> None:
     g = torch.Generator().manual_seed(1)
-    regrets = {"paper": [], "no correction": [], "rule": []}
+    regrets = {"paper": [], "no correction": [], "auto": []}
     for n in (10_000, 50_000):
         shapes = {
             "sphere": (sphere(n, generator=g).points, lambda p: (p.norm(dim=-1) - 1).abs()),
@@ -55,11 +46,11 @@ def main() -> None:
                 error = {(T, b): distance(passes[T] + b * (passes[T] - passes[T + 1])).mean().item() / base
                          for T in range(1, AUTO_MAX_ITERATIONS + 1) for b in (0.0, 0.5, 1.0)}
                 best = min(error, key=error.get)
-                chosen = rule(rhos)
-                for key, choice in (("paper", (1, 1.0)), ("no correction", (1, 0.0)), ("rule", chosen)):
-                    regrets[key].append(error[choice] / error[best] - 1)
+                auto = distance(rpca_denoise(noisy, 16, iterations="auto", bias_correction="auto").points).mean().item() / base
+                for key, value in (("paper", error[(1, 1.0)]), ("no correction", error[(1, 0.0)]), ("auto", auto)):
+                    regrets[key].append(value / error[best] - 1)
                 print(f"{name:<6} {n:>6} sigma {sigma:.4f}  rho {[round(r, 3) for r in rhos]}  best {best} {error[best]:.3f}  "
-                      f"paper {error[(1, 1.0)]:.3f}  rule {chosen} {error[chosen]:.3f}", flush=True)
+                      f"paper {error[(1, 1.0)]:.3f}  auto {auto:.3f}", flush=True)
     print("mean excess error over the best choice: " + ", ".join(f"{k} {np.mean(v):.0%}" for k, v in regrets.items()))
 
 
