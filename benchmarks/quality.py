@@ -194,16 +194,17 @@ def main() -> None:
     total = time.perf_counter() - start_all
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.with_suffix(".json").write_text(json.dumps(rows, indent=0))
-    args.output.write_text(render(rows, list(table), args, total))
+    args.output.write_text(render(rows, list(table), args, total, reused=sum(row in previous.values() for row in rows)))
     plot(rows, list(table), args.output.with_suffix(".png"))
     print(args.output.read_text())
 
 
-def render(rows, method_names, args, total) -> str:
+def render(rows, method_names, args, total, reused) -> str:
     cmd = "python benchmarks/quality.py" + (" --quick" if args.quick else "")
     lines = [
         f"# Denoising quality (`{cmd}`, {total / 60:.0f} min on {platform.machine()}, {os.cpu_count()} cores)",
         "",
+        *([f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.", ""] if reused else []),
         "Mean over the shapes of each group; Chamfer and P2M/P2S x 1e4 in the unit-sphere frame (lower is better);",
         "k: the most frequent choice of the validation search over k in {8, 16, 32, 64}; time: mean seconds per cloud at that k.",
         "See the docstring of benchmarks/quality.py for the protocol.",
@@ -211,6 +212,7 @@ def render(rows, method_names, args, total) -> str:
     by_group = defaultdict(list)
     for row in rows:
         by_group[row["group"]].append(row)
+    lines += ["", "## Summary: P2M (meshes) or P2S (clouds) x 1e4", "", *summary(by_group, method_names)]
     for group, group_rows in by_group.items():
         noises = sorted({r["noise"] for r in group_rows})
         second = group_rows[0]["second_name"]
@@ -227,6 +229,17 @@ def render(rows, method_names, args, total) -> str:
             seconds = np.mean([r["seconds"] for r in mrows if r["seconds"] is not None]) if mrows else 0
             lines.append(f"| {method.strip() if not method.startswith('  ') else '&nbsp;&nbsp;' + method.strip()} | " + " | ".join(cells) + f" | {k} | {seconds:.2f} |")
     return "\n".join(lines) + "\n"
+
+
+def summary(by_group, method_names) -> list:
+    """One row per method, one column per group and noise level: the second metric."""
+    columns = [(group, n) for group, group_rows in by_group.items() for n in sorted({r["noise"] for r in group_rows})]
+    short = {group: group.split(",")[0].replace("meshes", "mesh").replace(" clouds", "") + " " + group.split(",")[1].split()[0] for group in by_group}
+    lines = ["| method | " + " | ".join(f"{short[g]} {n:.1%}" for g, n in columns) + " |", "|---|" + "---:|" * len(columns)]
+    for method in method_names:
+        values = [np.mean([r["second"] for r in by_group[g] if r["method"] == method and r["noise"] == n]) for g, n in columns]
+        lines.append(f"| {method.strip()} | " + " | ".join(f"{v:.2f}" for v in values) + " |")
+    return lines
 
 
 def plot(rows, method_names, path: Path) -> None:
