@@ -15,6 +15,7 @@ import torch
 from .data import cube, gaussian_noise, save_ply
 from .data.noise import bounding_box_diagonal
 from .functional import rpca_denoise
+from .module import PRESETS
 
 
 def near_edges(points: torch.Tensor, half_size: float, band: float) -> torch.Tensor:
@@ -39,6 +40,7 @@ def main(argv=None) -> int:
         "noisy input": None,
         "plain PCA projection": dict(weighting="uniform", shift=False),
         "rpca_torch (paper defaults)": dict(),
+        "rpca_torch preset('auto')": PRESETS["auto"],
     }
     edges = near_edges(shape.points, 1.0, 4 * sigma)
     print(f"cube [-1, 1]^3, {args.points} points, Gaussian noise sigma = {sigma:.4f} ({args.noise:.1%} of the diagonal), k = {args.k}")

@@ -11,6 +11,8 @@ def test_demo_writes_ply_and_png_and_reduces_the_error(tmp_path, capsys):
     noisy = float(re.search(r"noisy input\s+([\d.]+)", out).group(1))
     ours = float(re.search(r"rpca_torch \(paper defaults\)\s+([\d.]+)", out).group(1))
     assert ours < 0.7 * noisy
+    auto = float(re.search(r"rpca_torch preset\('auto'\)\s+([\d.]+)", out).group(1))
+    assert auto < 0.7 * noisy
     denoised = PlyData.read(str(tmp_path / "denoised.ply"))["vertex"]
     assert denoised.count == 4000 and {"x", "nx"} <= set(denoised.data.dtype.names)
     assert (tmp_path / "noisy.ply").stat().st_size > 0
