@@ -16,14 +16,14 @@ import numpy as np
 import torch
 
 from rpca_torch import knn, rpca_denoise
-from rpca_torch.adaptive import noise_scale
+from rpca_torch.adaptive import MAD_TO_SIGMA, noise_scale
 from rpca_torch.data import cube, sphere, torus
 from rpca_torch.functional import AUTO_MAX_ITERATIONS
 
 
 def noise_ratio(x: torch.Tensor) -> float:
     residual, radius = noise_scale(x, knn(x, 16))
-    return float(1.4826 * residual.median() / radius.median())
+    return float(MAD_TO_SIGMA * residual.median() / radius.median())
 
 
 def main() -> None:

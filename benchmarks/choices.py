@@ -19,10 +19,10 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import time
 from pathlib import Path
 
 import torch
+from speed import sphere, timed
 
 from rpca_torch import RPCADenoiser, knn, rpca_denoise
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
@@ -33,22 +33,6 @@ from rpca_torch.stages import robust_weights
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 MESHES = ["fandisk.obj", "stanford-bunny.obj", "cow.obj", "spot.obj", "Icosahedron.off"]
-
-
-def timed(fn, repeats: int = 3) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
-def noisy_sphere(n: int) -> torch.Tensor:
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(n, 3, generator=g)
-    return x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
 
 
 def covariances(x: torch.Tensor, k: int = 16) -> torch.Tensor:
@@ -69,13 +53,13 @@ def main() -> None:
     args = parser.parse_args()
     lines = ["# Measurements behind two defaults (`python benchmarks/choices.py`)", ""]
 
-    cov = covariances(noisy_sphere(1_000_000))
-    solve = {s: timed(lambda s=s: smallest_eigenpair(cov, s)) for s in ("eigh", "closed_form")}
+    cov = covariances(sphere(1_000_000))
+    solve = {s: timed(lambda s=s: smallest_eigenpair(cov, s), 3) for s in ("eigh", "closed_form")}
     lines += ["## Eigen solver (float32, k = 16)", "", "| what | eigh | closed_form | eigh / closed_form |", "|---|---:|---:|---:|"]
     lines.append(f"| solve alone, 10^6 covariances | {solve['eigh']:.3f} s | {solve['closed_form']:.3f} s | {solve['eigh'] / solve['closed_form']:.1f} |")
     for n in (100_000, 1_000_000):
-        x = noisy_sphere(n)
-        full = {s: timed(lambda s=s: rpca_denoise(x, 16, eigen_solver=s)) for s in ("eigh", "closed_form")}
+        x = sphere(n)
+        full = {s: timed(lambda s=s: rpca_denoise(x, 16, eigen_solver=s), 3) for s in ("eigh", "closed_form")}
         lines.append(f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | {full['eigh'] / full['closed_form']:.2f} |")
         print(lines[-1], flush=True)
     errors = {"eigh": ([], []), "closed_form": ([], [])}  # (well defined, all)

@@ -34,7 +34,6 @@ def main() -> None:
     parser.add_argument("--tile", type=int, default=1_000_000)
     args = parser.parse_args()
     import tempfile
-    from pathlib import Path
 
     import torch
 

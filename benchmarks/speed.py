@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from rpca_torch import knn, rpca_denoise
+from rpca_torch import rpca_denoise
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))

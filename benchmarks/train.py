@@ -88,7 +88,6 @@ def main() -> None:
         "learned (3 iterations)": model,
     }
     try:
-        import numpy as np
         from baselines import cgal_jet_smooth
 
         methods["CGAL jet_smooth_point_set (k=16)"] = lambda x: torch.as_tensor(cgal_jet_smooth(x.double().numpy(), 16)).float()

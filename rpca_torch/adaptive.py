@@ -17,6 +17,17 @@ K_CRITERIA = ("residual", "eigenentropy", "surface_variation")
 # "residual": a neighbourhood fits the noise while its plane residual is at most this many times
 # the cloud's median (measured on the mesh samples of benchmarks/quality.py, docs/beyond.md).
 RESIDUAL_SLACK = 2.0
+# The median absolute deviation of a Gaussian times this is its standard deviation.
+MAD_TO_SIGMA = 1.4826
+
+
+def cloud_medians(values: torch.Tensor, cloud: torch.Tensor, num_clouds: int) -> torch.Tensor:
+    """Per cloud (num_clouds,), the median of values (M,) over its rows (cloud (M,) ids); 0 for a
+    cloud without rows."""
+    medians = values.new_zeros(num_clouds)
+    for b in cloud.unique().tolist():
+        medians[b] = values[cloud == b].median()
+    return medians
 
 
 def prefix_eigenvalues(points: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int]) -> torch.Tensor:
@@ -83,9 +94,7 @@ def choose_sizes(
     column = torch.arange(len(candidates), device=scores.device)
     if criterion == "residual":
         middle = len(candidates) // 2
-        reference = torch.zeros(int(cloud.max()) + 1 if len(cloud) else 0, dtype=scores.dtype, device=scores.device)
-        for b in cloud.unique().tolist():
-            reference[b] = scores[cloud == b, middle].median()
+        reference = cloud_medians(scores[:, middle], cloud, int(cloud.max()) + 1 if len(cloud) else 0)
         fits = (scores <= RESIDUAL_SLACK * reference[cloud][:, None]) & allowed
         best = torch.where(fits, column, -1).amax(1).clamp(min=0)
     else:
@@ -102,7 +111,7 @@ def truncate(neighbours: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:
 def noise_scale(points: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     """Per neighbourhood (M,): the point's distance to its plain PCA plane and the neighbourhood's
     radius (distance to its farthest neighbour). The median of the first, over a cloud, times
-    1.4826, estimates the noise's standard deviation (noise_level)."""
+    MAD_TO_SIGMA, estimates the noise's standard deviation (noise_level)."""
     with torch.no_grad():
         mask = neighbours >= 0
         nb = points[neighbours.clamp(min=0)]

@@ -11,7 +11,7 @@ from torch.profiler import record_function
 from . import _checks
 from ._types import KNN_BACKENDS
 from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
-from .adaptive import K_CRITERIA, candidate_scores, choose_sizes, noise_scale, prefix_eigenvalues, truncate
+from .adaptive import K_CRITERIA, MAD_TO_SIGMA, candidate_scores, choose_sizes, cloud_medians, noise_scale, prefix_eigenvalues, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import Strength, feature_shift, robust_weights, shrink_back
@@ -321,13 +321,10 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
         return on_rows(current, filtered), on_rows(torch.zeros_like(current), normals)
 
     def noise_ratio(current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-        """Per row (M,), its cloud's noise level (1.4826 median plane residual) over its median radius."""
+        """Per row (M,), its cloud's noise level (MAD_TO_SIGMA median plane residual) over its median radius."""
         residual, radius = noise_scale(current.detach(), neighbours)
-        ratio = torch.zeros(batch_size, dtype=current.dtype, device=current.device)
-        for b in cloud_of_row.unique().tolist():
-            here = cloud_of_row == b
-            ratio[b] = 1.4826 * residual[here].median() / radius[here].median().clamp_min(torch.finfo(current.dtype).tiny)
-        return ratio[cloud_of_row]
+        noise = MAD_TO_SIGMA * cloud_medians(residual, cloud_of_row, batch_size)
+        return (noise / cloud_medians(radius, cloud_of_row, batch_size).clamp_min(torch.finfo(current.dtype).tiny))[cloud_of_row]
 
     current, neighbours = table, neighbourhoods(table)
     auto_iterations = plan.iterations == "auto"
@@ -336,7 +333,7 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     running = torch.ones(len(rows), dtype=torch.bool, device=x.device)  # rows of clouds still iterating
     normals = torch.zeros_like(table)
     for t in range(AUTO_MAX_ITERATIONS if auto_iterations else plan.iterations):
-        previous = (current, normals, neighbours, ratio)
+        last_current, last_normals, last_neighbours, last_ratio = current, normals, neighbours, ratio
         filtered, pass_normals = filter_pass(current, neighbours)
         step = 1.0 if plan.params.steps is None else plan.params.steps[t]
         if not (isinstance(step, float) and step == 1.0):
@@ -352,11 +349,11 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
         if auto_iterations:
             # Done: the ratio fell below AUTO_NOISE_RATIO. Stalled: it stopped falling while below
             # AUTO_BIAS_RATIO, so what is left is curvature, not noise: the last pass is undone.
-            stalled = running & (ratio < AUTO_BIAS_RATIO) & (ratio > AUTO_STALL * previous[3])
+            stalled = running & (ratio < AUTO_BIAS_RATIO) & (ratio > AUTO_STALL * last_ratio)
             undo = on_rows(torch.zeros_like(current[:, 0], dtype=torch.bool), stalled)[:, None]
-            current, normals = torch.where(undo, previous[0], current), torch.where(undo, previous[1], normals)
-            neighbours = torch.where(stalled[:, None], previous[2], neighbours)
-            ratio = torch.where(stalled, previous[3], ratio)
+            current, normals = torch.where(undo, last_current, current), torch.where(undo, last_normals, normals)
+            neighbours = torch.where(stalled[:, None], last_neighbours, neighbours)
+            ratio = torch.where(stalled, last_ratio, ratio)
             running = running & (ratio >= AUTO_NOISE_RATIO) & ~stalled
             if not bool(running.any()):
                 break

@@ -17,10 +17,9 @@ from typing import Tuple
 import torch
 
 from . import _checks
+from .adaptive import MAD_TO_SIGMA
 from .neighbors import knn
 from .stages import robust_weights
-
-MAD_TO_SIGMA = 1.4826
 
 
 def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> torch.Tensor:

@@ -10,8 +10,6 @@ the order of exact distance ties), while the search memory is that of one tile.
 
 from __future__ import annotations
 
-from typing import Tuple
-
 import numpy as np
 import torch
 
