@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,21 @@ import pytest
 import torch
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
-# ../shared/data beside the checkout; RPCA_TORCH_DATA points elsewhere (e.g. from a clone in /tmp).
-DATA_DIR = Path(os.environ.get("RPCA_TORCH_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+
+
+def _default_data_dir() -> Path:
+    """../shared/data beside this checkout or, for a clone of a local checkout (say in /tmp),
+    beside the checkout it was cloned from."""
+    repo = Path(__file__).resolve().parents[1]
+    candidates = [repo.parent / "shared" / "data"]
+    origin = subprocess.run(["git", "-C", str(repo), "config", "--get", "remote.origin.url"], capture_output=True, text=True).stdout.strip()
+    if origin and Path(origin).is_dir():
+        candidates.append(Path(origin).resolve().parent / "shared" / "data")
+    return next((path for path in candidates if path.is_dir()), candidates[0])
+
+
+# RPCA_TORCH_DATA points elsewhere.
+DATA_DIR = Path(os.environ["RPCA_TORCH_DATA"]) if "RPCA_TORCH_DATA" in os.environ else _default_data_dir()
 
 
 def skip_or_fail(reason: str) -> None:
