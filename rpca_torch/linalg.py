@@ -6,6 +6,7 @@ import math
 from typing import Tuple
 
 import torch
+from torch.autograd.function import once_differentiable
 
 EIGEN_SOLVERS = ("auto", "eigh", "closed_form")
 
@@ -65,6 +66,12 @@ def _null_vector(m: torch.Tensor) -> torch.Tensor:
     return vector / vector.norm(dim=-1, keepdim=True)
 
 
+def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """a (..., 3, 3) times v (..., 3), written out: the same rounding for any batch size (a batched
+    matmul may pick another kernel, and so other bits, by the number of matrices)."""
+    return a[..., 0] * v[..., :1] + a[..., 1] * v[..., 1:2] + a[..., 2] * v[..., 2:]
+
+
 def _largest(vectors: torch.Tensor) -> torch.Tensor:
     """The longest of the vectors (..., n, 3), (..., 3)."""
     best = vectors.square().sum(-1).argmax(-1, keepdim=True)
@@ -107,30 +114,56 @@ def eigvalsh3(cov: torch.Tensor) -> torch.Tensor:
     return _eigvalsh3_scaled(a) * scale[..., None]
 
 
-def _smallest_eigenpair_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Eigenvalues (..., 3) and the smallest one's eigenvector (..., 3) of symmetric 3 x 3 matrices.
+def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Ascending eigenvalues (..., 3), the smallest one's eigenvector (..., 3) and the other
+    two eigenvectors (..., 3, 2) of symmetric 3 x 3 matrices.
 
-    Scale-normalised first, so no tolerance depends on the coordinates' units;
-    the eigenvector is refined once with its Rayleigh quotient.
+    Scale-normalised first, so no tolerance depends on the coordinates' units. A null vector
+    of a - l I is only accurate where l is isolated (where two eigenvalues tie, a - l I has
+    rank 1 and the cross products of its rows are rounding noise). So the vector of the
+    isolated extreme eigenvalue, l_0 if l_1 - l_0 >= l_2 - l_1 else l_2, is found first
+    (refined once with its Rayleigh quotient), and the other two as the axes of the 2 x 2
+    restriction of a to the plane orthogonal to it (Eberly's deflation, "A Robust
+    Eigensolver for 3 x 3 Symmetric Matrices"), whose angle atan2 gives stably; where those
+    two eigenvalues tie, any orthonormal pair of that plane is right.
     """
     a, scale = _scaled(cov)
     values = _eigvalsh3_scaled(a)
     eye = torch.eye(3, dtype=cov.dtype, device=cov.device)
-    vector = _null_vector(a - values[..., :1, None] * eye)
-    rayleigh = torch.einsum("...i,...ij,...j->...", vector, a, vector)
-    vector = _null_vector(a - rayleigh[..., None, None] * eye)
-    return values * scale[..., None], vector
+    low_isolated = (values[..., 1] - values[..., 0] >= values[..., 2] - values[..., 1])[..., None]
+    isolated = torch.where(low_isolated, values[..., :1], values[..., 2:])
+    first = _null_vector(a - isolated[..., None] * eye)
+    rayleigh = torch.einsum("...i,...ij,...j->...", first, a, first)
+    first = _null_vector(a - rayleigh[..., None, None] * eye)
+    u = _perpendicular(first)
+    u = u / u.norm(dim=-1, keepdim=True)
+    w = _cross(first, u)
+    au, aw = _matvec(a, u), _matvec(a, w)
+    m00, m11, m01 = (u * au).sum(-1), (w * aw).sum(-1), (u * aw).sum(-1)
+    cos, sin = _major_axis_2x2(m00, m11, m01)
+    major, minor = cos * u + sin * w, cos * w - sin * u
+    v0 = torch.where(low_isolated, first, minor)
+    v1 = torch.where(low_isolated, minor, major)
+    v2 = torch.where(low_isolated, major, first)
+    return values * scale[..., None], v0, torch.stack([v1, v2], -1)
 
 
-def _other_eigenvectors_closed_form(cov: torch.Tensor, values: torch.Tensor, v0: torch.Tensor) -> torch.Tensor:
-    """Eigenvectors (..., 3, 2) of the two larger eigenvalues, orthonormal to v0 (..., 3)."""
-    a, scale = _scaled(cov)
-    eye = torch.eye(3, dtype=cov.dtype, device=cov.device)
-    v2 = _null_vector(a - (values[..., 2] / scale)[..., None, None] * eye)
-    v2 = v2 - (v2 * v0).sum(-1, keepdim=True) * v0
-    v2 = torch.where(v2.norm(dim=-1, keepdim=True) > 0.5, v2, _perpendicular(v0))  # l_2 = l_0: any normal plane
-    v2 = v2 / v2.norm(dim=-1, keepdim=True)
-    return torch.stack([_cross(v2, v0), v2], -1)
+def _major_axis_2x2(m00: torch.Tensor, m11: torch.Tensor, m01: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """(cos t, sin t), each (..., 1), of the larger eigenvalue's eigenvector of [[m00, m01], [m01, m11]].
+
+    t = atan2(m01, (m00 - m11) / 2) / 2 through the half-angle formulas, each branch free of
+    cancellation (torch's atan2 rounds differently for short and long tensors, which would make
+    results depend on the chunk size); (1, 0) where the two eigenvalues tie.
+    """
+    half = 0.5 * (m00 - m11)
+    radius = (half * half + m01 * m01).sqrt()  # |m| <= 1: no overflow
+    tie = radius == 0
+    radius = torch.where(tie, 1.0, radius)
+    big = ((radius + half.abs()) / (2 * radius)).sqrt()  # cos t where half >= 0, else |sin t|
+    other = m01 / (2 * radius * big)
+    cos = torch.where(half >= 0, big, other.abs())
+    sin = torch.where(half >= 0, other, torch.where(m01 < 0, -big, big))
+    return torch.where(tie, 1.0, cos)[..., None], torch.where(tie, 0.0, sin)[..., None]
 
 
 def _gap_floor(eigenvalues: torch.Tensor) -> torch.Tensor:
@@ -148,7 +181,9 @@ class _SmallestEigenpair(torch.autograd.Function):
     which make torch.linalg.eigh's own backward NaN, never enter. Gaps to l_0
     are floored at sqrt(eps) times the largest |l|; when the whole matrix is
     zero the normal is undefined and gets no gradient. The same backward
-    serves both solvers.
+    serves both solvers. It is first order only: differentiating it again
+    (gradgradcheck, a Hessian-vector product) raises instead of returning a
+    wrong second derivative.
     """
 
     @staticmethod
@@ -156,17 +191,15 @@ class _SmallestEigenpair(torch.autograd.Function):
         if solver == "eigh":
             values, vectors = torch.linalg.eigh(cov)
             v0, others = vectors[..., :, 0], vectors[..., :, 1:]
-            ctx.save_for_backward(values, v0, others)
         else:
-            values, v0 = _smallest_eigenpair_closed_form(cov)
-            ctx.save_for_backward(values, v0, cov)  # the other eigenvectors only if backward runs
-        ctx.solver = solver
+            values, v0, others = _eigenpairs_closed_form(cov)
+        ctx.save_for_backward(values, v0, others)
         return values[..., 0], v0
 
     @staticmethod
+    @once_differentiable  # the formula's own derivative is not implemented: a second order raises
     def backward(ctx, grad_value: torch.Tensor, grad_vector: torch.Tensor):
-        values, v0, saved = ctx.saved_tensors
-        others = saved if ctx.solver == "eigh" else _other_eigenvectors_closed_form(saved, values, v0)
+        values, v0, others = ctx.saved_tensors
         gaps = torch.maximum(values[..., 1:] - values[..., :1], _gap_floor(values))
         positive = gaps > 0
         inverse_gaps = torch.where(positive, 1.0 / torch.where(positive, gaps, 1.0), 0.0)
