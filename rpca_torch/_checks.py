@@ -6,9 +6,11 @@ their inputs are valid. Each message states the constraint that was broken.
 
 from __future__ import annotations
 
+import math
 import operator
 from typing import Optional, Sequence, Union
 
+import numpy as np
 import torch
 
 from ._types import WEIGHTINGS
@@ -20,6 +22,10 @@ def check_points(x: torch.Tensor, name: str = "x") -> None:
     """Check that ``x`` is a floating (N, D) or (B, N, D) tensor with D in {2, 3}."""
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.layout != torch.strided:
+        raise TypeError(f"{name} must be a dense (strided) tensor, got layout {x.layout}; call .to_dense() first")
+    if x.device.type == "meta":
+        raise ValueError(f"{name} is a meta tensor, which holds no values to denoise")
     if not x.is_floating_point():
         raise TypeError(
             f"{name} must have a floating dtype (float16, bfloat16, float32 or float64), got {x.dtype}"
@@ -55,6 +61,33 @@ def check_k(k: int, minimum: int, name: str = "k") -> int:
     return k
 
 
+def check_switch(value, name: str, allowed: Sequence[str] = ()) -> Union[bool, str]:
+    """Return an on/off option as a bool (Python or numpy bool), or one of the ``allowed`` strings."""
+    words = " or ".join(["True", "False", *map(repr, allowed)])
+    if isinstance(value, str):
+        if value in allowed:
+            return value
+        raise ValueError(f"{name} must be {words}, got {value!r}")
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise TypeError(f"{name} must be {words}, got {type(value).__name__} {value!r}")
+
+
+def check_strength(value, name: str, low: float = -math.inf, high: float = math.inf):
+    """Return a continuous strength (a real number or a 0-dim floating tensor), finite and in [low, high]."""
+    if isinstance(value, torch.Tensor):
+        if value.dim() != 0 or not value.is_floating_point():
+            raise TypeError(f"{name} must be a number or a 0-dim floating tensor, got a {value.dtype} tensor of shape {tuple(value.shape)}")
+        number = float(value.detach())
+    elif isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)):
+        number = value = float(value)
+    else:
+        raise TypeError(f"{name} must be a number or a 0-dim floating tensor, got {type(value).__name__} {value!r}")
+    if not (math.isfinite(number) and low <= number <= high):
+        raise ValueError(f"{name} must be a finite number in [{low}, {high}], got {number}")
+    return value
+
+
 def check_choice(value: str, choices: Sequence[str], name: str) -> str:
     if value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}; got {value!r}")
@@ -79,6 +112,8 @@ def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tenso
         )
     if not isinstance(lengths, torch.Tensor):
         lengths = torch.as_tensor(lengths, device=x.device)
+        if lengths.numel() == 0:  # torch reads an empty list as float32
+            lengths = lengths.long()
     batch_size, num_points = x.shape[0], x.shape[1]
     _check_index_vector(lengths, "lengths", "(B,)", batch_size, x)
     if batch_size and (int(lengths.min()) < 0 or int(lengths.max()) > num_points):
@@ -90,7 +125,11 @@ def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tenso
 
 
 def check_batch(batch: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torch.Tensor]:
-    """Return the packed cloud ids ``batch`` as a (N,) int64 tensor, checking it against (N, D) ``x``."""
+    """Return the packed cloud ids ``batch`` as a (N,) int64 tensor, checking it against (N, D) ``x``.
+
+    Ids with gaps (0, 5, 10**9) are renumbered 0, 1, 2: clouds without points change nothing,
+    and the padded layout then needs one row per cloud present, not per id.
+    """
     if batch is None:
         return None
     if x.dim() != 2:
@@ -106,6 +145,7 @@ def check_batch(batch: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torc
             raise ValueError(f"batch ids must be >= 0, got {int(batch.min())}")
         if bool((batch[1:] < batch[:-1]).any()):
             raise ValueError("batch must be sorted in non-decreasing order (the points of each cloud contiguous)")
+        batch = torch.cumsum(torch.cat([batch.new_zeros(1), (batch[1:] != batch[:-1]).to(batch.dtype)]), 0)
     return batch.long()
 
 

@@ -1,4 +1,4 @@
-"""Batching layouts: padded (B, N, D) + lengths and packed (N, D) + batch ids.
+"""Batching layouts: padded (B, N, D) + lengths and packed (N, D) + batch ids, and each cloud's frame.
 
 The filter itself works on the padded layout; these helpers move between the two.
 """
@@ -61,3 +61,23 @@ def padded_to_packed(padded: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`packed_to_padded`: (B, M, D) -> (N, D) in the order given by ``batch`` (N,)."""
     counts = torch.bincount(batch, minlength=padded.shape[0])
     return padded[batch, _positions(batch, counts)]
+
+
+def cloud_frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Centre (B, 1, D) and radius (B, 1, 1) of each cloud's active points (B, N, D).
+
+    The filter runs on (x - centre) / radius: float32 then keeps its precision
+    far from the origin and squared distances neither underflow nor overflow.
+    The centre is the bounding box's, lowest / 2 + highest / 2, and the radius
+    its largest half-width, so neither overflows for any finite coordinates
+    (a sum of coordinates would, near the dtype's largest value).
+    The filter commutes with translation and scaling, so these are constants
+    for autograd.
+    """
+    inside = active[..., None]
+    lowest = torch.where(inside, x, torch.inf).amin(1, keepdim=True)
+    highest = torch.where(inside, x, -torch.inf).amax(1, keepdim=True)
+    present = torch.isfinite(lowest)  # clouds without active points
+    centre = torch.where(present, lowest / 2 + highest / 2, 0.0)
+    radius = torch.where(present, highest / 2 - lowest / 2, 0.0).amax(-1, keepdim=True)
+    return centre, torch.where(radius > 0, radius, 1.0)

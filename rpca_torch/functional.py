@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Sequence as SequenceABC
 from typing import NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
@@ -10,7 +11,7 @@ from torch.profiler import record_function
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
 from .adaptive import K_CRITERIA, MAD_TO_SIGMA, candidate_scores, choose_sizes, cloud_medians, noise_scale, prefix_eigenvalues, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
@@ -262,16 +263,41 @@ class DenoisePlan:
         _checks.check_weighting(weighting)
         _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
         _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
-        if isinstance(bias_correction, str):
-            _checks.check_choice(bias_correction, ("auto",), "bias_correction (a string)")
+        shift, shrink = _checks.check_switch(shift, "shift"), _checks.check_switch(shrink, "shrink")
+        recompute_knn = _checks.check_switch(recompute_knn, "recompute_knn")
+        bias_correction = _checks.check_switch(bias_correction, "bias_correction", ("auto",))
+        params = _checked_params(params)
         if isinstance(iterations, str):
             _checks.check_choice(iterations, ("auto",), "iterations (a string)")
         else:
             iterations = _checks.check_k(iterations, 1, "iterations")
         if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
             raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
-        return cls(k, adaptive, candidates, k_criterion, weighting, bool(shift), bool(shrink), bias_correction,
-                   iterations, knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), bool(recompute_knn), params)
+        return cls(k, adaptive, candidates, k_criterion, weighting, shift, shrink, bias_correction,
+                   iterations, knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), recompute_knn, params)
+
+
+# The weights' exponent beyond which (floor / d)^alpha underflows for ordinary neighbourhoods;
+# RPCADenoiser(learnable=True) clamps its parameter to the same range.
+MAX_WEIGHT_EXPONENT = 4.0
+
+
+def _checked_params(params: FilterParams) -> FilterParams:
+    """``params`` with every strength checked: finite, and the exponent in [0, MAX_WEIGHT_EXPONENT]."""
+    if not isinstance(params, FilterParams):
+        raise TypeError(f"params must be a FilterParams, got {type(params).__name__} {params!r}")
+    steps = params.steps
+    if steps is not None:
+        if isinstance(steps, (str, bytes)) or not isinstance(steps, SequenceABC):
+            raise TypeError(f"params.steps must be None or a sequence of strengths, got {type(steps).__name__}")
+        steps = [_checks.check_strength(s, f"params.steps[{i}]") for i, s in enumerate(steps)]
+    return FilterParams(
+        _checks.check_strength(params.weight_exponent, "params.weight_exponent", 0.0, MAX_WEIGHT_EXPONENT),
+        _checks.check_strength(params.shift, "params.shift"),
+        _checks.check_strength(params.shrink, "params.shrink"),
+        _checks.check_strength(params.bias, "params.bias"),
+        steps,
+    )
 
 
 def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -291,17 +317,19 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     order = spatial_order(normalised.detach(), active_lengths)  # (B, N), active rows first
     table = torch.gather(normalised, 1, order[..., None].expand(-1, -1, dim)).reshape(-1, dim)
     rows = active.reshape(-1).nonzero()[:, 0]  # (M,) flat indices of the filtered rows, after sorting
+    # A cloud of fewer than k points uses all of them: k beyond N only adds empty slots.
+    search_k = plan.k if plan.adaptive else min(plan.k, num_points)
     cloud_of_row = rows // num_points
     every_row_active = rows.numel() == batch_size * num_points
 
     def neighbourhoods(current: torch.Tensor) -> torch.Tensor:
         with torch.no_grad(), record_function("rpca_torch.knn"):
             current_padded = current.detach().view(batch_size, num_points, dim)
-            idx = knn_padded(current_padded, active_lengths, plan.k, plan.knn_backend, z_ordered=True)
+            idx = knn_padded(current_padded, active_lengths, search_k, plan.knn_backend, z_ordered=True)
             if batch_size > 1:  # per-cloud indices -> rows of the table
                 offsets = torch.arange(batch_size, device=x.device).view(-1, 1, 1) * num_points
                 idx = torch.where(idx >= 0, idx + offsets, -1)
-            idx = idx.view(-1, plan.k)
+            idx = idx.view(-1, search_k)
             idx = idx if every_row_active else idx[rows]
             if plan.adaptive:
                 safe = torch.where(idx >= 0, idx, idx[:, :1])  # empty slots repeat the point
@@ -373,20 +401,17 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     unsort = inverse[..., None].expand(-1, -1, dim)
     points = torch.gather(current.view(batch_size, num_points, dim), 1, unsort) * scale + centre
     points = torch.where(active[..., None], points.to(x.dtype), x)
+    _check_representable(points.detach(), active, x.dtype)
     normals = torch.gather(normals.view(batch_size, num_points, dim), 1, unsort)
     return points, normals.to(x.dtype)
 
 
-def cloud_frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Centre (B, 1, D) and radius (B, 1, 1) of each cloud's active points (B, N, D).
-
-    The filter runs on (x - centre) / radius: float32 then keeps its precision
-    far from the origin and squared distances neither underflow nor overflow.
-    The filter commutes with translation and scaling, so these are constants
-    for autograd.
-    """
-    inside = active[..., None]
-    count = active.sum(1).clamp(min=1).view(-1, 1, 1)
-    centre = torch.where(inside, x, 0.0).sum(1, keepdim=True) / count
-    radius = torch.where(inside, x - centre, 0.0).abs().amax((1, 2), keepdim=True)
-    return centre, torch.where(radius > 0, radius, 1.0)
+def _check_representable(points: torch.Tensor, active: torch.Tensor, dtype: torch.dtype) -> None:
+    """Raise where a denoised point (B, N, D) of an active row (B, N) is not finite in ``dtype``: the
+    finite input lay so close to the dtype's largest value that the output left its range."""
+    overflow = int(((~torch.isfinite(points)).any(-1) & active).sum())
+    if overflow:
+        raise OverflowError(
+            f"{overflow} denoised point(s) exceed the range of {dtype} (largest {torch.finfo(dtype).max:.4g}): "
+            "the input lies too close to it; pass the points in a wider dtype (float32 or float64)"
+        )

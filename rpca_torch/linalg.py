@@ -6,7 +6,6 @@ import math
 from typing import Tuple
 
 import torch
-from torch.autograd.function import once_differentiable
 
 EIGEN_SOLVERS = ("auto", "eigh", "closed_form")
 
@@ -181,9 +180,9 @@ class _SmallestEigenpair(torch.autograd.Function):
     which make torch.linalg.eigh's own backward NaN, never enter. Gaps to l_0
     are floored at sqrt(eps) times the largest |l|; when the whole matrix is
     zero the normal is undefined and gets no gradient. The same backward
-    serves both solvers. It is first order only: differentiating it again
-    (gradgradcheck, a Hessian-vector product) raises instead of returning a
-    wrong second derivative.
+    serves both solvers. It is first order only: a backward asked to build its
+    own graph (create_graph=True, for second-order gradients) raises instead of
+    returning a second derivative without this term.
     """
 
     @staticmethod
@@ -197,8 +196,12 @@ class _SmallestEigenpair(torch.autograd.Function):
         return values[..., 0], v0
 
     @staticmethod
-    @once_differentiable  # the formula's own derivative is not implemented: a second order raises
     def backward(ctx, grad_value: torch.Tensor, grad_vector: torch.Tensor):
+        if torch.is_grad_enabled():  # create_graph=True: a graph of this backward is asked for
+            raise RuntimeError(
+                "rpca_torch's eigen solve is differentiable once: its backward has no derivative of its own, so "
+                "create_graph=True (second-order gradients, Hessian-vector products, gradgradcheck) is not supported"
+            )
         values, v0, others = ctx.saved_tensors
         gaps = torch.maximum(values[..., 1:] - values[..., :1], _gap_floor(values))
         positive = gaps > 0

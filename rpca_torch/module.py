@@ -7,13 +7,28 @@ from typing import Optional, Sequence, Union
 import torch
 from torch import nn
 
-from .functional import DEFAULT_CHUNK_SIZE, DEFAULT_K_CANDIDATES, FilterParams, DenoisePlan, rpca_denoise
+from .functional import DEFAULT_CHUNK_SIZE, DEFAULT_K_CANDIDATES, MAX_WEIGHT_EXPONENT, FilterParams, DenoisePlan, rpca_denoise
 
 # Named configurations; see the README ("Beyond the paper") for how they were chosen.
 PRESETS = {
     "paper": {},
     "auto": {"iterations": "auto", "bias_correction": "auto"},
 }
+
+
+_NOT_CAPTURABLE = (
+    "RPCADenoiser cannot be captured by {how}: its neighbour search (cKDTree or torch-cluster) and its "
+    "per-cloud decisions depend on the values of the input, so a captured graph would replay the example's "
+    "neighbourhoods on every new cloud. Call the module eagerly, or use torch.compile, which handles it"
+)
+
+
+def _refuse_graph_capture() -> None:
+    """Raise under torch.jit.trace and torch.export, which would freeze the example's neighbours."""
+    if torch.jit.is_tracing():
+        raise RuntimeError(_NOT_CAPTURABLE.format(how="torch.jit.trace"))
+    if torch.compiler.is_exporting():
+        raise RuntimeError(_NOT_CAPTURABLE.format(how="torch.export"))
 
 
 class RPCADenoiser(nn.Module):
@@ -105,7 +120,7 @@ class RPCADenoiser(nn.Module):
         if not self.learnable:
             return FilterParams()
         return FilterParams(
-            weight_exponent=self.weight_exponent.clamp(0.0, 4.0),
+            weight_exponent=self.weight_exponent.clamp(0.0, MAX_WEIGHT_EXPONENT),
             shift=self.shift_strength,
             shrink=self.shrink_strength,
             bias=self.bias_strength,
@@ -119,6 +134,7 @@ class RPCADenoiser(nn.Module):
         batch: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
         """Denoised points, x's shape; see :func:`rpca_torch.rpca_denoise` for the layouts."""
+        _refuse_graph_capture()
         params = self.filter_params()
         if self.learnable:  # computed in x's dtype
             params = FilterParams(*(p.to(x.dtype) for p in params[:4]), [s.to(x.dtype) for s in params.steps])
@@ -140,6 +156,10 @@ class RPCADenoiser(nn.Module):
             k_criterion=self.k_criterion,
             params=params,
         ).points
+
+    def __prepare_scriptable__(self):
+        """torch.jit.script calls this first: refuse with the reason instead of a TorchScript parse error."""
+        raise RuntimeError(_NOT_CAPTURABLE.format(how="torch.jit.script"))
 
     def extra_repr(self) -> str:
         """The paper's hyperparameters always; the others where they differ from the defaults."""

@@ -26,7 +26,7 @@ import torch
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
@@ -105,7 +105,11 @@ def knn(
         padded = x.detach() if x.dim() == 3 else x.detach().unsqueeze(0)
         if lengths is None:
             lengths = full_lengths(padded)
-    _checks.check_finite(padded, lengths_to_mask(lengths, padded.shape[1]))
+    valid = lengths_to_mask(lengths, padded.shape[1])
+    _checks.check_finite(padded, valid)
+    if padded.numel():  # each cloud in its own unit frame: distances neither overflow nor underflow
+        centre, radius = cloud_frame(padded.to(torch.float32 if padded.dtype in (torch.float16, torch.bfloat16) else padded.dtype), valid)
+        padded = torch.where(valid[..., None], (padded - centre) / radius, 0.0)
     idx = knn_padded(padded, lengths, k, backend)
     if batch is not None:
         starts = torch.cumsum(lengths, 0) - lengths

@@ -18,12 +18,24 @@ import torch
 
 from . import _checks
 from .adaptive import MAD_TO_SIGMA
+from .batching import cloud_frame
 from .neighbors import knn
 from .stages import robust_weights
 
 
+# The smallest spread of the log scores: a cloud without outliers (a clean grid) has a tiny MAD,
+# and would turn its own boundary (about 1.7x sparser at a corner) into "outliers". With this
+# floor a point needs a score e^(3 * 0.5) = 4.5x the typical one to pass the default threshold 3.
+MIN_LOG_SPREAD = 0.5
+
+
 def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> torch.Tensor:
     """Robust z-scores (N,) of the outlier score of each point of x (N, D); higher is more outlying.
+
+    Computed in the cloud's unit frame, so any finite scale gives the same scores. Points whose
+    neighbours all coincide with them (duplicates, such as the zeros of invalid depth pixels)
+    score lowest and are left out of the median and MAD, so a cloud that is mostly duplicates
+    keeps its surface; the MAD is floored at MIN_LOG_SPREAD.
 
     >>> x = torch.cat([torch.rand(500, 2) * torch.tensor([1.0, 0.01]), torch.tensor([[0.5, 0.5]])])
     >>> bool(outlier_scores(x, k=8).argmax() == 500)
@@ -37,20 +49,31 @@ def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> t
         return x.new_zeros(len(x))
     with torch.no_grad():
         points = x.detach().to(torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype)
+        everything = torch.ones(1, len(points), dtype=torch.bool, device=points.device)
+        centre, radius = cloud_frame(points[None], everything)
+        points = (points - centre[0]) / radius[0]
         idx = knn(points, min(k, len(points)), backend=knn_backend)
         neighbourhood = points[idx]
         mean_distance = (neighbourhood[:, 1:] - points[:, None]).norm(dim=-1).mean(1)
         centred = neighbourhood - neighbourhood.mean(1, keepdim=True)
         own_weight = robust_weights(centred, None, "inverse")[:, 0] * idx.shape[1]
+        spread_out = mean_distance > 0
+        typical = spread_out if bool(spread_out.any()) else torch.ones_like(spread_out)
         tiny = torch.finfo(points.dtype).tiny
-        score = torch.log(mean_distance.clamp_min(tiny) / mean_distance.median().clamp_min(tiny)) - 0.5 * torch.log(own_weight.clamp_min(tiny))
-        centre = score.median()
-        spread = MAD_TO_SIGMA * (score - centre).abs().median()
-        return ((score - centre) / spread.clamp_min(tiny)).to(x.dtype)
+        reference = mean_distance[typical].median().clamp_min(tiny)
+        score = torch.log(mean_distance.clamp_min(tiny) / reference) - 0.5 * torch.log(own_weight.clamp_min(tiny))
+        centre = score[typical].median()
+        spread = (MAD_TO_SIGMA * (score[typical] - centre).abs().median()).clamp_min(MIN_LOG_SPREAD)
+        return ((score - centre) / spread).to(x.dtype)
 
 
 def remove_outliers(x: torch.Tensor, k: int = 16, threshold: float = 3.0, knn_backend: str = "auto") -> Tuple[torch.Tensor, torch.Tensor]:
-    """The points of x (N, D) whose :func:`outlier_scores` is at most ``threshold``, and the
-    keep mask (N,) (the return convention of Open3D's ``remove_statistical_outlier``)."""
+    """The points of x (N, D) whose :func:`outlier_scores` is at most ``threshold`` (a finite
+    number, robust standard deviations), and the keep mask (N,) bool.
+
+    Open3D's ``remove_statistical_outlier`` returns the kept cloud and the kept *indices*; this
+    returns a mask, ``keep.nonzero()`` gives the indices.
+    """
+    threshold = _checks.check_strength(threshold, "threshold")
     keep = outlier_scores(x, k, knn_backend) <= threshold
     return x[keep], keep

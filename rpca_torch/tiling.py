@@ -14,7 +14,8 @@ import numpy as np
 import torch
 
 from . import _checks
-from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, cloud_frame, rpca_pass
+from .batching import cloud_frame
+from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, rpca_pass
 from .linalg import EIGEN_SOLVERS
 from .neighbors import self_first, spatial_order
 
@@ -38,6 +39,9 @@ def rpca_denoise_tiled(
     The neighbour search is scipy's cKDTree on the CPU (the filter itself runs
     on x's device); no gradients. Memory grows with ``max_tile_points``, not N.
 
+    ``bias_correction`` is True or False: the noise-aware "auto" rule of
+    :func:`rpca_torch.rpca_denoise` needs whole-cloud statistics per pass and is refused.
+
     Returns:
         :class:`RPCAResult`, points and normals (N, D), as the untiled call gives.
     """
@@ -49,10 +53,14 @@ def rpca_denoise_tiled(
     chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
     _checks.check_weighting(weighting)
     _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
+    shift, shrink = _checks.check_switch(shift, "shift"), _checks.check_switch(shrink, "shrink")
+    bias_correction = _checks.check_switch(bias_correction, "rpca_denoise_tiled's bias_correction")
+    recompute_knn = _checks.check_switch(recompute_knn, "recompute_knn")
     _checks.check_finite(x, torch.ones(x.shape[0], dtype=torch.bool, device=x.device)[None])
     num_points, dim = x.shape
     if num_points < dim:
         return RPCAResult(x.clone(), torch.zeros_like(x))
+    k = min(k, num_points)  # a cloud of fewer than k points uses all of them
 
     work = x.to(torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype)
     everything = torch.ones(1, num_points, dtype=torch.bool, device=x.device)

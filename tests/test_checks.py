@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from rpca_torch import RPCADenoiser, rpca_denoise
+from rpca_torch import FilterParams, RPCADenoiser, rpca_denoise
 
 
 @pytest.mark.parametrize(
@@ -121,3 +121,80 @@ class TestBatchVector:
     def test_not_a_tensor(self):
         with pytest.raises(TypeError, match="batch must be a torch.Tensor"):
             rpca_denoise(torch.rand(4, 3), batch=[0, 0, 1, 1])
+
+
+@pytest.mark.parametrize(
+    "x, error, message",
+    [
+        (torch.rand(10, 3).to_sparse(), TypeError, "dense"),
+        (torch.rand(10, 3, device="meta"), ValueError, "meta tensor"),
+    ],
+    ids=["sparse", "meta"],
+)
+def test_sparse_and_meta_tensors_are_refused_clearly(x, error, message):
+    """A13."""
+    with pytest.raises(error, match=message):
+        rpca_denoise(x)
+
+
+def test_empty_lengths_list_for_an_empty_batch():
+    """A12: lengths=[] with B = 0."""
+    assert rpca_denoise(torch.zeros(0, 5, 3), lengths=[]).points.shape == (0, 5, 3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        (dict(bias_correction=0.5), TypeError, "bias_correction must be True or False or 'auto'"),
+        (dict(bias_correction=None), TypeError, "bias_correction"),
+        (dict(shift="False"), ValueError, "shift must be True or False"),
+        (dict(shrink=1), TypeError, "shrink must be True or False"),
+        (dict(recompute_knn="no"), ValueError, "recompute_knn"),
+    ],
+)
+def test_switches_must_be_booleans(kwargs, error, message):
+    """A7: 0.5 no longer means True, "False" no longer means True."""
+    with pytest.raises(error, match=message):
+        rpca_denoise(torch.rand(50, 3), **kwargs)
+    with pytest.raises(error, match=message):
+        RPCADenoiser(**kwargs)
+
+
+def test_numpy_booleans_are_switches():
+    x = torch.rand(50, 3)
+    assert torch.equal(rpca_denoise(x, shift=np.bool_(False)).points, rpca_denoise(x, shift=False).points)
+
+
+@pytest.mark.parametrize(
+    "params, error, message",
+    [
+        (FilterParams(shift=float("nan")), ValueError, "params.shift must be a finite number"),
+        (FilterParams(shrink=float("inf")), ValueError, "params.shrink must be a finite number"),
+        (FilterParams(shift="a"), TypeError, "params.shift must be a number"),
+        (FilterParams(bias=torch.ones(2)), TypeError, "0-dim"),
+        (FilterParams(weight_exponent=-1.0), ValueError, r"params.weight_exponent .* \[0.0, 4.0\]"),
+        (FilterParams(weight_exponent=100.0), ValueError, "params.weight_exponent"),
+        (FilterParams(shift=torch.tensor(float("nan"))), ValueError, "finite"),
+        ((1.0, 1.0, 1.0, 1.0, None), TypeError, "params must be a FilterParams"),
+        (FilterParams(steps="ab"), TypeError, "params.steps"),
+    ],
+    ids=["nan", "inf", "text", "1-d tensor", "negative exponent", "huge exponent", "nan tensor", "tuple", "steps text"],
+)
+@pytest.mark.parametrize("knn_backend", ["brute", "kdtree"])
+def test_filter_params_are_validated(params, error, message, knn_backend):
+    """A9: every backend refuses the same bad strengths before any search."""
+    with pytest.raises(error, match=message):
+        rpca_denoise(torch.rand(300, 3), knn_backend=knn_backend, params=params)
+
+
+def test_huge_k_acts_like_k_equal_n():
+    """A6: k beyond N uses all points, without allocating (N, k)."""
+    x = torch.rand(200, 3, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(rpca_denoise(x, k=10**12).points, rpca_denoise(x, k=200).points, rtol=0, atol=1e-6)
+
+
+def test_batch_ids_with_a_huge_gap():
+    """A6: ids 0 and 10**9 are two clouds, as 0 and 1 are."""
+    x = torch.rand(500, 3, generator=torch.Generator().manual_seed(0))
+    gap = torch.tensor([0] * 250 + [10**9] * 250)
+    assert torch.equal(rpca_denoise(x, batch=gap).points, rpca_denoise(x, batch=(gap > 0).long()).points)

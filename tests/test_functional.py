@@ -256,3 +256,25 @@ class TestPass:
         out, normals = rpca_pass(plane, knn(plane, 8))
         torch.testing.assert_close(out, plane)
         torch.testing.assert_close(normals.abs()[:, 2], torch.ones(200, dtype=torch.float64))
+
+
+class TestExtremeMagnitudes:
+    """A2: finite coordinates near the dtype's largest value are filtered in a frame that cannot overflow."""
+
+    @pytest.mark.parametrize("knn_backend", ["brute", "kdtree"])
+    def test_float32_near_1e37_matches_the_unscaled_cloud(self, generator, knn_backend):
+        x = torch.rand(1000, 3, generator=generator) * 1e37
+        scaled = rpca_denoise(x.double() / 1e37, knn_backend=knn_backend).points * 1e37
+        out = rpca_denoise(x, knn_backend=knn_backend).points
+        assert torch.isfinite(out).all()
+        assert ((out.double() - scaled).abs().max() / 1e37) < 1e-5
+
+    def test_float64_points_at_the_largest_finite_value(self):
+        x = torch.tensor([[1.7e308, 0, 0], [-1.7e308, 0, 0], [0, 1.7e308, 0], [0, 0, 1.7e308], [1e308, 1e308, 0]], dtype=torch.float64)
+        assert torch.isfinite(rpca_denoise(x).points).all()
+
+    def test_an_output_beyond_float16_raises(self, generator):
+        """A3: float16 input near 65504 whose denoised points leave the range: an error, never inf."""
+        x = (torch.rand(1000, 3, generator=generator) * 65000).half()
+        with pytest.raises(OverflowError, match="exceed the range of torch.float16"):
+            rpca_denoise(x)

@@ -129,3 +129,14 @@ class TestDegenerateGradients:
             out.square().sum().backward()
         assert torch.isfinite(x.grad).all()
         assert torch.equal(x.grad[1, 20:], 2 * x[1, 20:].detach())  # padding: identity
+
+
+def test_second_order_gradients_raise_instead_of_being_wrong():
+    """A10: the eigen backward is first order only; a Hessian-vector product must not silently be wrong."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(40, 3, generator=g, dtype=torch.float64)
+    x = (x / x.norm(dim=1, keepdim=True)).requires_grad_()
+    with pytest.raises(RuntimeError, match="differentiable once"):
+        torch.autograd.grad((rpca_denoise(x, k=8).points ** 2).sum(), x, create_graph=True)
+    (grad,) = torch.autograd.grad((rpca_denoise(x, k=8).points ** 2).sum(), x)  # first order still works
+    assert torch.isfinite(grad).all()

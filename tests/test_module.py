@@ -71,3 +71,19 @@ def test_compiled_equals_eager(cloud):
     den = RPCADenoiser(k=12, knn_backend="brute")
     compiled = torch.compile(den)
     torch.testing.assert_close(compiled(cloud), den(cloud), rtol=1e-5, atol=1e-5)
+
+
+class TestGraphCapture:
+    """A11: captures that would freeze the example's neighbourhoods refuse with the reason."""
+
+    def test_jit_script_refuses(self):
+        with pytest.raises(RuntimeError, match="cannot be captured by torch.jit.script"):
+            torch.jit.script(RPCADenoiser())
+
+    def test_jit_trace_refuses(self):
+        with pytest.raises(RuntimeError, match="cannot be captured by torch.jit.trace"):
+            torch.jit.trace(RPCADenoiser(knn_backend="kdtree"), (torch.rand(300, 3),))
+
+    def test_export_refuses(self):
+        with pytest.raises(RuntimeError, match="cannot be captured by torch.export"):
+            torch.export.export(RPCADenoiser(), (torch.rand(300, 3),))

@@ -183,3 +183,14 @@ class TestErrors:
         x[2, 1] = float("nan")
         with pytest.raises(ValueError, match="1 point"):
             knn(x, 2)
+
+
+@pytest.mark.parametrize(
+    "scale, dtype",
+    [(1e-30, torch.float32), (1e20, torch.float32), (1e35, torch.float32), (1e200, torch.float64), (1e-300, torch.float64)],
+)
+def test_extreme_scales_give_the_unscaled_neighbours(backend, scale, dtype):
+    """A4: every backend searches each cloud in its unit frame: no -1 in a full cloud, no index N."""
+    x = torch.randn(200, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    expected = knn(x, 8, backend="kdtree")
+    assert torch.equal(knn(x.to(dtype) * scale, 8, backend=backend), expected)

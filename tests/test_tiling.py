@@ -45,3 +45,16 @@ def test_float32(cloud):
 def test_rejects_batches():
     with pytest.raises(ValueError, match=r"one cloud of shape \(N, D\)"):
         rpca_denoise_tiled(torch.rand(2, 10, 3))
+
+
+def test_auto_bias_correction_is_refused():
+    """A8: the tiled run cannot apply the noise-aware rule, so it refuses instead of running the full correction."""
+    with pytest.raises(ValueError, match="bias_correction must be True or False"):
+        rpca_denoise_tiled(torch.rand(100, 3), bias_correction="auto")
+
+
+def test_huge_k_and_huge_coordinates():
+    """A6 and A2 for the tiled run: k beyond N is N; coordinates near the float32 limit stay finite."""
+    x = torch.rand(300, 3, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(rpca_denoise_tiled(x, k=10**12).points, rpca_denoise(x, k=300).points, rtol=0, atol=1e-6)
+    assert torch.isfinite(rpca_denoise_tiled(x * 1e37).points).all()
