@@ -1,8 +1,11 @@
 """``rpca-denoise``: denoise point-cloud files from the command line, on one machine or many.
 
 Exit status: 0 every file was written or skipped; 1 at least one file failed (see the summary or
---report); 2 a bad command line, no input files found, or an output folder that is an input's own
-folder without --overwrite.
+--report), or the report could not be written; 2 a bad command line, no input files found, two
+inputs that would write one output, a report path that is an input or an output, an output
+folder that is an input's own folder without --overwrite, or a broken distributed environment;
+128 + the signal's number when SIGINT or SIGTERM stopped the run (the report then holds the files
+finished before it).
 """
 
 from __future__ import annotations
@@ -10,17 +13,21 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import multiprocessing
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
+from datetime import timedelta
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
+import numpy as np
 import torch
 
 from ._types import KNN_BACKENDS, WEIGHTINGS
-from .data.io import FORMATS, CloudFileError, read_cloud, write_cloud
+from .data.io import FORMATS, CloudFileError, create_temporary, read_cloud, remove_stale_temporaries, write_cloud
 from .functional import rpca_denoise
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -32,89 +39,59 @@ class Job:
     target: Path
 
 
+class UsageError(Exception):
+    """A problem with the command line or its environment, found before any file is processed: exit 2."""
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM, raised in the main process like Ctrl-C's KeyboardInterrupt."""
+
+    signum = signal.SIGTERM
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rpca-denoise",
         description="Denoise point clouds with the robust-PCA filter of Leal Narvaez & Leal Narvaez (GRAPP 2006). "
         "Each output keeps its input's relative path and name; every attribute besides the coordinates "
-        "(colours, intensity, classification, ...) is carried through unchanged.",
-        epilog="Exit status: 0 all files written or skipped, 1 some files failed, 2 bad command line or refused output folder. "
-        "Under torchrun (RANK/WORLD_SIZE set) each process takes a disjoint share of the files.",
+        "(colours, intensity, classification, ...) is carried through unchanged, also by --format where the "
+        "new format can hold it (a file it cannot hold fails with the reason).",
+        epilog="Exit status: 0 all files written or skipped, 1 some files failed, 2 bad command line or refused plan, "
+        "128+N stopped by signal N. Under torchrun (RANK/WORLD_SIZE set) each process takes a disjoint share of the files.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("inputs", nargs="+", metavar="INPUT", help="files, folders or glob patterns (" + ", ".join(sorted(FORMATS)) + ")")
     parser.add_argument("-o", "--output-dir", required=True, type=Path, default=argparse.SUPPRESS, help="folder for the denoised files")
     parser.add_argument("-r", "--recursive", action="store_true", help="search folders recursively")
-    parser.add_argument("--k", type=int, default=16, help="neighbourhood size")
+    parser.add_argument("--k", type=int, default=16, help="neighbourhood size (a cloud of fewer points uses all of them)")
     parser.add_argument("--weighting", choices=WEIGHTINGS, default="inverse", help="robust 1/d weights or uniform (classic PCA)")
     parser.add_argument("--no-shift", action="store_true", help="turn off the feature-preserving shift")
     parser.add_argument("--no-shrink", action="store_true", help="turn off the shrinkage prevention")
     parser.add_argument("--no-bias-correction", action="store_true", help="one pass instead of the bootstrap correction 2F(P) - F(F(P))")
     parser.add_argument("--knn-backend", choices=KNN_BACKENDS, default="auto", help="neighbour search")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (under torchrun, cuda means cuda:LOCAL_RANK)")
-    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="compute precision (coordinates are centred per file first, so float32 keeps the file's precision)")
-    parser.add_argument("--batch-size", type=int, default=1, help="clouds denoised together as one padded batch")
+    parser.add_argument("--device", default="cpu", type=_device, help="cpu, cuda, cuda:N or mps (under torchrun, cuda means cuda:LOCAL_RANK)")
+    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="compute precision (each file is moved to its own unit frame in float64 first, so float32 keeps the file's precision at any scale)")
+    parser.add_argument("--batch-size", type=int, default=1, help="clouds denoised together as one padded batch (a failing batch is retried cloud by cloud)")
     parser.add_argument("--workers", type=int, default=0, help="processes reading files ahead of the filter (0: read in the main process)")
-    parser.add_argument("--normals", action="store_true", help="also write the estimated normals (nx ny nz)")
+    parser.add_argument("--normals", action="store_true", help="also write the estimated normals: into fields named nx ny nz, else as three new ones")
     parser.add_argument("--format", choices=sorted({s.lstrip(".") for s in FORMATS}), help="output format (default: the input's)")
     existing = parser.add_mutually_exclusive_group()
     existing.add_argument("--skip-existing", action="store_true", help="leave outputs that already exist (resume an interrupted run)")
     existing.add_argument("--overwrite", action="store_true", help="replace existing outputs; also allows writing into an input's own folder (never over an input)")
-    parser.add_argument("--report", type=Path, help="write a JSON line per file: path, status, points, seconds, error")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    parser.add_argument("--report", type=Path, help="write a JSON line per file (path, output, status, points, seconds, error) as files finish")
+    parser.add_argument("--rendezvous-timeout", type=float, default=120.0, help="seconds to wait for the other processes of a distributed run")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line; failures are still listed")
     return parser
 
 
-def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: Optional[str]) -> List[Job]:
-    """Input files, each with its target: the output folder plus its path relative to the folder it
-    was found in (a file or glob match: its own folder). Sorted, without duplicates."""
-    jobs = {}
-    for pattern in inputs:
-        path = Path(pattern)
-        if path.is_dir():
-            matches = path.rglob("*") if recursive else path.glob("*")
-            found = [(m, path) for m in matches if m.is_file()]
-        elif path.exists():
-            found = [(path, path.parent)]
-        else:
-            found = [(Path(m), Path(m).parent) for m in glob.glob(pattern, recursive=recursive) if Path(m).is_file()]
-        for file, base in found:
-            if file.suffix.lower() not in FORMATS or file.name.startswith("."):
-                continue
-            relative = file.resolve().relative_to(base.resolve())
-            target = output_dir / relative
-            if fmt:
-                target = target.with_suffix("." + fmt)
-            jobs.setdefault(file.resolve(), Job(file, target))
-    return sorted(jobs.values(), key=lambda j: str(j.source))
-
-
-class CloudFiles(torch.utils.data.Dataset):
-    """Reads the clouds of the jobs; a file that cannot be read yields its error instead."""
-
-    def __init__(self, jobs: List[Job]) -> None:
-        self.jobs = jobs
-
-    def __len__(self) -> int:
-        return len(self.jobs)
-
-    def __getitem__(self, index: int):
-        try:
-            return index, read_cloud(self.jobs[index].source), None
-        except CloudFileError as error:
-            return index, None, str(error)
-        except OSError as error:
-            return index, None, f"cannot open: {error.strerror or error}"
-
-
-def _collate(items):
-    return items
-
-
-def distributed_share(jobs: List[Job]):
-    """(rank, world size, local rank, this process's jobs): every world-size-th file, deterministic."""
-    rank, world = int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-    return rank, world, int(os.environ.get("LOCAL_RANK", 0)), jobs[rank::world]
+def _device(text: str) -> torch.device:
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a device: use cpu, cuda, cuda:N or mps") from None
+    if device.type not in ("cpu", "cuda", "mps"):
+        raise argparse.ArgumentTypeError(f"{text!r}: use cpu, cuda, cuda:N or mps")
+    return device
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -122,89 +99,362 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.k < 3 or args.batch_size < 1 or args.workers < 0:
         parser.error("--k must be >= 3, --batch-size >= 1 and --workers >= 0")
-    jobs = collect_jobs(args.inputs, args.output_dir, args.recursive, args.format)
+    try:
+        jobs, unusable = collect_jobs(args.inputs, args.output_dir, args.recursive, args.format)
+        check_plan(jobs, args)
+        rank, world, local_rank = distributed_environment()
+        group = _rendezvous(args.rendezvous_timeout, world) if world > 1 else None
+        report = Report(args.report) if args.report and rank == 0 else None
+    except UsageError as error:
+        print(f"rpca-denoise: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    device = torch.device(f"cuda:{local_rank}") if args.device == torch.device("cuda") and world > 1 else args.device
+    records: List[dict] = []
+
+    def add(record: dict) -> None:
+        records.append(record)
+        if report is not None:
+            report.add(record)
+
+    signal.signal(signal.SIGTERM, _raise_stopped)
+    start, stopped = time.perf_counter(), None
+    try:
+        if rank == 0:
+            for pattern, why in unusable:
+                add({"path": pattern, "output": None, "status": "failed", "points": 0, "seconds": 0.0, "error": why})
+        run_jobs(jobs[rank::world], args, device, add, (rank, world))
+    except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: keep what is done
+        stopped = getattr(interrupt, "signum", signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    records = _gather_records(records, group)
+    code = EXIT_FAILED if any(r["status"] == "failed" for r in records) else EXIT_OK
+    if rank == 0:
+        if report is not None and not report.finish(records):
+            code = EXIT_FAILED
+        _summary(records, time.perf_counter() - start, world, args.quiet, stopped, len(jobs) + len(unusable))
+    return 128 + int(stopped) if stopped else code
+
+
+def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: Optional[str]) -> Tuple[List[Job], List[Tuple[str, str]]]:
+    """The jobs, sorted by input path: each input file with its target, the output folder plus the
+    file's path relative to the folder it was found in (a file or glob match: its own folder;
+    symbolic links are not followed out of it). A folder's scan skips the output folder. A file
+    reached twice is one job, named after the real file where a link and its target are both
+    found. Also the inputs that name no usable file, with the reason: (input, reason)."""
+    found: Dict[Path, Tuple[bool, str, Job]] = {}
+    unusable = []
+    for pattern in inputs:
+        path = Path(pattern)
+        if path.is_dir():  # never the outputs of an earlier run into a folder inside this one
+            candidates = [(m, m.relative_to(path)) for m in (path.rglob("*") if recursive else path.glob("*"))
+                          if m.is_file() and _is_cloud_name(m) and not _inside(m, output_dir)]
+        elif path.exists():
+            candidates = [(path, Path(path.name))] if _is_cloud_name(path) else []
+            if not candidates:
+                unusable.append((pattern, _why_not_a_cloud(path)))
+        else:
+            candidates = [(Path(m), Path(Path(m).name)) for m in glob.glob(pattern, recursive=recursive) if Path(m).is_file() and _is_cloud_name(Path(m))]
+            if not candidates:
+                unusable.append((pattern, "no matching point-cloud file" if glob.has_magic(pattern) else "no such file"))
+        for file, relative in candidates:
+            target = output_dir / relative
+            if fmt:
+                target = target.with_suffix("." + fmt)
+            key = (file.is_symlink(), str(file))  # the real file first, then by name
+            real = file.resolve()
+            if real not in found or key < found[real][:2]:
+                found[real] = (*key, Job(file, target))
+    return sorted((entry[2] for entry in found.values()), key=lambda j: str(j.source)), unusable
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return folder.resolve() in path.resolve().parents or Path(os.path.abspath(folder)) in Path(os.path.abspath(path)).parents
+
+
+def _is_cloud_name(path: Path) -> bool:
+    return path.suffix.lower() in FORMATS and not path.name.startswith(".")
+
+
+def _why_not_a_cloud(path: Path) -> str:
+    if path.name.startswith("."):
+        return "a hidden file (names starting with '.' are skipped)"
+    return f"unsupported extension {path.suffix!r} (supported: {', '.join(sorted(FORMATS))})"
+
+
+def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
+    """Raise :class:`UsageError` for a plan that could lose data, before any file is touched."""
     if not jobs:
-        print("rpca-denoise: no point-cloud files found in " + " ".join(args.inputs), file=sys.stderr)
-        return EXIT_USAGE
+        raise UsageError("no point-cloud files found in " + " ".join(args.inputs))
     output = args.output_dir.resolve()
-    own_folders = {j.source.resolve().parent for j in jobs}
-    if output in own_folders and not args.overwrite:
-        print(f"rpca-denoise: refusing to write into {args.output_dir}, the folder of an input; pass --overwrite to allow it", file=sys.stderr)
-        return EXIT_USAGE
+    if output in {j.source.resolve().parent for j in jobs} and not args.overwrite:
+        raise UsageError(f"refusing to write into {args.output_dir}, the folder of an input; pass --overwrite to allow it")
+    by_target: Dict[Path, List[Job]] = {}
+    for job in jobs:
+        by_target.setdefault(job.target.resolve(), []).append(job)
+    for target, same in by_target.items():
+        if len(same) > 1:
+            raise UsageError(f"{' and '.join(str(j.source) for j in same)} would be written to the same output {same[0].target}; "
+                             "run them into separate output folders, or rename one")
+    if args.report:
+        report = args.report.resolve()
+        clash = next((j for j in jobs if report in (j.source.resolve(), j.target.resolve())), None)
+        if clash is not None:
+            role = "input" if report == clash.source.resolve() else "output"
+            raise UsageError(f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose another path")
+        if report.is_dir():
+            raise UsageError(f"--report {args.report} is a folder; give a file path")
 
-    rank, world, local_rank, share = distributed_share(jobs)
-    device = torch.device(f"cuda:{local_rank}" if args.device == "cuda" and world > 1 else args.device)
-    dtype = getattr(torch, args.dtype)
-    switches = dict(weighting=args.weighting, shift=not args.no_shift, shrink=not args.no_shrink, bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend)
 
-    records, todo = [], []
-    inputs = {j.source.resolve() for j in jobs}
+def distributed_environment() -> Tuple[int, int, int]:
+    """(rank, world size, local rank) from torchrun's variables, checked: a stale or partial set
+    (no launcher, MASTER_ADDR missing, a rank outside the world) is a :class:`UsageError`."""
+    names = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
+    raw = {n: os.environ.get(n) for n in names}
+    if raw["RANK"] is None and raw["WORLD_SIZE"] is None:
+        return 0, 1, 0
+    try:
+        rank, world, local_rank = (int(raw[n] if raw[n] is not None else default) for n, default in zip(names, ("0", "1", "0")))
+    except ValueError:
+        raise UsageError("RANK, WORLD_SIZE and LOCAL_RANK must be integers, got " + ", ".join(f"{n}={raw[n]!r}" for n in names)) from None
+    if world < 1 or not 0 <= rank < world:
+        raise UsageError(f"RANK={rank} and WORLD_SIZE={world} do not describe a process of the run (0 <= RANK < WORLD_SIZE)")
+    if world > 1 and not (os.environ.get("MASTER_ADDR") and os.environ.get("MASTER_PORT")):
+        raise UsageError(f"WORLD_SIZE={world} but MASTER_ADDR or MASTER_PORT is not set: stale variables from another run? "
+                         "Unset RANK and WORLD_SIZE, or start the command under torchrun")
+    return rank, world, local_rank
+
+
+def _rendezvous(timeout: float, world: int):
+    """Join the other processes within ``timeout`` seconds; return a process group for the final
+    gather of the records, whose timeout allows the processes to finish hours apart."""
+    import torch.distributed as dist
+
+    try:
+        dist.init_process_group("gloo", timeout=timedelta(seconds=timeout))
+    except Exception as error:
+        raise UsageError(f"could not reach the other {world - 1} process(es) at {os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} "
+                         f"within {timeout:g} s ({type(error).__name__}); stale RANK/WORLD_SIZE in the environment? "
+                         "Unset them, or start the command under torchrun") from None
+    return dist.new_group(backend="gloo", timeout=timedelta(days=7))
+
+
+def _raise_stopped(signum, frame) -> None:
+    raise Stopped()
+
+
+class Report:
+    """The --report file: a JSON line per file as it finishes, flushed, in a temporary beside the
+    path; :meth:`finish` writes every record in file order and renames it into place."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            remove_stale_temporaries(path)
+            self.temporary = create_temporary(path)
+            self.file = open(self.temporary, "wb", buffering=0)  # nothing left to flush at close
+        except OSError as error:
+            raise UsageError(f"cannot write the report {path}: {error.strerror or error}") from None
+        self.error: Optional[str] = None
+
+    def add(self, record: dict) -> None:
+        if self.error is None:
+            try:
+                _write_all(self.file, (json.dumps(record) + "\n").encode())
+            except OSError as error:
+                self.error = error.strerror or str(error)
+
+    def finish(self, records: List[dict]) -> bool:
+        """Write all records and put the report in place; False, with a message, if that fails."""
+        try:
+            self.file.seek(0)
+            self.file.truncate()
+            _write_all(self.file, "".join(json.dumps(r) + "\n" for r in records).encode())
+            self.file.close()
+            os.replace(self.temporary, self.path)
+            return True
+        except OSError as error:
+            self.file.close()
+            self.temporary.unlink(missing_ok=True)
+            print(f"rpca-denoise: cannot write the report {self.path}: {error.strerror or error}", file=sys.stderr)
+            return False
+
+
+def _write_all(file, data: bytes) -> None:
+    """Write all of data to an unbuffered file (a raw write may take only part of it)."""
+    view = memoryview(data)
+    while view:
+        view = view[file.write(view):]
+
+
+def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, add, where: Tuple[int, int]) -> None:
+    """Process this process's jobs (``where``: its rank and the world size), passing a record for
+    each to ``add`` as it finishes."""
+    inputs = {j.source.resolve() for j in share}
+    todo = []
     for job in share:
+        remove_stale_temporaries(job.target)
         if job.target.resolve() in inputs:
-            records.append(_record(job, "failed", error="the output would replace an input file"))
+            add(_record(job, "failed", error="the output would replace an input file"))
         elif job.target.exists() and args.skip_existing:
-            records.append(_record(job, "skipped"))
+            add(_record(job, "skipped"))
         elif job.target.exists() and not args.overwrite:
-            records.append(_record(job, "failed", error="the output exists; pass --skip-existing or --overwrite"))
+            add(_record(job, "failed", error="the output exists; pass --skip-existing or --overwrite"))
         else:
             todo.append(job)
-
-    start = time.perf_counter()
-    loader = torch.utils.data.DataLoader(CloudFiles(todo), batch_size=args.batch_size, num_workers=args.workers, collate_fn=_collate)
-    progress = None if args.quiet else _progress(len(todo), rank, world)
-    points_done = 0
-    for batch in loader:
-        readable = [(todo[i], cloud) for i, cloud, error in batch if error is None]
-        for i, _, error in batch:
-            if error is not None:
-                records.append(_record(todo[i], "failed", error=error))
-        began = time.perf_counter()
-        try:
-            results = _denoise_batch([c for _, c in readable], args.k, device, dtype, switches, args.normals) if readable else []
-            failure = None
-        except Exception as error:  # one bad batch must not stop the run
-            results, failure = [], f"{type(error).__name__}: {error}"
-        seconds = (time.perf_counter() - began) / max(1, len(readable))
-        for n, (job, cloud) in enumerate(readable):
-            if failure is not None:
-                records.append(_record(job, "failed", points=len(cloud.points), error=failure))
-                continue
-            try:
-                write_cloud(job.target, cloud, *results[n])
-                records.append(_record(job, "done", points=len(cloud.points), seconds=seconds))
-                points_done += len(cloud.points)
-            except Exception as error:
-                records.append(_record(job, "failed", points=len(cloud.points), error=f"cannot write: {error}"))
+    switches = dict(weighting=args.weighting, shift=not args.no_shift, shrink=not args.no_shrink,
+                    bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend)
+    settings = (args.k, device, getattr(torch, args.dtype), switches, args.normals)
+    progress = None if args.quiet else _progress(len(todo), *where)
+    for batch in read_batches(todo, args.batch_size, args.workers, add):
+        for record in _process_batch(batch, settings):
+            add(record)
         if progress is not None:
             progress.update(len(batch))
-            progress.set_postfix_str(f"{points_done / max(time.perf_counter() - start, 1e-9):,.0f} points/s")
     if progress is not None:
         progress.close()
 
-    records = _gather_records(records, rank, world)
-    if rank == 0:
-        if args.report:
-            _write_report(args.report, records)
-        if not args.quiet:
-            _summary(records, time.perf_counter() - start, world)
-    return EXIT_FAILED if any(r["status"] == "failed" for r in records) else EXIT_OK
+
+def read_batches(todo: List[Job], batch_size: int, workers: int, add):
+    """Yield batches of (job, cloud), in order, as files are read (by ``workers`` processes ahead of
+    the filter, or here). A file that cannot be read gets a failed record through ``add``."""
+    batch = []
+    for job, (cloud, error) in zip(todo, _read_all(todo, workers)):
+        if error is not None:
+            add(_record(job, "failed", error=error))
+            continue
+        batch.append((job, cloud))
+        if len(batch) == batch_size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _read_all(todo: List[Job], workers: int):
+    """(cloud, error) for each job in order. With workers, up to 2 files per worker are read ahead.
+    When a reading process dies (killed, out of memory) every read in flight is lost: each is
+    retried alone, and the one that dies again fails ("the process reading this file died")."""
+    if not workers:
+        yield from (read_job(job) for job in todo)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = multiprocessing.get_context("fork")
+
+    def start(count: int):
+        return ProcessPoolExecutor(count, mp_context=context, initializer=_reader_signals)
+
+    pool = start(workers)
+    ahead = {}
+    try:
+        for i in range(len(todo)):
+            try:
+                for j in range(i, min(i + 2 * workers, len(todo))):
+                    if j not in ahead:
+                        ahead[j] = pool.submit(read_job, todo[j])
+                result = ahead[i].result()
+            except BrokenProcessPool:
+                pool.shutdown(wait=False, cancel_futures=True)
+                ahead = {j: _Done(_read_alone(todo[j], start)) for j in sorted({i, *ahead})}
+                pool = start(workers)
+                result = ahead[i].result()
+            del ahead[i]
+            yield result
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _read_alone(job: Job, start):
+    """Read one file in a process of its own: (None, the reason) if that process dies too."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = start(1)
+    try:
+        return pool.submit(read_job, job).result()
+    except BrokenProcessPool:
+        return None, "the process reading this file died (killed, or out of memory?)"
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _reader_signals() -> None:
+    """In a reading process: Ctrl-C is the main process's to handle; SIGTERM just ends it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+class _Done:
+    """A finished read, in place of a future."""
+
+    def __init__(self, result) -> None:
+        self._result = result
+
+    def result(self):
+        return self._result
+
+
+def read_job(job: Job):
+    """(cloud, None), or (None, the reason) for a file that cannot be read."""
+    try:
+        return read_cloud(job.source), None
+    except CloudFileError as error:
+        return None, str(error)
+    except OSError as error:
+        return None, f"cannot open: {error.strerror or error}"
+
+
+def _process_batch(batch, settings) -> List[dict]:
+    """Denoise and write a batch of (job, cloud); a batch that fails is retried cloud by cloud, so
+    one bad cloud fails only its own file."""
+    began = time.perf_counter()
+    try:
+        results = _denoise_batch([cloud for _, cloud in batch], *settings)
+    except Exception as error:
+        if len(batch) > 1:
+            return [record for one in batch for record in _process_batch([one], settings)]
+        job, cloud = batch[0]
+        return [_record(job, "failed", points=len(cloud.points), error=f"{type(error).__name__}: {error}")]
+    seconds = (time.perf_counter() - began) / len(batch)
+    records = []
+    for (job, cloud), (points, normals) in zip(batch, results):
+        try:
+            write_cloud(job.target, cloud, points, normals)
+            records.append(_record(job, "done", points=len(cloud.points), seconds=seconds))
+        except Exception as error:
+            records.append(_record(job, "failed", points=len(cloud.points), error=f"cannot write: {error}"))
+    return records
 
 
 def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
-    """Denoise clouds as one padded batch; each is centred on its own bounding-box centre in float64
-    first, so float32 computing keeps coordinates far from the origin exact."""
-    centres = [(c.points.max(0) + c.points.min(0)) / 2 for c in clouds]
+    """Denoise clouds as one padded batch. Each is moved to its own unit frame in float64 first
+    (bounding-box centre, largest half-width), so float32 computing keeps the precision of
+    coordinates far from the origin, and of any magnitude. Clouds of fewer than 3 points pass
+    through bit for bit."""
+    frames = [_unit_frame(c.points) for c in clouds]
     lengths = torch.tensor([len(c.points) for c in clouds])
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
-    for b, (cloud, centre) in enumerate(zip(clouds, centres)):
-        padded[b, : len(cloud.points)] = torch.as_tensor(cloud.points - centre, dtype=dtype)
+    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
+        padded[b, : len(cloud.points)] = torch.as_tensor((cloud.points - centre) / radius, dtype=dtype)
     res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
-    for b, (cloud, centre) in enumerate(zip(clouds, centres)):
+    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
         n = len(cloud.points)
-        out.append((points[b, :n] + centre, normals[b, :n] if want_normals else None))
+        denoised = cloud.points if n < 3 else points[b, :n] * radius + centre
+        if not np.isfinite(denoised).all():
+            raise OverflowError("the denoised coordinates exceed the float64 range")
+        out.append((denoised, normals[b, :n] if want_normals else None))
     return out
+
+
+def _unit_frame(points: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Bounding-box centre (3,) and largest half-width of points (N, 3), without overflow."""
+    lowest, highest = points.min(0), points.max(0)
+    radius = float((highest / 2 - lowest / 2).max())
+    return lowest / 2 + highest / 2, radius if radius > 0 else 1.0
 
 
 def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error: Optional[str] = None) -> dict:
@@ -217,34 +467,29 @@ def _progress(total: int, rank: int, world: int):
     return tqdm(total=total, unit="file", desc="denoising" if world == 1 else f"rank {rank}", position=rank, file=sys.stderr)
 
 
-def _gather_records(records: List[dict], rank: int, world: int) -> List[dict]:
-    """All processes' records on rank 0 (torch.distributed with the gloo backend), in file order."""
-    if world == 1:
+def _gather_records(records: List[dict], group) -> List[dict]:
+    """All processes' records on rank 0 (over ``group``, None for one process), in file order."""
+    if group is None:
         return sorted(records, key=lambda r: r["path"])
     import torch.distributed as dist
 
-    if not dist.is_initialized():
-        dist.init_process_group("gloo")
-    gathered = [None] * world if rank == 0 else None
-    dist.gather_object(records, gathered, dst=0)
+    gathered = [None] * dist.get_world_size() if dist.get_rank() == 0 else None
+    dist.gather_object(records, gathered, dst=0, group=group)
     dist.destroy_process_group()
-    if rank != 0:
+    if gathered is None:
         return records
     return sorted((r for part in gathered for r in part), key=lambda r: r["path"])
 
 
-def _write_report(path: Path, records: List[dict]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        for record in records:
-            f.write(json.dumps(record) + "\n")
-
-
-def _summary(records: List[dict], seconds: float, world: int) -> None:
+def _summary(records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int) -> None:
+    """The summary line (unless quiet), and always the failed files and an interruption."""
     count = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}
     points = sum(r["points"] for r in records if r["status"] == "done")
     where = f" on {world} processes" if world > 1 else ""
-    print(f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}", file=sys.stderr)
+    if stopped:
+        print(f"rpca-denoise: stopped by {signal.Signals(stopped).name} after {len(records)} of {total} files", file=sys.stderr)
+    if not quiet:
+        print(f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}", file=sys.stderr)
     for r in records:
         if r["status"] == "failed":
             print(f"  failed: {r['path']}: {r['error']}", file=sys.stderr)

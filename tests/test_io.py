@@ -75,7 +75,7 @@ def test_text_round_trip_keeps_other_columns_verbatim(tmp_path, rng, suffix, sep
         assert fields[3:] == [f"{i * 0.5:.1f}", f"0{i % 3}"]  # "01" stays "01"
 
 
-def test_xyz_with_normals(tmp_path, rng):
+def test_xyz_with_normals_reads_them_and_never_overwrites_unnamed_columns(tmp_path, rng):
     p = rng.random((20, 3))
     n = rng.standard_normal((20, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -83,7 +83,9 @@ def test_xyz_with_normals(tmp_path, rng):
     cloud = read_cloud(tmp_path / "in.xyz")
     np.testing.assert_allclose(cloud.normals, n, atol=1e-15)
     write_cloud(tmp_path / "out.xyz", cloud, p, -n)
-    np.testing.assert_allclose(np.loadtxt(tmp_path / "out.xyz")[:, 3:], -n, atol=1e-15)
+    out = np.loadtxt(tmp_path / "out.xyz")
+    np.testing.assert_array_equal(out[:, 3:6], np.loadtxt(tmp_path / "in.xyz")[:, 3:])  # unnamed: kept
+    np.testing.assert_allclose(out[:, 6:], -n, atol=1e-15)
 
 
 def test_colour_columns_are_not_mistaken_for_normals(tmp_path, rng):
@@ -170,7 +172,10 @@ def test_conversion_between_formats_keeps_coordinates(tmp_path, rng):
         ("nan.xyz", "1 2 3\nnan 1 2\n", "NaN"),
         ("words.xyz", "1 2 3\n4 five 6\n", "non-numeric"),
         ("bad.ply", "ply\nformat nonsense\n", "cannot read ply"),
-        ("bad.npy", "not numpy", "cannot read npy"),
+        ("bad.npy", "not numpy", "not a NumPy .npy file"),
+        ("bad.npz", "hello", "not a NumPy .npz archive"),
+        ("semi.csv", "x;y;z\n1;2;3\n", "separated by ';'"),
+        ("comma.xyz", "1,5 2,5 3,5\n", "decimal mark"),
         ("cloud.obj", "v 1 2 3", "unsupported extension"),
     ],
 )

@@ -1,32 +1,43 @@
 """Point-cloud files through maintained libraries, every attribute carried through.
 
-Formats: PLY (ASCII and binary, plyfile), XYZ / TXT / CSV (numeric columns, x y z first),
-NPY / NPZ (numpy), LAS / LAZ (laspy, the optional extra ``rpca-torch[las]``).
+Formats: PLY (ASCII and binary, plyfile), XYZ / TXT / PTS / CSV (numeric columns, x y z first;
+rpca_torch.data.text), NPY / NPZ (numpy), LAS / LAZ (laspy, the optional extra ``rpca-torch[las]``).
 
 :func:`read_cloud` returns a :class:`PointCloudFile`: the coordinates as float64 plus whatever the
 file holds besides; :func:`write_cloud` writes it back with new coordinates (and optionally
-normals), every other attribute unchanged. Writing goes to a temporary file in the target's folder
-that is renamed into place, so an interrupted write never leaves a partial file.
+normals), every other attribute unchanged, or converts it to another format with its per-point
+attributes (rpca_torch.data.convert). Coordinates stored as integers are rounded, and a value
+outside the integer type's range is refused, never wrapped. Writing goes to a temporary file in
+the target's folder (created with the umask's permissions) that is renamed into place, so an
+interrupted write never leaves a partial file under the target's name; a killed process's
+temporary is removed by :func:`remove_stale_temporaries`.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
-from dataclasses import dataclass, field, replace
+import re
+import secrets
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Tuple, Union
+from typing import Any, List, Optional, Tuple, Union
 
 import numpy as np
 import torch
 from plyfile import PlyData, PlyElement
 
+from .text import TextTableError, read_table, write_table
+
 PathLike = Union[str, Path]
 FORMATS = {".ply": "ply", ".xyz": "text", ".txt": "text", ".csv": "text", ".pts": "text", ".npy": "npy", ".npz": "npz", ".las": "las", ".laz": "las"}
+NORMAL_NAMES = ("nx", "ny", "nz")
+# Bytes of the target's name kept in its temporary's name: with ".XXXXXXXX.tmp" and the
+# extension, the temporary fits the 255-byte limit of common file systems.
+_TEMPORARY_NAME_BYTES = 200
 
 
 class CloudFileError(ValueError):
-    """A file that cannot be read as a point cloud; the message says why."""
+    """A file that cannot be read, or data that cannot be written, as a point cloud; the message says why."""
 
 
 @dataclass
@@ -36,7 +47,7 @@ class PointCloudFile:
     points: (N, 3) float64 coordinates (LAS: scaled, in the file's units).
     normals: (N, 3) or None, where the file has them.
     source: what the writer needs to write the same kind of file back (the PLY data, the text
-        table and header, the NPZ arrays, the LAS data); opaque to callers.
+        table, the NPY array, the NPZ arrays, the LAS data); opaque to callers.
     """
 
     points: np.ndarray
@@ -69,23 +80,78 @@ def read_cloud(path: PathLike) -> PointCloudFile:
 
 def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray] = None) -> None:
     """Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
-    format its extension names, atomically. Converting between kinds keeps the coordinates and
-    normals (attributes only carry over within a kind)."""
+    format its extension names, atomically. Another format than the cloud's gets its per-point
+    attributes too, or a :class:`CloudFileError` saying which one it cannot hold."""
+    from .convert import needs_conversion, write_converted
+
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
         raise ValueError(f"unsupported output extension {path.suffix!r}")
-    if kind != cloud.kind:
-        cloud = PointCloudFile(cloud.points, cloud.normals, kind)  # a bare cloud of the new kind
+    points = np.asarray(points, dtype=np.float64)
+    if not np.isfinite(points).all():
+        raise CloudFileError("refusing to write non-finite coordinates")
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(handle)
+    temporary = create_temporary(path)
     try:
-        _WRITERS[kind](Path(temporary), cloud, np.asarray(points, dtype=np.float64), normals)
+        if needs_conversion(cloud, path):
+            write_converted(temporary, cloud, points, normals)
+        else:
+            _WRITERS[kind](temporary, cloud, points, normals)
         os.replace(temporary, path)
     except BaseException:
-        Path(temporary).unlink(missing_ok=True)
+        temporary.unlink(missing_ok=True)
         raise
+
+
+def _temporary_prefix(path: Path) -> str:
+    return os.fsdecode(os.fsencode("." + path.name)[:_TEMPORARY_NAME_BYTES])
+
+
+def create_temporary(path: Path) -> Path:
+    """A new empty file beside ``path``, mode 0666 less the umask (mkstemp's would be 0600)."""
+    while True:
+        temporary = path.parent / f"{_temporary_prefix(path)}.{secrets.token_hex(4)}.tmp{path.suffix}"
+        try:
+            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return temporary
+        except FileExistsError:
+            continue
+
+
+def remove_stale_temporaries(path: PathLike) -> List[Path]:
+    """Remove the temporaries that a killed write of ``path`` left beside it; return them."""
+    path = Path(path)
+    pattern = re.compile(re.escape(_temporary_prefix(path)) + r"\.[A-Za-z0-9_]{8}\.tmp" + re.escape(path.suffix))
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return []
+    stale = [path.parent / name for name in names if pattern.fullmatch(name)]
+    for temporary in stale:
+        temporary.unlink(missing_ok=True)
+    return stale
+
+
+def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.ndarray:
+    """``values`` as ``dtype`` for a file: integers rounded, and refused (never wrapped) outside
+    the type's range; floats refused where they overflow it."""
+    dtype = np.dtype(dtype)
+    if dtype.kind in "iu":
+        rounded = np.rint(values)
+        info = np.iinfo(dtype)
+        if rounded.size and (rounded.min() < info.min or rounded.max() > info.max):
+            raise CloudFileError(
+                f"the denoised {what} span [{rounded.min():g}, {rounded.max():g}], outside the range "
+                f"[{info.min}, {info.max}] of the file's {dtype} values; write a float format (--format ply or npz)"
+            )
+        return rounded.astype(dtype)
+    if dtype.kind == "f":
+        cast = values.astype(dtype)
+        if not np.isfinite(cast).all():
+            raise CloudFileError(f"the denoised {what} overflow the file's {dtype} values")
+        return cast
+    return values
 
 
 # PLY -------------------------------------------------------------------------------------------
@@ -99,120 +165,41 @@ def _read_ply(path: Path) -> PointCloudFile:
     if missing:
         raise CloudFileError(f"the PLY vertices lack {', '.join(missing)}")
     points = np.stack([vertex[c].astype(np.float64) for c in "xyz"], 1)
-    normals = np.stack([vertex[c].astype(np.float64) for c in ("nx", "ny", "nz")], 1) if {"nx", "ny", "nz"} <= set(vertex.dtype.names) else None
+    normals = np.stack([vertex[c].astype(np.float64) for c in NORMAL_NAMES], 1) if set(NORMAL_NAMES) <= set(vertex.dtype.names) else None
     return PointCloudFile(points, normals, "ply", ply)
 
 
 def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
-    ply: Optional[PlyData] = cloud.source
-    if ply is None:
-        vertex = np.empty(len(points), dtype=[(c, "<f8") for c in "xyz"])
-        elements, text, byte_order, comments = [], False, "<", []
-    else:
-        vertex = ply["vertex"].data.copy()
-        elements = [e for e in ply.elements if e.name != "vertex"]
-        text, byte_order, comments = ply.text, ply.byte_order, list(ply.comments)
-    if normals is not None and not {"nx", "ny", "nz"} <= set(vertex.dtype.names):
-        grown = np.empty(len(vertex), dtype=vertex.dtype.descr + [(c, "<f4") for c in ("nx", "ny", "nz")])
+    ply: PlyData = cloud.source
+    vertex = ply["vertex"].data.copy()
+    elements = [e for e in ply.elements if e.name != "vertex"]
+    if normals is not None and not set(NORMAL_NAMES) <= set(vertex.dtype.names):
+        grown = np.empty(len(vertex), dtype=vertex.dtype.descr + [(c, "<f4") for c in NORMAL_NAMES])
         for name in vertex.dtype.names:
             grown[name] = vertex[name]
         vertex = grown
     for i, c in enumerate("xyz"):
-        vertex[c] = points[:, i]
+        vertex[c] = store(points[:, i], vertex.dtype[c])
     if normals is not None:
-        for i, c in enumerate(("nx", "ny", "nz")):
-            vertex[c] = normals[:, i]
-    out = PlyData([PlyElement.describe(vertex, "vertex")] + elements, text=text, byte_order=byte_order, comments=comments)
+        for i, c in enumerate(NORMAL_NAMES):
+            vertex[c] = store(normals[:, i], vertex.dtype[c], "normals")
+    out = PlyData([PlyElement.describe(vertex, "vertex")] + elements, text=ply.text, byte_order=ply.byte_order,
+                  comments=list(ply.comments), obj_info=list(ply.obj_info))
     out.write(str(path))
 
 
-# Text tables -----------------------------------------------------------------------------------
-
-@dataclass
-class _TextTable:
-    header: list  # lines before the data (comments, a column-name row), written back as they were
-    rows: list  # the data rows as lists of strings; columns beyond x y z are kept as text
-    delimiter: Optional[str]  # None: white space
-    separator: str = " "  # what joins the columns when writing: the input's own (",", tab or space)
-
+# Text tables (rpca_torch.data.text) -------------------------------------------------------------
 
 def _read_text(path: Path) -> PointCloudFile:
-    delimiter = "," if path.suffix.lower() == ".csv" else None
-    header, rows = [], []
-    with open(path, encoding="utf-8") as f:
-        for number, line in enumerate(f, 1):
-            stripped = line.strip()
-            if not stripped:
-                continue
-            fields = [v.strip() for v in stripped.split(delimiter)]
-            if not rows and (stripped.startswith(("#", "//")) or not _is_number(fields[0])):
-                header.append(line.rstrip("\n"))
-                continue
-            if not rows:
-                first_line = line
-            if len(fields) < 3:
-                raise CloudFileError(f"line {number} has {len(fields)} column(s), at least 3 (x y z) are needed")
-            if rows and len(fields) != len(rows[0]):
-                raise CloudFileError(f"line {number} has {len(fields)} columns, the first data line {len(rows[0])}")
-            rows.append(fields)
-    if not rows:
-        raise CloudFileError("the file holds no points")
     try:
-        points = np.array([[float(v) for v in r[:3]] for r in rows])
-    except ValueError as error:
-        raise CloudFileError(f"non-numeric coordinate: {error}") from None
-    separator = delimiter or ("\t" if "\t" in first_line else " ")
-    return PointCloudFile(points, _text_normals(rows, _names(header, delimiter)), "text", _TextTable(header, rows, delimiter, separator))
-
-
-def _text_normals(rows: list, names: list) -> Optional[np.ndarray]:
-    """Columns 4-6 as normals: when the header names them nx ny nz, or, without names, when they
-    are unit vectors (x y z nx ny nz files); never colours or other attributes."""
-    if len(rows[0]) < 6 or (names and names[3:6] != ["nx", "ny", "nz"]):
-        return None
-    try:
-        normals = np.array([[float(v) for v in r[3:6]] for r in rows])
-    except ValueError:
-        return None
-    if not names and not np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-3):
-        return None
-    return normals
-
-
-def _names(header: list, delimiter: Optional[str]) -> list:
-    """Column names from a header row such as 'x,y,z,nx,ny,nz,intensity' (lower case), or []."""
-    for line in reversed(header):
-        names = [n.strip().lstrip("#").strip().lower() for n in line.split(delimiter)]
-        if names and names[0] in ("x", "//x", "#x"):
-            return [n.lstrip("/#") for n in names]
-    return []
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+        points, normals, table = read_table(path)
+    except TextTableError as error:
+        raise CloudFileError(str(error)) from None
+    return PointCloudFile(points, normals, "text", table)
 
 
 def _write_text(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
-    table: Optional[_TextTable] = cloud.source
-    if table is None:
-        separator = "," if path.suffix.lower() == ".csv" else " "
-        table = _TextTable([], [[] for _ in range(len(points))], separator.strip() or None, separator)
-    sep = table.separator
-    has_normals = cloud.normals is not None and table.rows and len(table.rows[0]) >= 6
-    with open(path, "w", encoding="utf-8") as f:
-        for line in table.header:
-            f.write(line + "\n")
-        for i, row in enumerate(table.rows):
-            coords = [repr(float(v)) for v in points[i]]
-            rest = row[3:]
-            if normals is not None:
-                n = [repr(float(v)) for v in normals[i]]
-                rest = n + rest[3:] if has_normals else rest + n
-            f.write(sep.join(coords + rest) + "\n")
+    write_table(path, cloud.source, points, normals)
 
 
 # NumPy -----------------------------------------------------------------------------------------
@@ -221,30 +208,42 @@ _NPZ_KEYS = ("points", "pos", "xyz", "coords", "vertices")
 
 
 def _read_npy(path: Path) -> PointCloudFile:
+    _check_magic(path, b"\x93NUMPY", "a NumPy .npy file")
     array = np.load(path, allow_pickle=False)
     if array.ndim != 2 or array.shape[1] < 3:
         raise CloudFileError(f"expected an (N, >=3) array, got shape {array.shape}")
-    normals = array[:, 3:6].astype(np.float64) if array.shape[1] >= 6 else None
-    return PointCloudFile(array[:, :3].astype(np.float64), normals, "npy", array)
+    _check_real(array.dtype)
+    return PointCloudFile(array[:, :3].astype(np.float64), None, "npy", array)
+
+
+def _check_real(dtype: np.dtype) -> None:
+    if dtype.kind in "cb":
+        raise CloudFileError(f"coordinates must be real numbers, got a {dtype} array")
 
 
 def _write_npy(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+    """Columns 4 on unchanged; normals appended as three more columns (an NPY names no columns,
+    so none is taken for normals), an integer array becoming float64 to hold them."""
     array = cloud.source
-    if array is None:
-        array = points.copy()
+    if normals is not None and array.dtype.kind in "iu":
+        array = array.astype(np.float64)
     else:
         array = array.copy()
-        array[:, :3] = points
+    array[:, :3] = store(points, array.dtype)
     if normals is not None:
-        if array.shape[1] >= 6 and cloud.normals is not None:
-            array[:, 3:6] = normals
-        else:
-            array = np.concatenate([array, normals.astype(array.dtype)], 1)
+        array = np.concatenate([array, store(normals, array.dtype, "normals")], 1)
     with open(path, "wb") as f:
         np.save(f, array)
 
 
+def _check_magic(path: Path, magic: bytes, what: str) -> None:
+    with open(path, "rb") as f:
+        if f.read(len(magic)) != magic:
+            raise CloudFileError(f"not {what}: it does not start with the format's signature")
+
+
 def _read_npz(path: Path) -> PointCloudFile:
+    _check_magic(path, b"PK", "a NumPy .npz archive (a zip file)")
     with np.load(path, allow_pickle=False) as archive:
         arrays = {name: archive[name] for name in archive.files}
     key = next((k for k in _NPZ_KEYS if k in arrays), None)
@@ -253,19 +252,23 @@ def _read_npz(path: Path) -> PointCloudFile:
     points = arrays[key]
     if points.ndim != 2 or points.shape[1] < 3:
         raise CloudFileError(f"'{key}' must be (N, >=3), got shape {points.shape}")
+    _check_real(points.dtype)
     normals = arrays.get("normals")
     normals = normals.astype(np.float64) if normals is not None and normals.shape == (len(points), 3) else None
     return PointCloudFile(points[:, :3].astype(np.float64), normals, "npz", (key, arrays))
 
 
 def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
-    key, arrays = cloud.source if cloud.source is not None else ("points", {"points": points})
+    key, arrays = cloud.source
     arrays = dict(arrays)
     original = arrays[key]
     updated = original.copy()
-    updated[:, :3] = points
+    updated[:, :3] = store(points, original.dtype)
     arrays[key] = updated
     if normals is not None:
+        existing = arrays.get("normals")
+        if existing is not None and existing.shape != (len(points), 3):
+            raise CloudFileError(f"the archive's 'normals' array has shape {existing.shape}, not one normal per point; refusing to replace it")
         arrays["normals"] = normals.astype(original.dtype if original.dtype.kind == "f" else np.float64)
     with open(path, "wb") as f:
         np.savez(f, **arrays)
@@ -281,29 +284,28 @@ def _read_las(path: Path) -> PointCloudFile:
     las = laspy.read(str(path))
     points = np.stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64), np.asarray(las.z, dtype=np.float64)], 1)
     names = set(las.point_format.dimension_names)
-    normals = np.stack([np.asarray(las[c], dtype=np.float64) for c in ("nx", "ny", "nz")], 1) if {"nx", "ny", "nz"} <= names else None
+    normals = np.stack([np.asarray(las[c], dtype=np.float64) for c in NORMAL_NAMES], 1) if set(NORMAL_NAMES) <= names else None
     return PointCloudFile(points, normals, "las", las)
 
 
 def _write_las(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
     import laspy
 
-    las = cloud.source
-    if las is None:
-        header = laspy.LasHeader(point_format=3, version="1.2")
-        header.offsets = points.min(0)
-        header.scales = np.full(3, 1e-4)  # 0.1 mm in the file's units
-        las = laspy.LasData(header)
-        las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    else:
-        las = laspy.LasData(las.header.copy(), points=las.points.copy())
-        las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]  # quantised to the header's scale and offset
+    las = laspy.LasData(cloud.source.header.copy(), points=cloud.source.points.copy())
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]  # quantised to the header's scale and offset
     if normals is not None:
-        if not {"nx", "ny", "nz"} <= set(las.point_format.dimension_names):
-            las.add_extra_dims([laspy.ExtraBytesParams(name=c, type=np.float32) for c in ("nx", "ny", "nz")])
-        for i, c in enumerate(("nx", "ny", "nz")):
-            las[c] = normals[:, i].astype(np.float32)
+        add_las_normals(las, normals)
     las.write(str(path))
+
+
+def add_las_normals(las, normals: np.ndarray) -> None:
+    """Set (adding where missing) the float32 extra dimensions nx ny nz of ``las``."""
+    import laspy
+
+    if not set(NORMAL_NAMES) <= set(las.point_format.dimension_names):
+        las.add_extra_dims([laspy.ExtraBytesParams(name=c, type=np.float32) for c in NORMAL_NAMES])
+    for i, c in enumerate(NORMAL_NAMES):
+        las[c] = normals[:, i].astype(np.float32)
 
 
 _READERS = {"ply": _read_ply, "text": _read_text, "npy": _read_npy, "npz": _read_npz, "las": _read_las}
@@ -314,10 +316,9 @@ _WRITERS = {"ply": _write_ply, "text": _write_text, "npy": _write_npy, "npz": _w
 
 def save_ply(path: PathLike, points: torch.Tensor, normals: Optional[torch.Tensor] = None, binary: bool = True) -> None:
     """Write points (N, 3) and optional normals (N, 3) as a new PLY file (binary unless ``binary=False``)."""
-    cloud = PointCloudFile(points.detach().cpu().double().numpy(), None, "ply")
-    if not binary:
-        vertex = np.empty(len(cloud.points), dtype=[(c, "<f8") for c in "xyz"])
-        cloud = replace(cloud, source=PlyData([PlyElement.describe(vertex, "vertex")], text=True))
+    coordinates = points.detach().cpu().double().numpy()
+    vertex = np.empty(len(coordinates), dtype=[(c, "<f8") for c in "xyz"])
+    cloud = PointCloudFile(coordinates, None, "ply", PlyData([PlyElement.describe(vertex, "vertex")], text=not binary))
     write_cloud(path, cloud, cloud.points, None if normals is None else normals.detach().cpu().double().numpy())
 
 
