@@ -120,8 +120,9 @@ def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tens
     Scale-normalised first, so no tolerance depends on the coordinates' units. A null vector
     of a - l I is only accurate where l is isolated (where two eigenvalues tie, a - l I has
     rank 1 and the cross products of its rows are rounding noise). So the vector of the
-    isolated extreme eigenvalue, l_0 if l_1 - l_0 >= l_2 - l_1 else l_2, is found first
-    (refined once with its Rayleigh quotient), and the other two as the axes of the 2 x 2
+    isolated extreme eigenvalue, l_0 if l_1 - l_0 >= l_2 - l_1 else l_2, is found first (its
+    trigonometric value is accurate to eps of the scale even where the other two tie, so no
+    refinement is needed), and the other two as the axes of the 2 x 2
     restriction of a to the plane orthogonal to it (Eberly's deflation, "A Robust
     Eigensolver for 3 x 3 Symmetric Matrices"), whose angle atan2 gives stably; where those
     two eigenvalues tie, any orthonormal pair of that plane is right.
@@ -132,8 +133,6 @@ def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tens
     low_isolated = (values[..., 1] - values[..., 0] >= values[..., 2] - values[..., 1])[..., None]
     isolated = torch.where(low_isolated, values[..., :1], values[..., 2:])
     first = _null_vector(a - isolated[..., None] * eye)
-    rayleigh = torch.einsum("...i,...ij,...j->...", first, a, first)
-    first = _null_vector(a - rayleigh[..., None, None] * eye)
     u = _perpendicular(first)
     u = u / u.norm(dim=-1, keepdim=True)
     w = _cross(first, u)
