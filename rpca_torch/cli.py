@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -94,45 +94,74 @@ def _device(text: str) -> torch.device:
     return device
 
 
+@dataclass
+class Run:
+    """A checked plan: this process's place in the run, its jobs, and where records go."""
+
+    jobs: List[Job]
+    unusable: List[Tuple[str, str]]  # inputs that name no usable file, with the reason
+    rank: int
+    world: int
+    device: torch.device
+    report: Optional["Report"]
+    group: Any  # the process group of a distributed run, else None
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.k < 3 or args.batch_size < 1 or args.workers < 0:
         parser.error("--k must be >= 3, --batch-size >= 1 and --workers >= 0")
     try:
-        jobs, unusable = collect_jobs(args.inputs, args.output_dir, args.recursive, args.format)
-        check_plan(jobs, args)
-        rank, world, local_rank = distributed_environment()
-        group = _rendezvous(args.rendezvous_timeout, world) if world > 1 else None
-        report = Report(args.report) if args.report and rank == 0 else None
+        run = plan(args)
     except UsageError as error:
         print(f"rpca-denoise: {error}", file=sys.stderr)
         return EXIT_USAGE
+    return execute(run, args)
+
+
+def plan(args: argparse.Namespace) -> Run:
+    """Everything checked before any file is touched; a refusal is a :class:`UsageError`."""
+    jobs, unusable = collect_jobs(args.inputs, args.output_dir, args.recursive, args.format)
+    check_plan(jobs, args)
+    rank, world, local_rank = distributed_environment()
+    report = Report(args.report) if args.report and rank == 0 else None  # before meeting: a refusal ends every rank
+    try:
+        group = _rendezvous(args.rendezvous_timeout, world) if world > 1 else None
+    except UsageError:
+        if report is not None:
+            report.discard()
+        raise
     device = torch.device(f"cuda:{local_rank}") if args.device == torch.device("cuda") and world > 1 else args.device
+    return Run(jobs, unusable, rank, world, device, report, group)
+
+
+def execute(run: Run, args: argparse.Namespace) -> int:
+    """Process this process's share, stopping cleanly on SIGINT or SIGTERM; the exit status."""
     records: List[dict] = []
 
     def add(record: dict) -> None:
         records.append(record)
-        if report is not None:
-            report.add(record)
+        if run.report is not None:
+            run.report.add(record)
 
     signal.signal(signal.SIGTERM, _raise_stopped)
     start, stopped = time.perf_counter(), None
     try:
-        if rank == 0:
-            for pattern, why in unusable:
+        if run.rank == 0:
+            for pattern, why in run.unusable:
                 add({"path": pattern, "output": None, "status": "failed", "points": 0, "seconds": 0.0, "error": why})
-        run_jobs(jobs[rank::world], args, device, add, (rank, world))
+        run_jobs(run.jobs[run.rank :: run.world], args, run.device, add, (run.rank, run.world))
     except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: keep what is done
         stopped = getattr(interrupt, "signum", signal.SIGINT)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    records = _gather_records(records, group)
+    records = _gather_records(records, run.group)
     code = EXIT_FAILED if any(r["status"] == "failed" for r in records) else EXIT_OK
-    if rank == 0:
-        if report is not None and not report.finish(records):
+    if run.rank == 0:
+        if run.report is not None and not run.report.finish(records):
             code = EXIT_FAILED
-        _summary(records, time.perf_counter() - start, world, args.quiet, stopped, len(jobs) + len(unusable))
+        _summary(records, time.perf_counter() - start, run.world, args.quiet, stopped, len(run.jobs) + len(run.unusable))
     return 128 + int(stopped) if stopped else code
 
 
@@ -265,6 +294,10 @@ class Report:
             except OSError as error:
                 self.error = error.strerror or str(error)
 
+    def discard(self) -> None:
+        self.file.close()
+        self.temporary.unlink(missing_ok=True)
+
     def finish(self, records: List[dict]) -> bool:
         """Write all records and put the report in place; False, with a message, if that fails."""
         try:
@@ -275,8 +308,7 @@ class Report:
             os.replace(self.temporary, self.path)
             return True
         except OSError as error:
-            self.file.close()
-            self.temporary.unlink(missing_ok=True)
+            self.discard()
             print(f"rpca-denoise: cannot write the report {self.path}: {error.strerror or error}", file=sys.stderr)
             return False
 

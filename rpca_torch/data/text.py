@@ -72,13 +72,12 @@ def read_table(path: Path) -> tuple:
             if not data and _header_names(stripped, delimiter):
                 names, name_line = _header_names(stripped, delimiter), number
             continue
-        match = pattern.match(content, offset)
-        first = _split(stripped, delimiter)[0]
-        if not data and (not _is_number(first) or (len(_split(stripped, delimiter)) < 3 and _is_count(stripped))):
+        fields = _split(stripped, delimiter)
+        if not data and (not _is_number(fields[0]) or (len(fields) == 1 and stripped.isdigit())):
             if _header_names(stripped, delimiter):  # a header row such as x,y,z,intensity
                 names, name_line = _header_names(stripped, delimiter), number
             continue  # a title, a header row or a PTS point count
-        fields = _split(stripped, delimiter)
+        match = pattern.match(content, offset)
         if len(fields) < 3 or match is None:
             raise TextTableError(f"line {number + 1} has {len(fields)} column(s), at least 3 (x y z) are needed")
         if columns is None:
@@ -231,10 +230,6 @@ def _is_number(text: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-def _is_count(text: str) -> bool:
-    return text.isdigit()
 
 
 def _why_no_points(lines: List[str], delimiter: Optional[str]) -> str:
