@@ -2,4 +2,5 @@
 
 from .cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # importing the module (doc generators, pkgutil.walk_packages) runs nothing
+    raise SystemExit(main())

@@ -58,9 +58,15 @@ def main(argv=None) -> int:
     final = rpca_denoise(noisy, args.k)
     save_ply(args.output_dir / "noisy.ply", noisy)
     save_ply(args.output_dir / "denoised.ply", final.points, final.normals)
+    written = f"{args.output_dir / 'noisy.ply'}, {args.output_dir / 'denoised.ply'} (with normals)"
+    try:
+        import matplotlib  # noqa: F401  (the viz extra)
+    except ImportError:
+        print(f"wrote {written}; no picture: matplotlib is not installed (pip install 'rpca-torch[viz]')")
+        return 0
     picture = args.output_dir / "before_after.png"
     _plot(noisy, final.points, shape.distance, sigma, picture)
-    print(f"wrote {args.output_dir / 'noisy.ply'}, {args.output_dir / 'denoised.ply'} (with normals) and {picture}")
+    print(f"wrote {written} and {picture}")
     return 0
 
 

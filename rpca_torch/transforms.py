@@ -15,8 +15,9 @@ class RPCADenoise:
 
     Called on a tensor (N, D), returns the denoised tensor. Called on an object with a ``pos``
     attribute (a PyG ``Data``, or any object), returns a shallow copy with ``pos`` denoised and,
-    with ``normals=True``, ``normal`` set to the estimated normals (N, D). Keyword arguments go to
-    :func:`rpca_torch.rpca_denoise`.
+    with ``normals=True``, ``normal`` set to the estimated normals (N, D). A ``batch`` attribute
+    (N,) (a PyG ``Batch``) makes each cloud its own: no neighbourhood crosses two clouds. Keyword
+    arguments go to :func:`rpca_torch.rpca_denoise`.
 
     >>> RPCADenoise(k=8, normals=True)
     RPCADenoise(k=8, normals=True)
@@ -33,7 +34,7 @@ class RPCADenoise:
             return rpca_denoise(data, self.k, **self.kwargs).points
         if not hasattr(data, "pos"):
             raise TypeError(f"RPCADenoise takes a tensor (N, D) or an object with a 'pos' attribute, got {type(data).__name__}")
-        res = rpca_denoise(data.pos, self.k, **self.kwargs)
+        res = rpca_denoise(data.pos, self.k, batch=getattr(data, "batch", None), **self.kwargs)
         out = copy.copy(data)
         out.pos = res.points
         if self.normals:

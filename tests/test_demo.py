@@ -17,3 +17,20 @@ def test_demo_writes_ply_and_png_and_reduces_the_error(tmp_path, capsys):
     assert denoised.count == 4000 and {"x", "nx"} <= set(denoised.data.dtype.names)
     assert (tmp_path / "noisy.ply").stat().st_size > 0
     assert (tmp_path / "before_after.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_without_matplotlib_writes_the_clouds_and_says_why_no_picture(tmp_path, capsys, monkeypatch):
+    """A plain install (no viz extra): the PLY files, a one-line note, exit 0."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_matplotlib(name, *args, **kwargs):
+        if name.split(".")[0] == "matplotlib":
+            raise ImportError("No module named 'matplotlib'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    assert main(["--output-dir", str(tmp_path), "--points", "2000"]) == 0
+    assert "matplotlib is not installed" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["denoised.ply", "noisy.ply"]

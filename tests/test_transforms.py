@@ -2,7 +2,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from helpers import require_module
+from helpers import require_module, unit_sphere
 
 from rpca_torch import rpca_denoise
 from rpca_torch.transforms import RPCADenoise
@@ -45,3 +45,21 @@ def test_repr_and_validation():
         RPCADenoise(k=2)
     with pytest.raises(TypeError, match="'pos' attribute"):
         RPCADenoise()([1, 2, 3])
+
+
+def test_pyg_batch_keeps_clouds_apart(generator):
+    """Overlapping spheres in one PyG Batch: each is denoised alone, as with batch=... directly."""
+    require_module("torch_geometric")
+    from torch_geometric.data import Batch, Data
+
+    clouds = [unit_sphere(300, generator, torch.float32) + 0.01 * torch.randn(300, 3, generator=generator) for _ in range(3)]
+    batch = Batch.from_data_list([Data(pos=c) for c in clouds])
+    out = RPCADenoise(k=8)(batch)
+    for cloud, denoised in zip(clouds, out.pos.split(300)):
+        torch.testing.assert_close(denoised, rpca_denoise(cloud, 8).points, rtol=0, atol=1e-6)
+
+
+def test_importing_main_runs_nothing():
+    import importlib
+
+    importlib.import_module("rpca_torch.__main__")
