@@ -23,10 +23,12 @@ from .neighbors import knn
 from .stages import robust_weights
 
 
-# The smallest spread of the log scores: a cloud without outliers (a clean grid) has a tiny MAD,
-# and would turn its own boundary (about 1.7x sparser at a corner) into "outliers". With this
-# floor a point needs a score e^(3 * 0.5) = 4.5x the typical one to pass the default threshold 3.
-MIN_LOG_SPREAD = 0.5
+# The smallest spread of the log scores. A cloud without outliers (a clean grid) has a tiny MAD
+# and would turn its own boundary into "outliers" (all 116 boundary points of a 30 x 30 grid);
+# with this floor a point needs e^(3 * 0.4) = 3.3x the typical score to pass the default
+# threshold 3, which keeps all but the grid's 4 corners. Larger floors cost recall where there
+# are many outliers (0.5: 0.57 instead of 0.82 at 20 %, benchmarks/outliers.py protocol).
+MIN_LOG_SPREAD = 0.4
 
 
 def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> torch.Tensor:

@@ -219,8 +219,12 @@ class TestOutlierRobustness:
         assert bool(keep[:1000].all())
 
     def test_a_clean_grid_keeps_its_boundary(self):
+        """All but its 4 corners (the MAD alone would remove all 116 boundary points)."""
         g = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(-1, 2)
-        assert bool(remove_outliers(torch.cat([g, torch.zeros(900, 1)], 1))[1].all())
+        keep = remove_outliers(torch.cat([g, torch.zeros(900, 1)], 1))[1].view(30, 30)
+        corners = torch.zeros(30, 30, dtype=torch.bool)
+        corners[[0, 0, -1, -1], [0, -1, 0, -1]] = True
+        assert bool(keep[~corners].all())
 
     @pytest.mark.parametrize("scale, dtype", [(1e20, torch.float32), (1e300, torch.float64), (1e-30, torch.float32)])
     def test_scale_does_not_change_the_decision(self, scale, dtype, backend):
