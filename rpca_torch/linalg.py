@@ -37,7 +37,7 @@ def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> Tuple[torc
 
 
 def resolve_eigen_solver(solver: str, dim: int) -> str:
-    """``"auto"`` means the closed form for 3 x 3 matrices (3x faster than eigh on CPU, the whole filter 1.35x: docs/choices.md), eigh otherwise."""
+    """``"auto"`` means the closed form for 3 x 3 matrices (3.3x faster than eigh on CPU, the whole filter 1.4x: docs/choices.md), eigh otherwise."""
     if solver == "auto":
         return "closed_form" if dim == 3 else "eigh"
     if solver == "closed_form" and dim != 3:
