@@ -405,3 +405,21 @@ def test_ply_obj_info_is_kept(cloud_ply, tmp_path):
     assert run(cloud_ply, "-o", tmp_path / "out") == EXIT_OK
     out = PlyData.read(str(tmp_path / "out" / "a.ply"))
     assert out.obj_info == ["scanner XYZ-1"] and out.comments == ["c1"]
+
+
+def test_ascii_ply_keeps_the_text_of_every_other_value(tmp_path):
+    """C18: only the coordinates' text changes (each the shortest text of its float32 value)."""
+    p = sphere(100)
+    with open(tmp_path / "hand.ply", "w", newline="") as f:
+        f.write("ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float y\r\n"
+                "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n")
+        f.writelines(f"{r[0]:.5f}  {r[1]:.5f} {r[2]:.5f}   0.1\r\n" for r in p)
+        f.write("3 0 1 2\r\n")
+    assert run(tmp_path / "hand.ply", "-o", tmp_path / "out") == EXIT_OK
+    before, after = ((d / "hand.ply").read_bytes().split(b"\r\n") for d in (tmp_path, tmp_path / "out"))
+    assert before[:11] == after[:11] and before[111:] == after[111:]  # header, face, ending
+    for old, new in zip(before[11:111], after[11:111]):
+        assert old.split(b" ")[-3:] == new.split(b" ")[-3:]  # "   0.1": the value and its spacing
+        assert np.allclose([float(v) for v in new.split()[:3]], [float(v) for v in old.split()[:3]], atol=0.2)
+    out = read_cloud(tmp_path / "out" / "hand.ply").points
+    assert all(str(np.float32(v)).encode() in after[11] for v in out[0])

@@ -50,7 +50,7 @@ def attributes_of(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
 
 
 def _ply_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
-    ply = cloud.source
+    ply = cloud.source.data
     others = [e.name for e in ply.elements if e.name != "vertex"]
     if others:
         raise CloudFileError(f"the PLY element(s) {', '.join(others)} can only be stored in a PLY file")

@@ -46,7 +46,7 @@ class PointCloudFile:
 
     points: (N, 3) float64 coordinates (LAS: scaled, in the file's units).
     normals: (N, 3) or None, where the file has them.
-    source: what the writer needs to write the same kind of file back (the PLY data, the text
+    source: what the writer needs to write the same kind of file back (a PlySource, the text
         table, the NPY array, the NPZ arrays, the LAS data); opaque to callers.
     """
 
@@ -156,6 +156,15 @@ def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.
 
 # PLY -------------------------------------------------------------------------------------------
 
+@dataclass
+class PlySource:
+    """A PLY file as read: plyfile's data and, for an ASCII file, its body lines (bytes, line
+    endings included), so that writing it back changes only the coordinates' text."""
+
+    data: PlyData
+    ascii_lines: Optional[List[bytes]] = None
+
+
 def _read_ply(path: Path) -> PointCloudFile:
     ply = PlyData.read(str(path))
     if "vertex" not in ply:
@@ -166,11 +175,13 @@ def _read_ply(path: Path) -> PointCloudFile:
         raise CloudFileError(f"the PLY vertices lack {', '.join(missing)}")
     points = np.stack([vertex[c].astype(np.float64) for c in "xyz"], 1)
     normals = np.stack([vertex[c].astype(np.float64) for c in NORMAL_NAMES], 1) if set(NORMAL_NAMES) <= set(vertex.dtype.names) else None
-    return PointCloudFile(points, normals, "ply", ply)
+    return PointCloudFile(points, normals, "ply", PlySource(ply, path.read_bytes().splitlines(keepends=True) if ply.text else None))
 
 
 def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
-    ply: PlyData = cloud.source
+    if cloud.source.ascii_lines is not None and _write_ascii_in_place(path, cloud.source, points, normals):
+        return
+    ply = cloud.source.data
     vertex = ply["vertex"].data.copy()
     elements = [e for e in ply.elements if e.name != "vertex"]
     if normals is not None and not set(NORMAL_NAMES) <= set(vertex.dtype.names):
@@ -186,6 +197,39 @@ def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: O
     out = PlyData([PlyElement.describe(vertex, "vertex")] + elements, text=ply.text, byte_order=ply.byte_order,
                   comments=list(ply.comments), obj_info=list(ply.obj_info))
     out.write(str(path))
+
+
+def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, normals: Optional[np.ndarray]) -> bool:
+    """Write an ASCII PLY with only the text of x y z (and of existing nx ny nz) changed, each
+    value printed as the shortest text of its property's type; False where the layout is not the
+    plain one line per element that this needs (the caller then writes through plyfile)."""
+    ply, lines = source.data, source.ascii_lines
+    header = next((i + 1 for i, line in enumerate(lines) if line.strip() == b"end_header"), None)
+    vertex = ply["vertex"]
+    names = [p.name for p in vertex.properties]
+    if header is None or vertex.data.dtype.hasobject or (normals is not None and not set(NORMAL_NAMES) <= set(names)):
+        return False
+    start = header + sum(e.count for e in ply.elements[: [e.name for e in ply.elements].index("vertex")])
+    rows = lines[start : start + vertex.count]
+    if len(rows) != vertex.count:
+        return False
+    columns = {names.index(c): store(points[:, i], vertex.data.dtype[c]) for i, c in enumerate("xyz")}
+    if normals is not None:
+        columns.update({names.index(c): store(normals[:, i], vertex.data.dtype[c], "normals") for i, c in enumerate(NORMAL_NAMES)})
+    out = list(lines)
+    for row, line in enumerate(rows):
+        spans = [m.span() for m in re.finditer(rb"\S+", line)]
+        if len(spans) != len(names):
+            return False
+        pieces, end = [], 0
+        for column, (a, b) in enumerate(spans):
+            if column in columns:
+                pieces += [line[end:a], str(columns[column][row]).encode()]
+                end = b
+        out[start + row] = b"".join(pieces) + line[end:]
+    with open(path, "wb") as f:
+        f.writelines(out)
+    return True
 
 
 # Text tables (rpca_torch.data.text) -------------------------------------------------------------
@@ -318,7 +362,7 @@ def save_ply(path: PathLike, points: torch.Tensor, normals: Optional[torch.Tenso
     """Write points (N, 3) and optional normals (N, 3) as a new PLY file (binary unless ``binary=False``)."""
     coordinates = points.detach().cpu().double().numpy()
     vertex = np.empty(len(coordinates), dtype=[(c, "<f8") for c in "xyz"])
-    cloud = PointCloudFile(coordinates, None, "ply", PlyData([PlyElement.describe(vertex, "vertex")], text=not binary))
+    cloud = PointCloudFile(coordinates, None, "ply", PlySource(PlyData([PlyElement.describe(vertex, "vertex")], text=not binary)))
     write_cloud(path, cloud, cloud.points, None if normals is None else normals.detach().cpu().double().numpy())
 
 
