@@ -9,6 +9,7 @@ import json
 import os
 import re
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -342,7 +343,10 @@ def test_stale_distributed_variables_are_refused(cloud_ply, tmp_path, monkeypatc
 
 def test_a_missing_peer_times_out_instead_of_hanging(cloud_ply, tmp_path):
     """C20: MASTER_ADDR set, the other rank never comes: a message after --rendezvous-timeout."""
-    env = dict(os.environ, RANK="0", WORLD_SIZE="2", MASTER_ADDR="127.0.0.1", MASTER_PORT="29613")
+    with socket.socket() as probe:  # a free port: nobody else answers there
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = dict(os.environ, RANK="0", WORLD_SIZE="2", MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
     done = subprocess.run([sys.executable, "-m", "rpca_torch", str(cloud_ply), "-o", str(tmp_path / "out"), "-q", "--rendezvous-timeout", "2"],
                           env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == EXIT_USAGE and "could not reach the other 1 process(es)" in done.stderr
