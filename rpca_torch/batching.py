@@ -10,6 +10,11 @@ from typing import Optional, Tuple
 import torch
 
 
+def compute_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The dtype the filter computes in: float16 and bfloat16 in float32, the others in their own."""
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
 def full_lengths(x: torch.Tensor) -> torch.Tensor:
     """Lengths (B,) of a padded batch x (B, N, D) whose clouds all have N points."""
     return torch.full((x.shape[0],), x.shape[1], dtype=torch.long, device=x.device)

@@ -7,6 +7,7 @@ Everything it needs is generated here; no data files are read.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import time
 from pathlib import Path
 
@@ -59,9 +60,7 @@ def main(argv=None) -> int:
     save_ply(args.output_dir / "noisy.ply", noisy)
     save_ply(args.output_dir / "denoised.ply", final.points, final.normals)
     written = f"{args.output_dir / 'noisy.ply'}, {args.output_dir / 'denoised.ply'} (with normals)"
-    try:
-        import matplotlib  # noqa: F401  (the viz extra)
-    except ImportError:
+    if importlib.util.find_spec("matplotlib") is None:  # the viz extra
         print(f"wrote {written}; no picture: matplotlib is not installed (pip install 'rpca-torch[viz]')")
         return 0
     picture = args.output_dir / "before_after.png"

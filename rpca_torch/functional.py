@@ -11,7 +11,7 @@ from torch.profiler import record_function
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import cloud_frame, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
 from .adaptive import K_CRITERIA, MAD_TO_SIGMA, candidate_scores, choose_sizes, cloud_medians, noise_scale, prefix_eigenvalues, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
@@ -305,8 +305,7 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     batch_size, num_points, dim = x.shape
     if x.numel() == 0:
         return x.clone(), torch.zeros_like(x)
-    compute_dtype = torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype
-    work = x.to(compute_dtype)
+    work = x.to(compute_dtype(x.dtype))
 
     # Filtered rows: the real points of clouds with at least D points. They are
     # put in Z-order first, so that neighbourhoods lie close in memory.

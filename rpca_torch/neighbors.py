@@ -26,7 +26,7 @@ import torch
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import cloud_frame, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
@@ -108,7 +108,7 @@ def knn(
     valid = lengths_to_mask(lengths, padded.shape[1])
     _checks.check_finite(padded, valid)
     if padded.numel():  # each cloud in its own unit frame: distances neither overflow nor underflow
-        centre, radius = cloud_frame(padded.to(torch.float32 if padded.dtype in (torch.float16, torch.bfloat16) else padded.dtype), valid)
+        centre, radius = cloud_frame(padded.to(compute_dtype(padded.dtype)), valid)
         padded = torch.where(valid[..., None], (padded - centre) / radius, 0.0)
     idx = knn_padded(padded, lengths, k, backend)
     if batch is not None:
@@ -128,8 +128,7 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_o
     width = min(k, max_len)
     if width == 0:
         return torch.full((*x.shape[:2], k), -1, dtype=torch.long, device=x.device)
-    if x.dtype in (torch.float16, torch.bfloat16):
-        x = x.float()
+    x = x.to(compute_dtype(x.dtype))
     if backend == "brute":
         idx = _knn_brute(x, lengths, width)
     elif backend == "kdtree":

@@ -18,7 +18,7 @@ import torch
 
 from . import _checks
 from .adaptive import MAD_TO_SIGMA
-from .batching import cloud_frame
+from .batching import cloud_frame, compute_dtype
 from .neighbors import knn
 from .stages import robust_weights
 
@@ -50,7 +50,7 @@ def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> t
     if len(x) < 2:
         return x.new_zeros(len(x))
     with torch.no_grad():
-        points = x.detach().to(torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype)
+        points = x.detach().to(compute_dtype(x.dtype))
         everything = torch.ones(1, len(points), dtype=torch.bool, device=points.device)
         centre, radius = cloud_frame(points[None], everything)
         points = (points - centre[0]) / radius[0]

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from . import _checks
-from .batching import cloud_frame
+from .batching import cloud_frame, compute_dtype
 from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, rpca_pass
 from .linalg import EIGEN_SOLVERS
 from .neighbors import self_first, spatial_order
@@ -62,7 +62,7 @@ def rpca_denoise_tiled(
         return RPCAResult(x.clone(), torch.zeros_like(x))
     k = min(k, num_points)  # a cloud of fewer than k points uses all of them
 
-    work = x.to(torch.float32 if x.dtype in (torch.float16, torch.bfloat16) else x.dtype)
+    work = x.to(compute_dtype(x.dtype))
     everything = torch.ones(1, num_points, dtype=torch.bool, device=x.device)
     centre, scale = cloud_frame(work[None], everything)
     table = (work - centre[0]) / scale[0]

@@ -21,16 +21,10 @@ def test_demo_writes_ply_and_png_and_reduces_the_error(tmp_path, capsys):
 
 def test_demo_without_matplotlib_writes_the_clouds_and_says_why_no_picture(tmp_path, capsys, monkeypatch):
     """A plain install (no viz extra): the PLY files, a one-line note, exit 0."""
-    import builtins
+    import importlib.util
 
-    real_import = builtins.__import__
-
-    def no_matplotlib(name, *args, **kwargs):
-        if name.split(".")[0] == "matplotlib":
-            raise ImportError("No module named 'matplotlib'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_matplotlib)
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *args: None if name == "matplotlib" else find_spec(name, *args))
     assert main(["--output-dir", str(tmp_path), "--points", "2000"]) == 0
     assert "matplotlib is not installed" in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["denoised.ply", "noisy.ply"]
