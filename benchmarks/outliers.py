@@ -8,6 +8,12 @@ diagonal. Precision and recall of the removed points; then the inliers' point-to
 (point -> face term, x 1e4) after denoising with the paper's defaults: without removal (plain PCA and
 rpca_torch), after Open3D's removal, after ours. Open3D: nb_neighbors=20, std_ratio=2.0 (its
 documentation's example); ours: k=16, threshold=3.0 (the defaults).
+
+Then hostile inputs (the A5 cases of ../shared/cases/reliability.md): a clean unit sphere (1000
+points) beside 900 or 1100 points at the origin (invalid depth pixels), a clean 30 x 30 planar grid,
+and 200 sphere points plus one far point scaled by 1e20 and 1e150 (float64), with Open3D's
+statistical filter as above and its radius filter (16 points within 0.2 for the sphere, 0.1 for
+the grid of spacing 0.034).
 """
 
 from __future__ import annotations
@@ -28,11 +34,15 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 
 
-def open3d_keep(points: torch.Tensor) -> torch.Tensor:
+def open3d_keep(points: torch.Tensor, radius: float = None) -> torch.Tensor:
+    """Open3D's statistical filter (20, 2.0), or with ``radius`` its radius filter (16 points)."""
     import open3d as o3d
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.double().numpy()))
-    _, kept = cloud.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    if radius is None:
+        _, kept = cloud.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    else:
+        _, kept = cloud.remove_radius_outlier(nb_points=16, radius=radius)
     keep = torch.zeros(len(points), dtype=torch.bool)
     keep[torch.as_tensor(kept, dtype=torch.long)] = True
     return keep
@@ -91,8 +101,30 @@ def main() -> None:
             else:
                 cells.append(f"P {np.mean([v[0] for v in vals]):.2f}, R {np.mean([v[1] for v in vals]):.2f}, P2M {p2m:.2f}")
         lines.append(f"| {fraction:.0%} | " + " | ".join(cells) + " |")
-    args.output.write_text("\n".join(lines) + "\n")
+    args.output.write_text("\n".join(lines + [""] + hostile_cases()) + "\n")
     print(args.output.read_text())
+
+
+def hostile_cases() -> list:
+    """The table of the hostile inputs (see the module docstring): what each filter keeps."""
+    sphere = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    sphere = sphere / sphere.norm(dim=1, keepdim=True)
+    grid = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(-1, 2)
+    grid = torch.cat([grid, torch.zeros(900, 1)], 1).double()
+    far = torch.cat([sphere[:200], torch.tensor([[3.0, 3.0, 3.0]], dtype=torch.float64)])
+    filters = {"rpca_torch.remove_outliers": lambda p, r: remove_outliers(p)[1], "Open3D statistical (20, 2.0)": lambda p, r: open3d_keep(p),
+               "Open3D radius (16 points)": lambda p, r: open3d_keep(p, r)}
+    lines = ["## Hostile inputs: what each filter keeps", "", "| input | " + " | ".join(filters) + " |", "|---|" + "---|" * len(filters)]
+    for zeros in (900, 1100):
+        x = torch.cat([sphere, torch.zeros(zeros, 3, dtype=torch.float64)])
+        kept = [f(x, 0.2) for f in filters.values()]
+        lines.append(f"| sphere + {zeros} points at the origin | " + " | ".join(f"{int(k[:1000].sum())}/1000 sphere, {int(k[1000:].sum())}/{zeros} origin" for k in kept) + " |")
+    kept = [f(grid, 0.1) for f in filters.values()]
+    lines.append("| clean 30 x 30 grid | " + " | ".join(f"{int(k.sum())}/900" for k in kept) + " |")
+    for scale in (1e20, 1e150):
+        kept = [f(far * scale, 0.2 * scale) for f in filters.values()]
+        lines.append(f"| 200 sphere points + 1 far, x {scale:g} | " + " | ".join(f"{int(k[:200].sum())}/200 sphere, far {'kept' if k[-1] else 'removed'}" for k in kept) + " |")
+    return lines
 
 
 if __name__ == "__main__":
