@@ -84,6 +84,8 @@ class TestGraphCapture:
         with pytest.raises(RuntimeError, match="cannot be captured by torch.jit.trace"):
             torch.jit.trace(RPCADenoiser(knn_backend="kdtree"), (torch.rand(300, 3),))
 
-    def test_export_refuses(self):
-        with pytest.raises(RuntimeError, match="cannot be captured by torch.export"):
-            torch.export.export(RPCADenoiser(), (torch.rand(300, 3),))
+    @pytest.mark.parametrize("strict", [False, True])
+    def test_export_refuses(self, strict):
+        """Non-strict export raises our error; strict export wraps it in Dynamo's, message included."""
+        with pytest.raises(Exception, match="cannot be captured by torch.export"):
+            torch.export.export(RPCADenoiser(), (torch.rand(300, 3),), strict=strict)
