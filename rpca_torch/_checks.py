@@ -84,7 +84,8 @@ def check_strength(value, name: str, low: float = -math.inf, high: float = math.
     else:
         raise TypeError(f"{name} must be a number or a 0-dim floating tensor, got {type(value).__name__} {value!r}")
     if not (math.isfinite(number) and low <= number <= high):
-        raise ValueError(f"{name} must be a finite number in [{low}, {high}], got {number}")
+        where = f" in [{low}, {high}]" if math.isfinite(low) or math.isfinite(high) else ""
+        raise ValueError(f"{name} must be a finite number{where}, got {number}")
     return value
 
 
