@@ -5,5 +5,14 @@ from .module import RPCADenoiser
 from .neighbors import knn
 from .outliers import outlier_scores, remove_outliers
 
-__all__ = ["FilterParams", "RPCADenoiser", "RPCAResult", "knn", "outlier_scores", "remove_outliers", "rpca_denoise"]
+__all__ = ["FilterParams", "RPCADenoise", "RPCADenoiser", "RPCAResult", "knn", "outlier_scores", "remove_outliers", "rpca_denoise"]
+
+
+def __getattr__(name: str):
+    """``RPCADenoise`` on first use: it imports PyTorch Geometric where installed, which is slow."""
+    if name == "RPCADenoise":
+        from .transforms import RPCADenoise
+
+        return RPCADenoise
+    raise AttributeError(f"module 'rpca_torch' has no attribute {name!r}")
 __version__ = "0.1.0"
