@@ -7,7 +7,8 @@ from typing import Optional, Sequence, Union
 import torch
 from torch import nn
 
-from .functional import DEFAULT_CHUNK_SIZE, DEFAULT_K_CANDIDATES, MAX_WEIGHT_EXPONENT, FilterParams, DenoisePlan, rpca_denoise
+from . import _checks
+from .functional import DEFAULT_CHUNK_SIZE, DEFAULT_K_CANDIDATES, MAX_WEIGHT_EXPONENT, DenoisePlan, FilterParams, RPCAResult, rpca_denoise
 
 # Named configurations; see the README ("Beyond the paper") for how they were chosen.
 PRESETS = {
@@ -53,6 +54,7 @@ class RPCADenoiser(nn.Module):
         iterations: passes before the bias correction (1: the paper), or "auto".
         k_candidates, k_criterion: for k="adaptive".
         learnable: make the continuous choices parameters (needs an integer ``iterations``).
+        return_normals: ``forward`` returns ``RPCAResult(points, normals)`` instead of the points.
 
     Shape:
         - x: (N, D), (B, N, D) with optional ``lengths`` (B,), or packed (N, D)
@@ -84,6 +86,7 @@ class RPCADenoiser(nn.Module):
         k_candidates: Sequence[int] = DEFAULT_K_CANDIDATES,
         k_criterion: str = "residual",
         learnable: bool = False,
+        return_normals: bool = False,
     ) -> None:
         super().__init__()
         plan = DenoisePlan.validated(
@@ -97,6 +100,7 @@ class RPCADenoiser(nn.Module):
         self.chunk_size, self.recompute_knn = plan.chunk_size, plan.recompute_knn
         self.k_candidates, self.k_criterion = tuple(sorted(set(k_candidates))), plan.criterion
         self.learnable = bool(learnable)
+        self.return_normals = _checks.check_switch(return_normals, "return_normals")
         if self.learnable:
             if self.iterations == "auto":
                 raise ValueError("learnable=True needs an integer number of iterations (one step size each)")
@@ -132,13 +136,14 @@ class RPCADenoiser(nn.Module):
         x: torch.Tensor,
         lengths: Optional[torch.Tensor] = None,
         batch: Optional[torch.Tensor] = None,
-    ) -> torch.Tensor:
-        """Denoised points, x's shape; see :func:`rpca_torch.rpca_denoise` for the layouts."""
+    ) -> Union[torch.Tensor, RPCAResult]:
+        """Denoised points, x's shape (with ``return_normals``: an :class:`rpca_torch.RPCAResult` of
+        points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts."""
         _refuse_graph_capture()
         params = self.filter_params()
         if self.learnable:  # computed in x's dtype
             params = FilterParams(*(p.to(x.dtype) for p in params[:4]), [s.to(x.dtype) for s in params.steps])
-        return rpca_denoise(
+        result = rpca_denoise(
             x,
             self.k,
             lengths,
@@ -155,7 +160,8 @@ class RPCADenoiser(nn.Module):
             k_candidates=self.k_candidates,
             k_criterion=self.k_criterion,
             params=params,
-        ).points
+        )
+        return result if self.return_normals else result.points
 
     def __prepare_scriptable__(self):
         """torch.jit.script calls this first: refuse with the reason instead of a TorchScript parse error."""
@@ -175,6 +181,7 @@ class RPCADenoiser(nn.Module):
             "k_candidates": DEFAULT_K_CANDIDATES,
             "k_criterion": "residual",
             "learnable": False,
+            "return_normals": False,
         }
         for name, default in extras.items():
             if getattr(self, name) != default:
