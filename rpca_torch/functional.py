@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass
 from typing import NamedTuple, Optional, Sequence, Tuple, Union
@@ -17,6 +18,8 @@ from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, wei
 from .neighbors import knn_padded, spatial_order
 from .stages import Strength, feature_shift, robust_weights, shrink_back
 
+
+_log = logging.getLogger("rpca_torch")
 
 # Neighbourhoods per chunk: at k = 16 about 40 MB of temporaries, and faster
 # than larger chunks, which fall out of the caches (benchmarks/speed.py).
@@ -358,9 +361,11 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     needs_ratio = auto_iterations or plan.bias_correction == "auto"
     ratio = noise_ratio(current, neighbours) if needs_ratio else None
     running = torch.ones(len(rows), dtype=torch.bool, device=x.device)  # rows of clouds still iterating
+    passes = torch.zeros(len(rows), dtype=torch.long, device=x.device)  # kept passes per row, for the log
     normals = torch.zeros_like(table)
     for t in range(AUTO_MAX_ITERATIONS if auto_iterations else plan.iterations):
         last_current, last_normals, last_neighbours, last_ratio = current, normals, neighbours, ratio
+        passes = passes + running
         filtered, pass_normals = filter_pass(current, neighbours)
         step = 1.0 if plan.params.steps is None else plan.params.steps[t]
         if not (isinstance(step, float) and step == 1.0):
@@ -381,15 +386,18 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
             current, normals = torch.where(undo, last_current, current), torch.where(undo, last_normals, normals)
             neighbours = torch.where(stalled[:, None], last_neighbours, neighbours)
             ratio = torch.where(stalled, last_ratio, ratio)
+            passes = passes - stalled.long()
             running = running & (ratio >= AUTO_NOISE_RATIO) & ~stalled
             if not bool(running.any()):
                 break
 
+    corrected = torch.full_like(running, bool(plan.bias_correction)) if plan.bias_correction != "auto" else ratio < AUTO_BIAS_RATIO
+    if _log.isEnabledFor(logging.INFO):
+        _log_decisions(cloud_of_row, passes, ratio, corrected, batch_size)
     if plan.bias_correction:
         second, normals = filter_pass(current, neighbours)
         if plan.bias_correction == "auto":
-            corrected = (ratio < AUTO_BIAS_RATIO).to(current.dtype)[:, None]
-            beta = on_rows(torch.zeros_like(current[:, :1]), corrected)
+            beta = on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
             current = current + beta * (current - second)
         elif isinstance(plan.params.bias, float) and plan.params.bias == 1.0:
             current = 2.0 * current - second
@@ -403,6 +411,18 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     _check_representable(points.detach(), active, x.dtype)
     normals = torch.gather(normals.view(batch_size, num_points, dim), 1, unsort)
     return points, normals.to(x.dtype)
+
+
+def _log_decisions(cloud_of_row: torch.Tensor, passes: torch.Tensor, ratio: Optional[torch.Tensor], corrected: torch.Tensor, batch_size: int) -> None:
+    """One INFO line per filtered cloud: passes kept, noise ratio (where estimated), correction.
+    Each argument but batch_size is per filtered row (M,); a cloud's rows share their values."""
+    row_of_cloud = torch.full((batch_size,), -1, dtype=torch.long, device=cloud_of_row.device)
+    row_of_cloud.scatter_reduce_(0, cloud_of_row, torch.arange(len(cloud_of_row), device=cloud_of_row.device), "amin", include_self=False)
+    for cloud, row in enumerate(row_of_cloud.tolist()):
+        if row >= 0:
+            noise = f", noise ratio {float(ratio[row]):.3f}" if ratio is not None else ""
+            _log.info("cloud %d of %d: %d pass(es)%s, bias correction %s", cloud, batch_size, int(passes[row]), noise,
+                      "applied" if bool(corrected[row]) else "not applied")
 
 
 def _check_representable(points: torch.Tensor, active: torch.Tensor, dtype: torch.dtype) -> None:

@@ -237,3 +237,22 @@ class TestOutlierRobustness:
     def test_bad_threshold(self, threshold, error):
         with pytest.raises(error, match="threshold"):
             remove_outliers(self.sphere(), threshold=threshold)
+
+
+def test_auto_decisions_are_logged_per_cloud(caplog):
+    """At INFO, one line per filtered cloud says what preset('auto') did; nothing below that level."""
+    import logging
+
+    g = torch.Generator().manual_seed(0)
+    x = unit_sphere(1500, g, torch.float32).expand(3, -1, -1).clone()
+    x[1] += 0.05 * torch.randn(1500, 3, generator=g)
+    lengths = torch.tensor([1500, 1500, 2])  # the last cloud is too small to filter: no line
+    with caplog.at_level(logging.WARNING, logger="rpca_torch"):
+        RPCADenoiser.preset("auto")(x, lengths=lengths)
+    assert not caplog.records
+    with caplog.at_level(logging.INFO, logger="rpca_torch"):
+        quiet = RPCADenoiser.preset("auto")(x, lengths=lengths)
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 2 and lines[0].startswith("cloud 0 of 3: ") and lines[1].startswith("cloud 1 of 3: ")
+    assert all("pass(es), noise ratio 0." in line and "bias correction" in line for line in lines)
+    assert torch.equal(quiet, RPCADenoiser.preset("auto")(x, lengths=lengths))  # logging changes nothing
