@@ -106,6 +106,20 @@ class TestPointToMesh:
         torch.testing.assert_close(d.point_to_face, torch.as_tensor(pair.min(0).mean()), rtol=1e-9, atol=0)
         torch.testing.assert_close(d.total, d.point_to_face + d.face_to_point)
 
+    def test_both_point_searches_agree_and_give_gradients(self, fandisk, generator, monkeypatch):
+        """point-cloud-utils' tree and the widening search find the same distances; both differentiable."""
+        import importlib.util
+
+        points, _ = sample_mesh(fandisk, 3000, method="uniform", seed=5)
+        noisy = gaussian_noise(points, 0.02, generator).requires_grad_()
+        fast = point_to_mesh_distance(noisy, fandisk.vertices, fandisk.faces).point_to_face
+        find_spec = importlib.util.find_spec
+        monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "point_cloud_utils" else find_spec(name, *a))
+        slow = point_to_mesh_distance(noisy, fandisk.vertices, fandisk.faces).point_to_face
+        torch.testing.assert_close(fast, slow, rtol=1e-12, atol=0)
+        (g_fast,), (g_slow,) = torch.autograd.grad(fast, noisy), torch.autograd.grad(slow, noisy)
+        torch.testing.assert_close(g_fast, g_slow, rtol=1e-9, atol=1e-15)
+
     def test_points_on_the_surface(self, icosahedron):
         points, _ = sample_mesh(icosahedron, 2000, method="uniform", seed=3)
         assert point_to_mesh_distance(points, icosahedron.vertices, icosahedron.faces).point_to_face < 1e-20
