@@ -9,38 +9,36 @@ gradients; the distances themselves are differentiable in the points.
 from __future__ import annotations
 
 import importlib.util
-from typing import NamedTuple, Optional, Tuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 import torch
 
 from . import _checks
 from .batching import full_lengths
-
-
-def nearest_neighbour(queries: np.ndarray, points: np.ndarray, k: int = 1) -> Tuple[np.ndarray, np.ndarray]:
-    """Distances and indices (Q,) or (Q, k) of the nearest of points (P, D) to each query (Q, D)."""
-    from scipy.spatial import cKDTree
-
-    return cKDTree(points).query(queries, k=k, workers=-1)
+from .neighbors import knn_points
 
 
 def chamfer_distance(
     x: torch.Tensor,
     y: torch.Tensor,
-    lengths_x: Optional[torch.Tensor] = None,
-    lengths_y: Optional[torch.Tensor] = None,
-    reduction: str = "mean",
+    x_lengths: Optional[torch.Tensor] = None,
+    y_lengths: Optional[torch.Tensor] = None,
+    batch_reduction: Optional[str] = "mean",
+    point_reduction: str = "mean",
 ) -> torch.Tensor:
-    """Mean squared nearest-neighbour distance x -> y plus y -> x.
+    """Squared nearest-neighbour distances x -> y plus y -> x: PyTorch3D's ``chamfer_distance``
+    (its names and reductions; it returns the distance alone, not PyTorch3D's (distance, normals) pair).
 
     Args:
         x: (N, D) or (B, N, D) points; y: (M, D) or (B, M, D), same D and layout.
-        lengths_x, lengths_y: (B,) real points per padded cloud.
-        reduction: "mean" over the batch (PyTorch3D's default) or "none" for (B,).
+        x_lengths, y_lengths: (B,) real points per padded cloud.
+        batch_reduction: "mean" or "sum" over the clouds, or None for (B,).
+        point_reduction: "mean" or "sum" over each cloud's points, each direction.
 
     Returns:
-        a scalar, or (B,) with reduction="none"; differentiable in x and y.
+        a scalar (also for one (N, D) cloud), or (B,) with batch_reduction=None; differentiable
+        in x and y. A direction from or to an empty cloud counts 0.
 
     >>> chamfer_distance(torch.tensor([[0.0, 0.0]]), torch.tensor([[3.0, 4.0]]))
     tensor(50.)
@@ -49,31 +47,27 @@ def chamfer_distance(
     _checks.check_points(y, "y")
     if x.dim() != y.dim() or x.shape[-1] != y.shape[-1]:
         raise ValueError(f"x and y must have the same layout and D, got {tuple(x.shape)} and {tuple(y.shape)}")
-    _checks.check_choice(reduction, ("mean", "none"), "reduction")
+    _checks.check_choice(batch_reduction, ("mean", "sum", None), "batch_reduction")
+    _checks.check_choice(point_reduction, ("mean", "sum"), "point_reduction")
     single = x.dim() == 2
     x, y = (x[None], y[None]) if single else (x, y)
     if x.shape[0] != y.shape[0]:
         raise ValueError(f"x and y must hold the same number of clouds, got {x.shape[0]} and {y.shape[0]}")
-    lengths_x = _checks.check_lengths(lengths_x, x) if lengths_x is not None else full_lengths(x)
-    lengths_y = _checks.check_lengths(lengths_y, y) if lengths_y is not None else full_lengths(y)
-    per_cloud = torch.stack(
-        [
-            _mean_nearest_squared(x[b, :lx], y[b, :ly]) + _mean_nearest_squared(y[b, :ly], x[b, :lx])
-            for b, (lx, ly) in enumerate(zip(lengths_x.tolist(), lengths_y.tolist()))
-        ]
-    ) if x.shape[0] else x.new_zeros(0)
-    if reduction == "none":
-        return per_cloud[0] if single else per_cloud
-    return per_cloud.mean()
+    x_lengths = _checks.check_lengths(x_lengths, x) if x_lengths is not None else full_lengths(x)
+    y_lengths = _checks.check_lengths(y_lengths, y) if y_lengths is not None else full_lengths(y)
+    per_cloud = _one_way(x, y, x_lengths, y_lengths, point_reduction) + _one_way(y, x, y_lengths, x_lengths, point_reduction)
+    if single:
+        return per_cloud[0]
+    if batch_reduction is None:
+        return per_cloud
+    return per_cloud.sum() if batch_reduction == "sum" else per_cloud.mean()
 
 
-def _mean_nearest_squared(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Mean over a (N, D) of the squared distance to the nearest point of b (M, D); 0 if either is empty."""
-    if len(a) == 0 or len(b) == 0:
-        return a.new_zeros(())
-    _, idx = nearest_neighbour(a.detach().cpu().double().numpy(), b.detach().cpu().double().numpy())
-    nearest = b[torch.as_tensor(idx, device=b.device)]
-    return (a - nearest).square().sum(-1).mean()
+def _one_way(a: torch.Tensor, b: torch.Tensor, a_lengths: torch.Tensor, b_lengths: torch.Tensor, reduction: str) -> torch.Tensor:
+    """Per cloud (B,), the sum or mean over a's real points (B, N, D) of the squared distance to the nearest of b."""
+    nearest = knn_points(a, b, a_lengths, b_lengths, K=1).dists[..., 0]  # (B, N), 0 on padding
+    total = nearest.sum(-1)
+    return total if reduction == "sum" else total / a_lengths.clamp(min=1).to(total.dtype)
 
 
 def point_triangle_distance_squared(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores) and
 from __future__ import annotations
 
 import importlib.util
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -309,3 +309,76 @@ def self_first(idx: torch.Tensor, self_idx: Optional[torch.Tensor] = None) -> to
     idx = idx.clone()
     idx[wrong] = torch.gather(rows, -1, order)
     return idx
+
+
+class KNN(NamedTuple):
+    """:func:`knn_points`' result, PyTorch3D's ``_KNN``: dists (B, P1, K), idx (B, P1, K), knn (B, P1, K, D) or None."""
+
+    dists: torch.Tensor
+    idx: torch.Tensor
+    knn: Optional[torch.Tensor]
+
+
+def knn_points(
+    p1: torch.Tensor,
+    p2: torch.Tensor,
+    lengths1: Optional[torch.Tensor] = None,
+    lengths2: Optional[torch.Tensor] = None,
+    norm: int = 2,
+    K: int = 1,
+    return_nn: bool = False,
+) -> KNN:
+    """The K nearest points of p2 to each point of p1, with PyTorch3D's ``knn_points`` conventions.
+
+    Args:
+        p1: (B, P1, D) queries; p2: (B, P2, D) reference points; any D >= 1.
+        lengths1, lengths2: (B,) real points per padded cloud (None: all).
+        norm: 2 (squared Euclidean distances) or 1 (L1 distances).
+        K: neighbours per query, >= 1.
+        return_nn: also gather the neighbours' coordinates.
+
+    Returns:
+        :class:`KNN` (dists, idx, knn), sorted by distance; dists and idx are 0 where p2's cloud
+        has fewer than K points and in p1's padding rows, as in PyTorch3D. dists are
+        differentiable in p1 and p2 (the search is not). Unlike :func:`knn`, the query set is not
+        the reference set and no point is put first.
+
+    >>> r = knn_points(torch.tensor([[[0.0, 0.0]]]), torch.tensor([[[3.0, 4.0], [1.0, 0.0]]]), K=2)
+    >>> r.dists.tolist(), r.idx.tolist()
+    ([[[1.0, 25.0]]], [[[1, 0]]])
+    """
+    for name, t in (("p1", p1), ("p2", p2)):
+        if not isinstance(t, torch.Tensor) or not t.is_floating_point() or t.dim() != 3:
+            raise TypeError(f"{name} must be a floating (B, P, D) tensor, got {type(t).__name__} {getattr(t, 'shape', '')}")
+    if p1.shape[0] != p2.shape[0] or p1.shape[2] != p2.shape[2]:
+        raise ValueError(f"p1 and p2 must have the same B and D, got {tuple(p1.shape)} and {tuple(p2.shape)}")
+    K = _checks.check_k(K, 1, "K")
+    _checks.check_choice(norm, (1, 2), "norm")
+    lengths1 = full_lengths(p1) if lengths1 is None else _checks.check_lengths(lengths1, p1)
+    lengths2 = full_lengths(p2) if lengths2 is None else _checks.check_lengths(lengths2, p2)
+    batch_size, rows = p1.shape[:2]
+    idx = torch.zeros(batch_size, rows, K, dtype=torch.long, device=p1.device)
+    found = torch.zeros(batch_size, rows, K, dtype=torch.bool, device=p1.device)
+    for b, (l1, l2) in enumerate(zip(lengths1.tolist(), lengths2.tolist())):
+        kk = min(K, l2)
+        if l1 and kk:
+            idx[b, :l1, :kk] = _nearest_of(p1[b, :l1].detach(), p2[b, :l2].detach(), kk, norm)
+            found[b, :l1, :kk] = True
+    neighbours = torch.gather(p2, 1, idx.view(batch_size, -1, 1).expand(-1, -1, p2.shape[2])).view(*idx.shape, -1)
+    difference = neighbours - p1[:, :, None]
+    dists = difference.square().sum(-1) if norm == 2 else difference.abs().sum(-1)
+    dists = torch.where(found, dists, 0.0)
+    return KNN(dists, idx, neighbours * found[..., None] if return_nn else None)
+
+
+def _nearest_of(queries: torch.Tensor, points: torch.Tensor, k: int, norm: int) -> torch.Tensor:
+    """Indices (Q, k) of the k nearest of points (P, D) to each query (Q, D), by distance: scipy's
+    cKDTree on the CPU, chunked exact distances elsewhere."""
+    if queries.device.type == "cpu":
+        from scipy.spatial import cKDTree
+
+        found = cKDTree(points.double().numpy()).query(queries.double().numpy(), k=k, p=norm, workers=-1)[1]
+        return torch.from_numpy(found.reshape(len(queries), k)).long()
+    chunk = max(1, BRUTE_CHUNK_ELEMENTS // len(points))
+    return torch.cat([torch.cdist(queries[s : s + chunk], points, p=float(norm)).topk(k, dim=-1, largest=False).indices
+                      for s in range(0, len(queries), chunk)])

@@ -43,3 +43,13 @@ def test_padded_batch_and_gradients_on_cuda(cloud):
 def test_half_precision_on_cuda(cloud):
     out = rpca_denoise(cloud.half().cuda(), 16).points
     assert out.dtype == torch.float16 and torch.isfinite(out).all()
+
+
+def test_knn_points_on_cuda_matches_cpu(cloud):
+    from rpca_torch.neighbors import knn_points
+
+    p1, p2 = cloud[None, :500], cloud[None, 500:]
+    on_gpu = knn_points(p1.cuda(), p2.cuda(), K=4)
+    on_cpu = knn_points(p1, p2, K=4)
+    assert torch.equal(on_gpu.idx.cpu(), on_cpu.idx)
+    torch.testing.assert_close(on_gpu.dists.cpu(), on_cpu.dists)

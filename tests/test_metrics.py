@@ -43,7 +43,7 @@ class TestChamfer:
         x = torch.rand(3, 40, 3, generator=generator, dtype=torch.float64)
         y = torch.rand(3, 30, 3, generator=generator, dtype=torch.float64)
         lx, ly = torch.tensor([40, 10, 25]), torch.tensor([30, 30, 5])
-        per = chamfer_distance(x, y, lx, ly, reduction="none")
+        per = chamfer_distance(x, y, lx, ly, batch_reduction=None)
         for b in range(3):
             torch.testing.assert_close(per[b], chamfer_distance(x[b, : lx[b]], y[b, : ly[b]]))
         torch.testing.assert_close(chamfer_distance(x, y, lx, ly), per.mean())

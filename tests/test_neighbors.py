@@ -4,7 +4,7 @@ import torch
 from helpers import reference_knn, unit_sphere
 
 from rpca_torch import knn
-from rpca_torch.neighbors import resolve_backend
+from rpca_torch.neighbors import knn_points, resolve_backend
 
 
 def neighbour_distances(x, idx):
@@ -194,3 +194,39 @@ def test_extreme_scales_give_the_unscaled_neighbours(backend, scale, dtype):
     x = torch.randn(200, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     expected = knn(x, 8, backend="kdtree")
     assert torch.equal(knn(x.to(dtype) * scale, 8, backend=backend), expected)
+
+
+class TestKnnPoints:
+    """knn_points with PyTorch3D's conventions, against an all-pairs loop."""
+
+    @staticmethod
+    def reference(p1, p2, l1, l2, K, norm):
+        dists = torch.zeros(p1.shape[0], p1.shape[1], K, dtype=p1.dtype)
+        idx = torch.zeros(p1.shape[0], p1.shape[1], K, dtype=torch.long)
+        for b in range(p1.shape[0]):
+            for i in range(l1[b]):
+                d = (p2[b, : l2[b]] - p1[b, i]).abs().pow(norm).sum(-1)
+                order = torch.argsort(d, stable=True)[:K]
+                dists[b, i, : len(order)], idx[b, i, : len(order)] = d[order], order
+        return dists, idx
+
+    @pytest.mark.parametrize("dim, norm", [(3, 2), (5, 2), (1, 2), (3, 1)])
+    def test_padded_any_dimension_against_a_loop(self, generator, dim, norm):
+        p1, p2 = torch.rand(3, 40, dim, generator=generator, dtype=torch.float64), torch.rand(3, 30, dim, generator=generator, dtype=torch.float64)
+        l1, l2 = torch.tensor([40, 25, 0]), torch.tensor([30, 3, 10])  # the second cloud has fewer than K points
+        result = knn_points(p1, p2, l1, l2, norm=norm, K=5, return_nn=True)
+        dists, idx = self.reference(p1, p2, l1, l2, 5, norm)
+        torch.testing.assert_close(result.dists, dists)
+        assert torch.equal(result.idx, idx)
+        assert torch.equal(result.knn[0, 0, 0], p2[0, idx[0, 0, 0]]) and (result.knn[1, :, 3:] == 0).all()
+
+    def test_gradients_flow_to_both_sets(self, generator):
+        p1 = torch.rand(1, 20, 3, generator=generator, dtype=torch.float64, requires_grad=True)
+        p2 = torch.rand(1, 15, 3, generator=generator, dtype=torch.float64, requires_grad=True)
+        torch.autograd.gradcheck(lambda a, b: knn_points(a, b, K=2).dists, (p1, p2))
+
+    def test_bad_input(self):
+        with pytest.raises(ValueError, match="same B and D"):
+            knn_points(torch.rand(1, 5, 3), torch.rand(1, 5, 2))
+        with pytest.raises(TypeError, match=r"\(B, P, D\)"):
+            knn_points(torch.rand(5, 3), torch.rand(5, 3))
