@@ -62,6 +62,22 @@ def packed_to_padded(
     return padded, counts
 
 
+def to_padded(x: torch.Tensor, lengths: Optional[torch.Tensor], batch: Optional[torch.Tensor]):
+    """Any validated layout as a padded batch: (padded (B, N, D), lengths (B,), restore), where
+    ``restore`` maps a padded result (B, N, ...) back to x's layout.
+
+    Args:
+        x: (N, D) one cloud, (B, N, D) padded, or (N, D) packed with ``batch`` (N,).
+        lengths: (B,) for the padded layout, or None (all N).
+    """
+    if batch is not None:
+        padded, counts = packed_to_padded(x, batch)
+        return padded, counts, lambda out: padded_to_packed(out, batch)
+    if x.dim() == 2:
+        return x[None], full_lengths(x[None]), lambda out: out[0]
+    return x, full_lengths(x) if lengths is None else lengths, lambda out: out
+
+
 def padded_to_packed(padded: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`packed_to_padded`: (B, M, D) -> (N, D) in the order given by ``batch`` (N,)."""
     counts = torch.bincount(batch, minlength=padded.shape[0])

@@ -12,7 +12,7 @@ from torch.profiler import record_function
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, compute_dtype, lengths_to_mask, to_padded
 from .adaptive import K_CRITERIA, MAD_TO_SIGMA, candidate_scores, choose_sizes, cloud_medians, noise_scale, prefix_eigenvalues, truncate
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
@@ -214,20 +214,10 @@ def rpca_denoise(
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
 
-    if batch is not None:
-        padded, lengths = packed_to_padded(x, batch)
-    else:
-        padded = x if x.dim() == 3 else x.unsqueeze(0)
-        if lengths is None:
-            lengths = full_lengths(padded)
+    padded, lengths, restore = to_padded(x, lengths, batch)
     _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
-
     points, normals = _denoise_padded(padded, lengths, plan)
-    if batch is not None:
-        points, normals = padded_to_packed(points, batch), padded_to_packed(normals, batch)
-    elif x.dim() == 2:
-        points, normals = points[0], normals[0]
-    return RPCAResult(points, normals)
+    return RPCAResult(restore(points), restore(normals))
 
 
 @dataclass(frozen=True)

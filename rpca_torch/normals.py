@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from . import _checks
-from .batching import full_lengths, packed_to_padded, padded_to_packed
+from .batching import to_padded
 from .functional import rpca_denoise
 from .neighbors import knn
 
@@ -71,7 +71,9 @@ def estimate_normals(
         return normals
     if orient == "viewpoint":
         return _towards(x, normals, viewpoint)
-    padded, padded_normals, lengths, restore = _padded(x, normals, lengths, batch)
+    batch = _checks.check_batch(batch, x)
+    padded, lengths, restore = to_padded(x, _checks.check_lengths(lengths, x), batch)
+    padded_normals = to_padded(normals, None, batch)[0] if batch is not None else normals.view_as(padded)
     k = min(_checks.check_k(k, 3), padded.shape[1])
     if orient == "disambiguate":
         return restore(_disambiguated(padded.detach(), padded_normals, lengths, k, knn_backend))
@@ -88,18 +90,6 @@ def _towards(x: torch.Tensor, normals: torch.Tensor, viewpoint) -> torch.Tensor:
         raise ValueError(f"viewpoint must have shape ({x.shape[-1]},), got {tuple(target.shape)}")
     sign = torch.where(((target - x.detach()) * normals.detach()).sum(-1, keepdim=True) < 0, -1.0, 1.0)
     return normals * sign
-
-
-def _padded(x, normals, lengths, batch):
-    """x and normals in the padded layout (B, N, D), the lengths (B,), and the way back."""
-    lengths = _checks.check_lengths(lengths, x)
-    batch = _checks.check_batch(batch, x)
-    if batch is not None:
-        padded, counts = packed_to_padded(x, batch)
-        return padded, packed_to_padded(normals, batch)[0], counts, lambda out: padded_to_packed(out, batch)
-    if x.dim() == 2:
-        return x[None], normals[None], full_lengths(x[None]), lambda out: out[0]
-    return x, normals, full_lengths(x) if lengths is None else lengths, lambda out: out
 
 
 def _disambiguated(x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str) -> torch.Tensor:
