@@ -124,8 +124,9 @@ def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tens
     trigonometric value is accurate to eps of the scale even where the other two tie, so no
     refinement is needed), and the other two as the axes of the 2 x 2
     restriction of a to the plane orthogonal to it (Eberly's deflation, "A Robust
-    Eigensolver for 3 x 3 Symmetric Matrices"), whose angle atan2 gives stably; where those
-    two eigenvalues tie, any orthonormal pair of that plane is right.
+    Eigensolver for 3 x 3 Symmetric Matrices"), from half-angle formulas
+    (:func:`_major_axis_2x2`); where those two eigenvalues tie, any orthonormal pair of that
+    plane is right.
     """
     a, scale = _scaled(cov)
     values = _eigvalsh3_scaled(a)

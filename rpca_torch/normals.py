@@ -19,8 +19,10 @@ from .neighbors import knn
 
 ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst")
 # "mst" propagates the signs of smoother normals, from this many times k neighbours, and gives each
-# normal the sign that agrees with its guide: on the shared meshes at 1 % noise, 0.93-1.00 of the
-# normals end outward against 0.92-0.997 with the k-normals themselves (benchmarks/normals.py).
+# normal the sign that agrees with its guide. Measured on the shared meshes at 1 % noise, 10K / 50K
+# points, outward fractions with the guide against without: cow 0.943 / 0.932 against 0.928 / 0.915,
+# fandisk 0.997 / 0.973 against 0.996 / 0.963, spot 0.9997 / 0.991 against 0.9996 / 0.984 (one
+# sampling; benchmarks/normals.py compares with Open3D).
 MST_GUIDE_SCALE = 2
 
 
