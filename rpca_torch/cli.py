@@ -173,11 +173,12 @@ def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: 
     found. Also the inputs that name no usable file, with the reason: (input, reason)."""
     found: Dict[Path, Tuple[bool, str, Job]] = {}
     unusable = []
+    outputs = (output_dir.resolve(), Path(os.path.abspath(output_dir)))
     for pattern in inputs:
         path = Path(pattern)
         if path.is_dir():  # never the outputs of an earlier run into a folder inside this one
             candidates = [(m, m.relative_to(path)) for m in (path.rglob("*") if recursive else path.glob("*"))
-                          if m.is_file() and _is_cloud_name(m) and not _inside(m, output_dir)]
+                          if m.is_file() and _is_cloud_name(m) and not _inside(m, outputs)]
         elif path.exists():
             candidates = [(path, Path(path.name))] if _is_cloud_name(path) else []
             if not candidates:
@@ -197,8 +198,9 @@ def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: 
     return sorted((entry[2] for entry in found.values()), key=lambda j: str(j.source)), unusable
 
 
-def _inside(path: Path, folder: Path) -> bool:
-    return folder.resolve() in path.resolve().parents or Path(os.path.abspath(folder)) in Path(os.path.abspath(path)).parents
+def _inside(path: Path, folders: Tuple[Path, Path]) -> bool:
+    """Whether path lies in the folder given as (resolved, absolute) paths, by either spelling."""
+    return folders[0] in path.resolve().parents or folders[1] in Path(os.path.abspath(path)).parents
 
 
 def _is_cloud_name(path: Path) -> bool:
@@ -280,7 +282,7 @@ class Report:
         self.path = path
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            remove_stale_temporaries(path)
+            remove_stale_temporaries([path])
             self.temporary = create_temporary(path)
             self.file = open(self.temporary, "wb", buffering=0)  # nothing left to flush at close
         except OSError as error:
@@ -325,8 +327,8 @@ def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, a
     each to ``add`` as it finishes."""
     inputs = {j.source.resolve() for j in share}
     todo = []
+    remove_stale_temporaries([job.target for job in share])
     for job in share:
-        remove_stale_temporaries(job.target)
         if job.target.resolve() in inputs:
             add(_record(job, "failed", error="the output would replace an input file"))
         elif job.target.exists() and args.skip_existing:

@@ -20,7 +20,7 @@ import re
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, List, Optional, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import torch
@@ -119,15 +119,25 @@ def create_temporary(path: Path) -> Path:
             continue
 
 
-def remove_stale_temporaries(path: PathLike) -> List[Path]:
-    """Remove the temporaries that a killed write of ``path`` left beside it; return them."""
-    path = Path(path)
-    pattern = re.compile(re.escape(_temporary_prefix(path)) + r"\.[A-Za-z0-9_]{8}\.tmp" + re.escape(path.suffix))
-    try:
-        names = os.listdir(path.parent)
-    except OSError:
-        return []
-    stale = [path.parent / name for name in names if pattern.fullmatch(name)]
+_TEMPORARY_NAME = re.compile(r"(.*)\.[A-Za-z0-9_]{8}\.tmp(\.[^.]*)?")
+
+
+def remove_stale_temporaries(paths: Sequence[PathLike]) -> List[Path]:
+    """Remove the temporaries that killed writes of ``paths`` left beside them; return them.
+    Each folder is listed once, however many of the paths it holds."""
+    wanted: Dict[Path, set] = {}
+    for path in map(Path, paths):
+        wanted.setdefault(path.parent, set()).add((_temporary_prefix(path), path.suffix))
+    stale = []
+    for folder, names in wanted.items():
+        try:
+            entries = os.listdir(folder)
+        except OSError:
+            continue
+        for entry in entries:
+            match = _TEMPORARY_NAME.fullmatch(entry)
+            if match and (match.group(1), match.group(2) or "") in names:
+                stale.append(folder / entry)
     for temporary in stale:
         temporary.unlink(missing_ok=True)
     return stale
