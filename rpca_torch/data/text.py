@@ -68,15 +68,14 @@ def read_table(path: Path) -> tuple:
         content = _content(line)
         offset = 1 if number == 0 and content.startswith(BOM) else 0
         stripped = content[offset:].strip()
-        if not stripped or stripped.startswith(COMMENT_PREFIXES):
-            if not data and _header_names(stripped, delimiter):
-                names, name_line = _header_names(stripped, delimiter), number
+        comment = not stripped or stripped.startswith(COMMENT_PREFIXES)
+        fields = [] if comment else _split(stripped, delimiter)
+        if comment or (not data and (not _is_number(fields[0]) or (len(fields) == 1 and stripped.isdigit()))):
+            # a blank line, a comment, a title, a header row such as x,y,z,intensity, a PTS count
+            header = _header_names(stripped, delimiter) if not data else []
+            if header:
+                names, name_line = header, number
             continue
-        fields = _split(stripped, delimiter)
-        if not data and (not _is_number(fields[0]) or (len(fields) == 1 and stripped.isdigit())):
-            if _header_names(stripped, delimiter):  # a header row such as x,y,z,intensity
-                names, name_line = _header_names(stripped, delimiter), number
-            continue  # a title, a header row or a PTS point count
         match = pattern.match(content, offset)
         if len(fields) < 3 or match is None:
             raise TextTableError(f"line {number + 1} has {len(fields)} column(s), at least 3 (x y z) are needed")
