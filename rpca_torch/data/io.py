@@ -82,7 +82,7 @@ def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, norma
     """Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
     format its extension names, atomically. Another format than the cloud's gets its per-point
     attributes too, or a :class:`CloudFileError` saying which one it cannot hold."""
-    from .convert import needs_conversion, write_converted
+    from .convert import needs_conversion, write_converted  # convert.py builds on this module
 
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
