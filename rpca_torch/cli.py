@@ -33,6 +33,8 @@ from .functional import rpca_denoise
 from .module import PRESETS, RPCADenoiser
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+# The options a --preset sets; the command line's own flags for them override it.
+PRESET_OPTIONS = ("k", "iterations", "sharpness_angle")
 
 
 @dataclass(frozen=True)
@@ -66,12 +68,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-o", "--output-dir", required=True, type=Path, default=argparse.SUPPRESS, help="folder for the denoised files")
     parser.add_argument("-r", "--recursive", action="store_true", help="search folders recursively")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="paper",
-                        help="paper: the paper's method; auto: k and passes chosen from each cloud (--k and --iterations override it)")
+                        help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
+                        "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them)")
     parser.add_argument("--k", type=_size, default=argparse.SUPPRESS,
                         help="neighbourhood size, or auto: chosen per cloud from its residuals "
                         "(default: the preset's, 16 for paper; a cloud of fewer points uses all of them)")
     parser.add_argument("--iterations", type=_size, default=argparse.SUPPRESS,
                         help="passes before the bias correction, or auto (default: the preset's, 1 for paper)")
+    parser.add_argument("--sharpness-angle", type=float, default=argparse.SUPPRESS, metavar="DEGREES",
+                        help="keep edges whose faces meet at more than about this angle, in (0, 90) (default: the preset's, "
+                        "20 for sharp, none otherwise)")
     parser.add_argument("--weighting", choices=WEIGHTINGS, default="inverse", help="robust 1/d weights or uniform (classic PCA)")
     parser.add_argument("--no-shift", action="store_true", help="turn off the feature-preserving shift")
     parser.add_argument("--no-shrink", action="store_true", help="turn off the shrinkage prevention")
@@ -132,11 +138,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     defaults = inspect.signature(RPCADenoiser).parameters
-    preset = {"k": defaults["k"].default, "iterations": defaults["iterations"].default, **PRESETS[args.preset]}
-    args.k = getattr(args, "k", preset["k"])
-    args.iterations = getattr(args, "iterations", preset["iterations"])
+    preset = {name: defaults[name].default for name in PRESET_OPTIONS} | PRESETS[args.preset]
+    for name in PRESET_OPTIONS:
+        setattr(args, name, getattr(args, name, preset[name]))
     if args.k != "auto" and args.k < 3 or args.iterations != "auto" and args.iterations < 1:
         parser.error("--k must be >= 3 or auto and --iterations >= 1 or auto")
+    if args.sharpness_angle is not None and not 0 < args.sharpness_angle < 90:
+        parser.error(f"--sharpness-angle must be in (0, 90) degrees, got {args.sharpness_angle}")
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
     try:
@@ -365,7 +373,8 @@ def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, a
         else:
             todo.append(job)
     switches = dict(weighting=args.weighting, shift=not args.no_shift, shrink=not args.no_shrink,
-                    bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend, iterations=args.iterations)
+                    bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend, iterations=args.iterations,
+                    sharpness_angle=args.sharpness_angle)
     settings = (args.k, device, getattr(torch, args.dtype), switches, args.normals)
     progress = None if args.quiet else _progress(len(todo), *where)
     for batch in read_batches(todo, args.batch_size, args.workers, add):

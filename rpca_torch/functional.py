@@ -20,7 +20,9 @@ from .adaptive import (
 )
 from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
-from .stages import Strength, feature_shift, robust_weights, shrink_back
+from .stages import (
+    Strength, feature_shift, filtered_normal, normal_agreement, plane_agreement, planes_projection, robust_weights, shrink_back,
+)
 
 
 _log = logging.getLogger("rpca_torch")
@@ -40,6 +42,11 @@ AUTO_NOISE_RATIO = 0.06
 AUTO_BIAS_RATIO = 0.1
 AUTO_STALL = 0.85
 AUTO_MAX_ITERATIONS = 5
+# sharpness_angle: rounds of bilateral normal filtering before the position update, and the
+# nearest neighbours whose planes that update averages (docs/edges.md measures both).
+SHARP_NORMAL_ROUNDS = 4
+SHARP_PLANES = 32
+SHARP_RESIDUAL_SCALE = 10.0
 
 
 class FilterParams(NamedTuple):
@@ -82,6 +89,7 @@ def rpca_pass(
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     params: FilterParams = FilterParams(),
+    sharpness_angle: Optional[float] = None,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
 
@@ -93,6 +101,9 @@ def rpca_pass(
         chunk_size: neighbourhoods processed at once; bounds the temporaries
             to about 40 * chunk_size * k * D bytes without changing the result.
         params: weight_exponent, shift and shrink strengths (:class:`FilterParams`).
+        sharpness_angle: None (the paper), or the sharp variant's angle in degrees: steps 4-5 give
+            way to :func:`_sharp_update`. Needs every row of ``neighbours`` to index, through its
+            column 0, a row of ``points`` whose own neighbourhood is in ``neighbours`` too.
 
     Returns:
         filtered points (M, D) and unit normals (M, D), zero where the
@@ -106,8 +117,54 @@ def rpca_pass(
     ]
     if not pieces:
         return points.new_zeros(0, points.shape[-1]), points.new_zeros(0, points.shape[-1])
-    filtered, normals = zip(*pieces)
-    return torch.cat(filtered), torch.cat(normals)
+    filtered, normals, variances = (torch.cat(piece) for piece in zip(*pieces))
+    if sharpness_angle is not None:
+        return _sharp_update(points, neighbours, normals, variances, sharpness_angle, chunk_size)
+    return filtered, normals
+
+
+def _sharp_update(points: torch.Tensor, neighbours: torch.Tensor, normals: torch.Tensor, variances: torch.Tensor,
+                  sharpness_angle: float, chunk_size: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The sharp variant of steps 4-5: SHARP_NORMAL_ROUNDS rounds of bilateral normal filtering
+    (:func:`filtered_normal`), then each point moved onto the planes of its SHARP_PLANES nearest
+    neighbours that share its side of an edge (:func:`planes_projection`). A neighbour counts by
+    the agreement of its normal (:func:`normal_agreement`) times how near its plane passes
+    (:func:`plane_agreement`), so a noiseless piecewise-planar cloud stays where it is.
+
+    Args:
+        points: (P, D) table of points; neighbours: (M, k) rows into it, column 0 the point.
+        normals: (M, D) the robust fit's unit normals of the M neighbourhoods.
+        variances: (M,) the residual variances of those fits (their smallest eigenvalues).
+
+    Returns:
+        moved points (M, D) and filtered normals (M, D).
+    """
+    owners = neighbours[:, 0]
+    mask = None if bool((neighbours >= 0).all()) else neighbours >= 0
+    safe = neighbours.clamp(min=0)
+    chunks = [slice(start, start + chunk_size) for start in range(0, len(neighbours), chunk_size)]
+    for _ in range(SHARP_NORMAL_ROUNDS):
+        table = points.new_zeros(points.shape).index_put((owners,), normals)  # every point's normal
+        normals = torch.cat([filtered_normal(*_agreement(points, table, normals, variances, safe, mask, rows, safe.shape[1], sharpness_angle))
+                             for rows in chunks])
+    table = points.new_zeros(points.shape).index_put((owners,), normals)
+    width = min(SHARP_PLANES, safe.shape[1])
+    moved = []
+    for rows in chunks:
+        near_normals, weights, _ = _agreement(points, table, normals, variances, safe, mask, rows, width, sharpness_angle)
+        moved.append(planes_projection(points[owners[rows]], points[safe[rows, :width]], near_normals, weights))
+    return torch.cat(moved), normals
+
+
+def _agreement(points, normal_table, normals, variances, safe, mask, rows: slice, width: int, angle: float):
+    """For the neighbourhoods ``rows`` cut to ``width``: the neighbours' normals (m, width, D) from
+    ``normal_table`` (P, D), each neighbour's weight (m, width) (normal times plane agreement) and
+    the signs (m, width) that orient its normal like the point's."""
+    near = safe[rows, :width]
+    near_normals = normal_table[near]
+    psi, signs = normal_agreement(normals[rows], near_normals, None if mask is None else mask[rows, :width], angle)
+    rho = plane_agreement(points[near[:, 0]], points[near], near_normals, variances[rows], SHARP_RESIDUAL_SCALE)
+    return near_normals, psi * rho, signs
 
 
 def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, solver, params: FilterParams):
@@ -130,13 +187,13 @@ def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, so
         weights = robust_weights(centred, mask, weighting, params.weight_exponent)
         weighted_mean, cov = weighted_mean_cov(centred, weights)
     with record_function("rpca_torch.eigen"):
-        _, normal = smallest_eigenpair(cov, solver)
+        variance, normal = smallest_eigenpair(cov, solver)
     with record_function("rpca_torch.stages"):
         fitted = feature_shift(weighted_mean, normal, params.shift) if shift else weighted_mean
         if shrink:
             fitted = shrink_back(centred[:, 0], fitted, normal, params.shrink)
         has_extent = cov.detach().abs().amax((-2, -1)) > 0
-        return mean + fitted, normal * has_extent[:, None]
+        return mean + fitted, normal * has_extent[:, None], variance
 
 
 def rpca_denoise(
@@ -156,6 +213,7 @@ def rpca_denoise(
     recompute_knn: bool = True,
     k_candidates: Optional[Sequence[int]] = None,
     k_criterion: str = "residual",
+    sharpness_angle: Optional[float] = None,
     params: FilterParams = FilterParams(),
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
@@ -204,6 +262,12 @@ def rpca_denoise(
         k_candidates: the sizes k="auto" or k="adaptive" choose from (None: the mode's default).
         k_criterion: for k="adaptive": "residual" (the largest candidate whose plane residual the
             noise explains), "eigenentropy" or "surface_variation" (see rpca_torch.adaptive).
+        sharpness_angle: None (the paper), or an angle in degrees in (0, 90) for the sharp variant,
+            which keeps edges whose faces meet at more than about this angle: after the robust fit,
+            SHARP_NORMAL_ROUNDS rounds of bilateral filtering of the normals, then p moved onto the
+            tangent planes of its SHARP_PLANES nearest neighbours whose normals agree with its own
+            (:func:`rpca_torch.stages.planes_projection`, which is eq. 6-9 with each neighbour's
+            own plane). Needs ``shift``, ``shrink`` and their strengths at the paper's values.
         params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
 
     Returns:
@@ -221,7 +285,7 @@ def rpca_denoise(
     _checks.check_points(x)
     plan = DenoisePlan.validated(
         k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
-        recompute_knn, k_candidates, k_criterion, params,
+        recompute_knn, k_candidates, k_criterion, params, sharpness_angle,
     )
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
@@ -260,7 +324,7 @@ def auto_k(
     """
     _checks.check_points(x)
     plan = DenoisePlan.validated("auto", "inverse", True, True, True, 1, knn_backend, "auto", DEFAULT_CHUNK_SIZE,
-                                 True, k_candidates, "residual", FilterParams())
+                                 True, k_candidates, "residual", FilterParams(), None)
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
     padded, lengths, _ = to_padded(x, lengths, batch)
@@ -289,10 +353,11 @@ class DenoisePlan:
     chunk_size: int
     recompute_knn: bool
     params: FilterParams
+    sharpness_angle: Optional[float]
 
     @classmethod
     def validated(cls, k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver,
-                  chunk_size, recompute_knn, k_candidates, k_criterion, params) -> "DenoisePlan":
+                  chunk_size, recompute_knn, k_candidates, k_criterion, params, sharpness_angle) -> "DenoisePlan":
         if isinstance(k, str):
             if k not in K_MODES:
                 raise ValueError(f"k must be an integer >= 3, 'auto' or 'adaptive'; got {k!r}")
@@ -321,13 +386,30 @@ class DenoisePlan:
             iterations = _checks.check_k(iterations, 1, "iterations")
         if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
             raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
-        return cls(k, k_mode, candidates, k_criterion, weighting, shift, shrink, bias_correction,
-                   iterations, knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), recompute_knn, params)
+        sharpness_angle = _checked_sharpness(sharpness_angle, shift, shrink, params)
+        return cls(k, k_mode, candidates, k_criterion, weighting, shift, shrink, bias_correction, iterations,
+                   knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), recompute_knn, params, sharpness_angle)
 
 
 # The weights' exponent beyond which (floor / d)^alpha underflows for ordinary neighbourhoods;
 # RPCADenoiser(learnable=True) clamps its parameter to the same range.
 MAX_WEIGHT_EXPONENT = 4.0
+
+
+def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -> Optional[float]:
+    """``angle`` None, or a number of degrees in (0, 90), as a float; the sharp variant replaces the
+    shift and the shrinkage prevention, so it needs them as the paper has them."""
+    if angle is None:
+        return None
+    if isinstance(angle, bool) or not isinstance(angle, (int, float)):
+        raise TypeError(f"sharpness_angle must be None or a number of degrees, got {type(angle).__name__} {angle!r}")
+    if not 0.0 < angle < 90.0:
+        raise ValueError(f"sharpness_angle must be in (0, 90) degrees, got {angle}")
+    paper = all(isinstance(s, float) and s == 1.0 for s in (params.shift, params.shrink))
+    if not (shift and shrink and paper):
+        raise ValueError("sharpness_angle replaces the shift and the shrinkage prevention (eq. 6-9) by the projection onto "
+                         "the neighbours' planes: leave shift, shrink and params.shift / params.shrink at the paper's values")
+    return float(angle)
 
 
 def _checked_params(params: FilterParams) -> FilterParams:
@@ -453,7 +535,8 @@ class _Batch:
     def filter_pass(self, current: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """One pass F on the filtered rows: the table (B N, D) filtered, and its normals."""
         plan = self.plan
-        filtered, normals = rpca_pass(current, neighbours, plan.weighting, plan.shift, plan.shrink, plan.eigen_solver, plan.chunk_size, plan.params)
+        filtered, normals = rpca_pass(current, neighbours, plan.weighting, plan.shift, plan.shrink, plan.eigen_solver, plan.chunk_size,
+                                      plan.params, plan.sharpness_angle)
         return self.on_rows(current, filtered), self.on_rows(torch.zeros_like(current), normals)
 
     def noise_ratio(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:

@@ -14,6 +14,7 @@ from .functional import DEFAULT_CHUNK_SIZE, MAX_WEIGHT_EXPONENT, DenoisePlan, Fi
 PRESETS = {
     "paper": {},
     "auto": {"k": "auto", "iterations": "auto"},
+    "sharp": {"k": "auto", "iterations": 2, "sharpness_angle": 20.0},
 }
 
 
@@ -55,6 +56,8 @@ class RPCADenoiser(nn.Module):
         iterations: passes before the bias correction (1: the paper), or "auto".
         k_candidates: the sizes k="auto" or "adaptive" choose from (None: the mode's default).
         k_criterion: for k="adaptive".
+        sharpness_angle: None (the paper), or degrees in (0, 90): the sharp variant, which keeps
+            edges sharper than about this angle (see :func:`rpca_torch.rpca_denoise`).
         learnable: make the continuous choices parameters (needs an integer ``iterations``).
         return_normals: ``forward`` returns ``RPCAResult(points, normals)`` instead of the points.
 
@@ -87,13 +90,14 @@ class RPCADenoiser(nn.Module):
         iterations: Union[int, str] = 1,
         k_candidates: Optional[Sequence[int]] = None,
         k_criterion: str = "residual",
+        sharpness_angle: Optional[float] = None,
         learnable: bool = False,
         return_normals: bool = False,
     ) -> None:
         super().__init__()
         plan = DenoisePlan.validated(
             k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
-            recompute_knn, k_candidates, k_criterion, FilterParams(),
+            recompute_knn, k_candidates, k_criterion, FilterParams(), sharpness_angle,
         )
         self.k = k if plan.k_mode != "fixed" else plan.k
         self.weighting, self.shift, self.shrink = plan.weighting, plan.shift, plan.shrink
@@ -101,12 +105,14 @@ class RPCADenoiser(nn.Module):
         self.knn_backend, self.eigen_solver = plan.knn_backend, plan.eigen_solver
         self.chunk_size, self.recompute_knn = plan.chunk_size, plan.recompute_knn
         self.k_candidates = None if k_candidates is None else tuple(sorted(set(k_candidates)))
-        self.k_criterion = plan.criterion
+        self.k_criterion, self.sharpness_angle = plan.criterion, plan.sharpness_angle
         self.learnable = bool(learnable)
         self.return_normals = _checks.check_switch(return_normals, "return_normals")
         if self.learnable:
             if self.iterations == "auto":
                 raise ValueError("learnable=True needs an integer number of iterations (one step size each)")
+            if self.sharpness_angle is not None:
+                raise ValueError("learnable=True learns the shift and shrink strengths, which sharpness_angle replaces: use one or the other")
             self.weight_exponent = nn.Parameter(torch.tensor(1.0))
             self.shift_strength = nn.Parameter(torch.tensor(1.0))
             self.shrink_strength = nn.Parameter(torch.tensor(1.0))
@@ -115,9 +121,10 @@ class RPCADenoiser(nn.Module):
 
     @classmethod
     def preset(cls, name: str = "auto", **overrides) -> "RPCADenoiser":
-        """A named configuration: "paper" (the defaults, the paper's method exactly) or "auto"
+        """A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
         (the paper's method with k and the number of passes chosen per cloud from the data:
-        docs/auto_k.md); keyword arguments override its settings."""
+        docs/auto_k.md) or "sharp" (k chosen the same way, two passes of the sharp variant:
+        docs/edges.md); keyword arguments override its settings."""
         if name not in PRESETS:
             raise ValueError(f"preset must be one of {', '.join(map(repr, PRESETS))}; got {name!r}")
         return cls(**{**PRESETS[name], **overrides})
@@ -162,6 +169,7 @@ class RPCADenoiser(nn.Module):
             recompute_knn=self.recompute_knn,
             k_candidates=self.k_candidates,
             k_criterion=self.k_criterion,
+            sharpness_angle=self.sharpness_angle,
             params=params,
         )
         return result if self.return_normals else result.points
@@ -183,6 +191,7 @@ class RPCADenoiser(nn.Module):
             "iterations": 1,
             "k_candidates": None,
             "k_criterion": "residual",
+            "sharpness_angle": None,
             "learnable": False,
             "return_normals": False,
         }

@@ -16,6 +16,7 @@ from .data import cube, normal_noise, parabola
 from .functional import rpca_denoise
 from .linalg import smallest_eigenpair, weighted_mean_cov
 from .metrics import normal_angle_error
+from .module import PRESETS
 from .stages import robust_weights
 
 # The paper's reported figures, for side-by-side tables.
@@ -90,6 +91,7 @@ def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: i
 
 CUBE_METHODS = {
     "paper defaults": {},
+    "preset('sharp')": PRESETS["sharp"],
     "no bias correction": {"bias_correction": False},
     "no shift": {"shift": False},
     "plain PCA (uniform, no shift)": {"weighting": "uniform", "shift": False},
@@ -109,13 +111,14 @@ def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
 
 def cube_experiment(n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: int = 2, band: float = 0.05) -> Dict[str, Dict[str, float]]:
     """Figure 5: distance to the cube and normal error (degrees), over all points and over the
-    points within ``band`` of an edge (of two faces), for the paper's defaults against plain PCA."""
+    points within ``band`` of an edge (of two faces), for the paper's defaults against plain PCA
+    and the sharp variant (whose preset chooses its own k)."""
     rows: Dict[str, list] = {name: [] for name in CUBE_METHODS}
     for seed in range(seeds):
         shape, noisy = cube_points(seed, n, noise)
         edge = ((1 - shape.points.abs()) < band).sum(-1) >= 2
         for name, switches in CUBE_METHODS.items():
-            res = rpca_denoise(noisy, k, **switches)
+            res = rpca_denoise(noisy, **{"k": k, **switches})
             dist = shape.distance(res.points)
             angle = normal_angle_error(res.normals, shape.normals)
             rows[name].append([dist.mean().item(), dist[edge].mean().item(), angle.mean().item(), angle[edge].mean().item()])

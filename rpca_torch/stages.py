@@ -1,4 +1,4 @@
-"""The paper's per-neighbourhood stages as small pure functions of tensors.
+"""The paper's per-neighbourhood stages, and the sharp variant's, as small pure functions of tensors.
 
 All coordinates here are relative to the plain mean m of the neighbourhood,
 which keeps float32 exact for clouds far from the origin.
@@ -6,7 +6,8 @@ which keeps float32 exact for clouds far from the origin.
 
 from __future__ import annotations
 
-from typing import Optional, Union
+import math
+from typing import Optional, Tuple, Union
 
 import torch
 
@@ -93,3 +94,92 @@ def shrink_back(point: torch.Tensor, fitted: torch.Tensor, normal: torch.Tensor,
     if isinstance(strength, float) and strength == 1.0:
         return projected
     return projected - (1.0 - strength) * (projected - fitted)
+
+
+def normal_agreement(
+    normal: torch.Tensor, neighbour_normals: torch.Tensor, mask: Optional[torch.Tensor], sharpness_angle: float
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """How much each neighbour's normal counts as the point's own (the sharp variant's range kernel).
+
+    psi_j = exp(-((1 - |n . n_j|) / (1 - cos angle))^2), the normal kernel of CGAL's
+    ``bilateral_smooth_point_set`` (Huang et al. 2013) made sign-blind: 1 for parallel normals,
+    exp(-1) at ``sharpness_angle``, and below 1e-8 at twice that angle, so the other side of an
+    edge sharper than it drops out.
+
+    Args:
+        normal: (..., D) unit normals n (zero where unknown: every psi_j is then 0).
+        neighbour_normals: (..., k, D) the neighbours' unit normals n_j.
+        mask: (..., k) True for real neighbours; None when all are.
+        sharpness_angle: degrees, in (0, 90).
+
+    Returns:
+        psi (..., k), zero where ``mask`` is False, and the signs (..., k) of n . n_j (+1 for 0),
+        which orient each n_j like n.
+    """
+    cos = torch.einsum("...d,...kd->...k", normal, neighbour_normals)
+    width = 1.0 - math.cos(math.radians(sharpness_angle))
+    psi = torch.exp(-((1.0 - cos.abs()) / width).square())
+    known = normal.detach().abs().amax(-1, keepdim=True) > 0  # in float64 exp(-1/width^2) is not yet 0
+    psi = psi * (known if mask is None else known & mask).to(psi.dtype)
+    return psi, torch.where(cos < 0, -1.0, 1.0).to(cos.dtype)
+
+
+def plane_agreement(point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, variance: torch.Tensor,
+                    scale: float) -> torch.Tensor:
+    """How well each neighbour's tangent plane passes through the point (the sharp variant's residual kernel).
+
+    rho_j = exp(-((p_j - p) . n_j)^2 / (scale^2 v)), with v the residual variance of the point's own
+    fit: planes that miss p by much more than its neighbourhood's noise count little, as in robust
+    implicit MLS (Oztireli et al. 2009). Where v is 0 (a noiseless plane) only planes through p count.
+
+    Args:
+        point: (..., D) the point p.
+        neighbours: (..., k, D) its neighbours p_j (same origin).
+        neighbour_normals: (..., k, D) their unit normals n_j.
+        variance: (...,) v, the smallest eigenvalue of the point's weighted covariance.
+        scale: how many standard deviations of residual still count (exp(-1) there).
+
+    Returns:
+        (..., k) rho, 1 for a plane through p.
+    """
+    offsets = torch.einsum("...kd,...kd->...k", neighbours - point[..., None, :], neighbour_normals)
+    spread = (scale * scale * variance)[..., None].clamp_min(torch.finfo(offsets.dtype).tiny)
+    return torch.exp(-offsets.square() / spread)
+
+
+def filtered_normal(neighbour_normals: torch.Tensor, psi: torch.Tensor, signs: torch.Tensor) -> torch.Tensor:
+    """One round of bilateral normal filtering: the unit sum_j psi_j s_j n_j.
+
+    Args:
+        neighbour_normals: (..., k, D) unit normals n_j of the neighbours.
+        psi, signs: (..., k) from :func:`normal_agreement`.
+
+    Returns:
+        (..., D) unit normals; zero where no neighbour agrees (every psi_j 0).
+    """
+    total = torch.einsum("...k,...kd->...d", psi * signs, neighbour_normals)
+    length = torch.linalg.vector_norm(total, dim=-1, keepdim=True)
+    return torch.where(length > 0, total / length.clamp_min(torch.finfo(total.dtype).tiny), 0.0)
+
+
+def planes_projection(point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+    """The sharp variant's position update: p moved onto the agreeing neighbours' tangent planes.
+
+    p + sum_j psi_j ((p_j - p) . n_j) n_j / sum_j psi_j. With every n_j = n and psi_j = 1 this is
+    p - ((p - m) . n) n, the paper's shift and shrinkage prevention (eq. 6-9: p projected onto the
+    plane through the plain mean m); here each neighbour keeps its own plane and only neighbours
+    on the point's side of an edge count, so points near an edge stay on their face.
+
+    Args:
+        point: (..., D) the point p.
+        neighbours: (..., k, D) its neighbours p_j (same origin).
+        neighbour_normals: (..., k, D) their unit normals n_j.
+        psi: (..., k) :func:`normal_agreement` of the point's normal with the n_j.
+
+    Returns:
+        (..., D) the moved point; p itself where every psi_j is 0.
+    """
+    offsets = torch.einsum("...kd,...kd->...k", neighbours - point[..., None, :], neighbour_normals)
+    total = psi.sum(-1, keepdim=True)
+    move = torch.einsum("...k,...kd->...d", psi * offsets, neighbour_normals)
+    return point + torch.where(total > 0, move / total.clamp_min(torch.finfo(move.dtype).tiny), 0.0)

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from rpca_torch import rpca_denoise
-from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
+from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PRESET_OPTIONS, main
 from rpca_torch.data.io import read_cloud
+from rpca_torch.module import PRESETS
 
 
 def sphere_cloud(n, seed):
@@ -130,6 +131,26 @@ def test_preset_auto_chooses_k_and_passes(scans, tmp_path, capsys):
             main([str(scans / "a.xyz"), "-o", str(out), "-q", *bad])
         assert stop.value.code == EXIT_USAGE
     assert "--k" in capsys.readouterr().err
+
+
+def test_preset_sharp_and_its_angle(scans, tmp_path, capsys):
+    points = read_cloud(scans / "a.xyz").points
+    centre = (points.max(0) + points.min(0)) / 2
+    for extra, angle in (([], PRESETS["sharp"]["sharpness_angle"]), (["--sharpness-angle", "35"], 35.0)):
+        out = tmp_path / f"out{angle}"
+        assert main([str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "sharp", "--dtype", "float64", *extra]) == EXIT_OK
+        options = {**PRESETS["sharp"], "sharpness_angle": angle}
+        ref = rpca_denoise(torch.as_tensor(points - centre), **options).points.numpy() + centre
+        np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
+    for bad in ("0", "90", "x"):
+        with pytest.raises(SystemExit) as stop:
+            main([str(scans / "a.xyz"), "-o", str(tmp_path / "bad"), "-q", "--sharpness-angle", bad])
+        assert stop.value.code == EXIT_USAGE
+    assert "--sharpness-angle" in capsys.readouterr().err
+
+
+def test_every_preset_option_has_a_flag():
+    assert all(set(options) <= set(PRESET_OPTIONS) for options in PRESETS.values())
 
 
 def test_format_normals_batches_and_workers(scans, tmp_path):
