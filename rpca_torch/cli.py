@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import inspect
 import json
 import multiprocessing
 import os
@@ -29,8 +28,8 @@ import torch
 
 from ._types import KNN_BACKENDS, WEIGHTINGS
 from .data.io import FORMATS, CloudFileError, create_temporary, read_cloud, remove_stale_temporaries, write_cloud
-from .functional import rpca_denoise
-from .module import PRESETS, RPCADenoiser
+from .functional import DenoiseOptions, rpca_denoise
+from .module import PRESETS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 # The options a --preset sets; the command line's own flags for them override it.
@@ -137,8 +136,7 @@ class Run:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    defaults = inspect.signature(RPCADenoiser).parameters
-    preset = {name: defaults[name].default for name in PRESET_OPTIONS} | PRESETS[args.preset]
+    preset = {name: getattr(DenoiseOptions(), name) for name in PRESET_OPTIONS} | PRESETS[args.preset]
     for name in PRESET_OPTIONS:
         setattr(args, name, getattr(args, name, preset[name]))
     if args.k != "auto" and args.k < 3 or args.iterations != "auto" and args.iterations < 1:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence as SequenceABC
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import NamedTuple, Optional, Sequence, Tuple, Union
 
 import torch
@@ -42,10 +42,11 @@ AUTO_NOISE_RATIO = 0.06
 AUTO_BIAS_RATIO = 0.1
 AUTO_STALL = 0.85
 AUTO_MAX_ITERATIONS = 5
-# sharpness_angle: rounds of bilateral normal filtering before the position update, and the
-# nearest neighbours whose planes that update averages (docs/edges.md measures both).
+# sharpness_angle: rounds of bilateral normal filtering before the position update, the nearest
+# neighbours whose planes that update averages, and the width of the residual kernel in standard
+# deviations of the point's own fit (docs/edges.md says how they were set and what they give).
 SHARP_NORMAL_ROUNDS = 4
-SHARP_PLANES = 32
+SHARP_PLANES = 64
 SHARP_RESIDUAL_SCALE = 10.0
 
 
@@ -65,6 +66,71 @@ class FilterParams(NamedTuple):
     shrink: Strength = 1.0
     bias: Strength = 1.0
     steps: Optional[Sequence[Strength]] = None
+
+
+@dataclass(frozen=True)
+class DenoiseOptions:
+    """Every option of :func:`rpca_denoise` and :class:`rpca_torch.RPCADenoiser`, with its default;
+    all defaults together are the paper's method.
+
+    The one place an option is declared: adding one is a field here (its default, its line below)
+    plus its check in :meth:`DenoisePlan.validated` and its use; the module, its repr and the
+    command line's defaults follow from this class.
+
+    k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses
+        all of them); "auto": per cloud and per pass, the largest of ``k_candidates``
+        (default AUTO_K_CANDIDATES) whose plane residuals the cloud's noise floor explains
+        (:func:`rpca_torch.adaptive.choose_cloud_sizes`; :func:`auto_k` reports it), the
+        bias correction's pass keeping its pass's size; or "adaptive": per point, the best
+        of ``k_candidates`` (default DEFAULT_K_CANDIDATES) by ``k_criterion``.
+    weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
+    shift: apply the feature-preserving shift along the normal (off: p' = p_w).
+    shrink: apply the shrinkage prevention (off: the output is p').
+    bias_correction: True, the bootstrap correction P_T + beta (P_T - F(P_T))
+        with beta = params.bias (1: the paper's 2 P1 - F(P1)); False; or "auto":
+        beta = 1 for a cloud whose estimated noise ratio (noise level over
+        neighbourhood radius) ends below AUTO_BIAS_RATIO, else 0.
+    iterations: passes T of F before the bias correction (1: the paper), or
+        "auto", per cloud: with k="auto", a second pass (at most AUTO_K_MAX_PASSES) for a
+        noise-bound cloud where the size chosen on the first pass's output is at least
+        AUTO_K_KEEP_GOING of the first's (the noise still sets the residual); with an integer k,
+        passes until the noise ratio falls below AUTO_NOISE_RATIO or stops falling (that
+        pass is undone), at most AUTO_MAX_ITERATIONS.
+    knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
+    eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
+        both share one tie-safe backward.
+    chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
+    recompute_knn: search neighbourhoods again on each P_t (the paper);
+        False reuses those of P.
+    k_candidates: the sizes k="auto" or k="adaptive" choose from (None: the mode's default).
+    k_criterion: for k="adaptive": "residual" (the largest candidate whose plane residual the
+        noise explains), "eigenentropy" or "surface_variation" (see rpca_torch.adaptive).
+    sharpness_angle: None (the paper), or an angle in degrees in (0, 90) for the sharp variant,
+        which keeps edges whose faces meet at more than about this angle: after the robust fit,
+        SHARP_NORMAL_ROUNDS rounds of bilateral filtering of the normals, then p moved onto the
+        tangent planes of its SHARP_PLANES nearest neighbours whose normals agree with its own
+        (:func:`rpca_torch.stages.planes_projection`, which is eq. 6-9 with each neighbour's
+        own plane). Needs ``shift``, ``shrink`` and their strengths at the paper's values.
+    params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
+    """
+
+    k: Union[int, str] = 16
+    weighting: str = "inverse"
+    shift: bool = True
+    shrink: bool = True
+    bias_correction: Union[bool, str] = True
+    knn_backend: str = "auto"
+    eigen_solver: str = "auto"
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    recompute_knn: bool = True
+    iterations: Union[int, str] = 1
+    k_candidates: Optional[Sequence[int]] = None
+    k_criterion: str = "residual"
+    sharpness_angle: Optional[float] = None
+    params: FilterParams = FilterParams()
+
+
+OPTION_NAMES = tuple(f.name for f in fields(DenoiseOptions))
 
 
 class RPCAResult(NamedTuple):
@@ -102,8 +168,8 @@ def rpca_pass(
             to about 40 * chunk_size * k * D bytes without changing the result.
         params: weight_exponent, shift and shrink strengths (:class:`FilterParams`).
         sharpness_angle: None (the paper), or the sharp variant's angle in degrees: steps 4-5 give
-            way to :func:`_sharp_update`. Needs every row of ``neighbours`` to index, through its
-            column 0, a row of ``points`` whose own neighbourhood is in ``neighbours`` too.
+            way to :func:`_sharp_update`. A neighbour filtered in no row of this call (absent from
+            column 0 of ``neighbours``) counts as having no normal.
 
     Returns:
         filtered points (M, D) and unit normals (M, D), zero where the
@@ -201,20 +267,7 @@ def rpca_denoise(
     k: Union[int, str] = 16,
     lengths: Optional[torch.Tensor] = None,
     batch: Optional[torch.Tensor] = None,
-    *,
-    weighting: str = "inverse",
-    shift: bool = True,
-    shrink: bool = True,
-    bias_correction: Union[bool, str] = True,
-    iterations: Union[int, str] = 1,
-    knn_backend: str = "auto",
-    eigen_solver: str = "auto",
-    chunk_size: int = DEFAULT_CHUNK_SIZE,
-    recompute_knn: bool = True,
-    k_candidates: Optional[Sequence[int]] = None,
-    k_criterion: str = "residual",
-    sharpness_angle: Optional[float] = None,
-    params: FilterParams = FilterParams(),
+    **options,
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
 
@@ -231,44 +284,12 @@ def rpca_denoise(
         x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds
             with ``batch``; D is 2 or 3. float16/bfloat16 are computed in
             float32 and returned in their own dtype.
-        k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses
-            all of them); "auto": per cloud and per pass, the largest of ``k_candidates``
-            (default AUTO_K_CANDIDATES) whose plane residuals the cloud's noise floor explains
-            (:func:`rpca_torch.adaptive.choose_cloud_sizes`; :func:`auto_k` reports it), the
-            bias correction's pass keeping its pass's size; or "adaptive": per point, the best
-            of ``k_candidates`` (default DEFAULT_K_CANDIDATES) by ``k_criterion``.
+        k: neighbourhood size, an integer >= 3, "auto" or "adaptive" (:class:`DenoiseOptions`).
         lengths: (B,) number of real points of each padded cloud; padding
             rows are returned unchanged.
         batch: (N,) sorted cloud id of each point of a packed input.
-        weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
-        shift: apply the feature-preserving shift along the normal (off: p' = p_w).
-        shrink: apply the shrinkage prevention (off: the output is p').
-        bias_correction: True, the bootstrap correction P_T + beta (P_T - F(P_T))
-            with beta = params.bias (1: the paper's 2 P1 - F(P1)); False; or "auto":
-            beta = 1 for a cloud whose estimated noise ratio (noise level over
-            neighbourhood radius) ends below AUTO_BIAS_RATIO, else 0.
-        iterations: passes T of F before the bias correction (1: the paper), or
-            "auto", per cloud: with k="auto", a second pass (at most AUTO_K_MAX_PASSES) for a
-            noise-bound cloud where the size chosen on the first pass's output is at least
-            AUTO_K_KEEP_GOING of the first's (the noise still sets the residual); with an integer k,
-            passes until the noise ratio falls below AUTO_NOISE_RATIO or stops falling (that
-            pass is undone), at most AUTO_MAX_ITERATIONS.
-        knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
-        eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
-            both share one tie-safe backward.
-        chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.
-        recompute_knn: search neighbourhoods again on each P_t (the paper);
-            False reuses those of P.
-        k_candidates: the sizes k="auto" or k="adaptive" choose from (None: the mode's default).
-        k_criterion: for k="adaptive": "residual" (the largest candidate whose plane residual the
-            noise explains), "eigenentropy" or "surface_variation" (see rpca_torch.adaptive).
-        sharpness_angle: None (the paper), or an angle in degrees in (0, 90) for the sharp variant,
-            which keeps edges whose faces meet at more than about this angle: after the robust fit,
-            SHARP_NORMAL_ROUNDS rounds of bilateral filtering of the normals, then p moved onto the
-            tangent planes of its SHARP_PLANES nearest neighbours whose normals agree with its own
-            (:func:`rpca_torch.stages.planes_projection`, which is eq. 6-9 with each neighbour's
-            own plane). Needs ``shift``, ``shrink`` and their strengths at the paper's values.
-        params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
+        **options: any field of :class:`DenoiseOptions` by name (``rpca_torch.OPTION_NAMES``
+            lists them); each defaults to the paper's method.
 
     Returns:
         :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
@@ -283,10 +304,7 @@ def rpca_denoise(
     (torch.Size([500, 3]), torch.Size([500, 3]))
     """
     _checks.check_points(x)
-    plan = DenoisePlan.validated(
-        k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
-        recompute_knn, k_candidates, k_criterion, params, sharpness_angle,
-    )
+    plan = DenoisePlan.validated(k=k, **options)
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
 
@@ -323,8 +341,7 @@ def auto_k(
     True
     """
     _checks.check_points(x)
-    plan = DenoisePlan.validated("auto", "inverse", True, True, True, 1, knn_backend, "auto", DEFAULT_CHUNK_SIZE,
-                                 True, k_candidates, "residual", FilterParams(), None)
+    plan = DenoisePlan.validated(k="auto", k_candidates=k_candidates, knn_backend=knn_backend)
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
     padded, lengths, _ = to_padded(x, lengths, batch)
@@ -354,41 +371,54 @@ class DenoisePlan:
     recompute_knn: bool
     params: FilterParams
     sharpness_angle: Optional[float]
+    options: DenoiseOptions  # every option as given, normalised (what RPCADenoiser stores)
 
     @classmethod
-    def validated(cls, k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver,
-                  chunk_size, recompute_knn, k_candidates, k_criterion, params, sharpness_angle) -> "DenoisePlan":
-        if isinstance(k, str):
-            if k not in K_MODES:
-                raise ValueError(f"k must be an integer >= 3, 'auto' or 'adaptive'; got {k!r}")
-            k_mode = k
-            given = k_candidates if k_candidates is not None else (AUTO_K_CANDIDATES if k == "auto" else DEFAULT_K_CANDIDATES)
-            if isinstance(given, (str, bytes)) or not isinstance(given, SequenceABC):
-                raise TypeError(f"k_candidates must be a sequence of sizes, got {type(given).__name__}")
-            candidates = tuple(sorted({_checks.check_k(c, 3, "k_candidates entries") for c in given}))
-            if not candidates:
-                raise ValueError("k_candidates must hold at least one size")
-            _checks.check_choice(k_criterion, K_CRITERIA, "k_criterion")
-            # k="auto" also measures its noise floor and its regime (AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE).
-            k = max(candidates[-1], AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE) if k == "auto" else candidates[-1]
+    def validated(cls, **given) -> "DenoisePlan":
+        """The plan of ``given`` options (names of :class:`DenoiseOptions`), each checked once."""
+        unknown = sorted(set(given) - set(OPTION_NAMES))
+        if unknown:
+            raise TypeError(f"unknown option(s) {', '.join(map(repr, unknown))}; the options are {', '.join(OPTION_NAMES)}")
+        o = DenoiseOptions(**given)
+        k, k_mode, candidates = _checked_sizes(o.k, o.k_candidates, o.k_criterion)
+        _checks.check_weighting(o.weighting)
+        _checks.check_choice(o.knn_backend, KNN_BACKENDS, "knn_backend")
+        _checks.check_choice(o.eigen_solver, EIGEN_SOLVERS, "eigen_solver")
+        shift, shrink = _checks.check_switch(o.shift, "shift"), _checks.check_switch(o.shrink, "shrink")
+        recompute_knn = _checks.check_switch(o.recompute_knn, "recompute_knn")
+        bias_correction = _checks.check_switch(o.bias_correction, "bias_correction", ("auto",))
+        params = _checked_params(o.params)
+        if isinstance(o.iterations, str):
+            iterations = _checks.check_choice(o.iterations, ("auto",), "iterations (a string)")
         else:
-            k, candidates, k_mode = _checks.check_k(k, 3), (), "fixed"
-        _checks.check_weighting(weighting)
-        _checks.check_choice(knn_backend, KNN_BACKENDS, "knn_backend")
-        _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
-        shift, shrink = _checks.check_switch(shift, "shift"), _checks.check_switch(shrink, "shrink")
-        recompute_knn = _checks.check_switch(recompute_knn, "recompute_knn")
-        bias_correction = _checks.check_switch(bias_correction, "bias_correction", ("auto",))
-        params = _checked_params(params)
-        if isinstance(iterations, str):
-            _checks.check_choice(iterations, ("auto",), "iterations (a string)")
-        else:
-            iterations = _checks.check_k(iterations, 1, "iterations")
+            iterations = _checks.check_k(o.iterations, 1, "iterations")
         if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
             raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
-        sharpness_angle = _checked_sharpness(sharpness_angle, shift, shrink, params)
-        return cls(k, k_mode, candidates, k_criterion, weighting, shift, shrink, bias_correction, iterations,
-                   knn_backend, eigen_solver, _checks.check_k(chunk_size, 1, "chunk_size"), recompute_knn, params, sharpness_angle)
+        sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
+        chunk_size = _checks.check_k(o.chunk_size, 1, "chunk_size")
+        normalised = replace(o, k=k if k_mode == "fixed" else o.k, shift=shift, shrink=shrink, bias_correction=bias_correction,
+                             recompute_knn=recompute_knn, iterations=iterations, chunk_size=chunk_size, sharpness_angle=sharpness_angle,
+                             k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))), params=params)
+        return cls(k, k_mode, candidates, o.k_criterion, o.weighting, shift, shrink, bias_correction, iterations,
+                   o.knn_backend, o.eigen_solver, chunk_size, recompute_knn, params, sharpness_angle, normalised)
+
+
+def _checked_sizes(k, k_candidates, k_criterion) -> Tuple[int, str, Tuple[int, ...]]:
+    """(the search size, the k mode, the candidates) of a k and its candidates."""
+    if not isinstance(k, str):
+        return _checks.check_k(k, 3), "fixed", ()
+    if k not in K_MODES:
+        raise ValueError(f"k must be an integer >= 3, 'auto' or 'adaptive'; got {k!r}")
+    given = k_candidates if k_candidates is not None else (AUTO_K_CANDIDATES if k == "auto" else DEFAULT_K_CANDIDATES)
+    if isinstance(given, (str, bytes)) or not isinstance(given, SequenceABC):
+        raise TypeError(f"k_candidates must be a sequence of sizes, got {type(given).__name__}")
+    candidates = tuple(sorted({_checks.check_k(c, 3, "k_candidates entries") for c in given}))
+    if not candidates:
+        raise ValueError("k_candidates must hold at least one size")
+    _checks.check_choice(k_criterion, K_CRITERIA, "k_criterion")
+    # k="auto" also measures its noise floor and its regime (AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE).
+    search = max(candidates[-1], AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE) if k == "auto" else candidates[-1]
+    return search, k, candidates
 
 
 # The weights' exponent beyond which (floor / d)^alpha underflows for ordinary neighbourhoods;

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Union
+from typing import Optional, Union
 
 import torch
 from torch import nn
 
 from . import _checks
-from .functional import DEFAULT_CHUNK_SIZE, MAX_WEIGHT_EXPONENT, DenoisePlan, FilterParams, RPCAResult, rpca_denoise
+from .functional import MAX_WEIGHT_EXPONENT, OPTION_NAMES, DenoiseOptions, DenoisePlan, FilterParams, RPCAResult, rpca_denoise
 
 # Named configurations; docs/auto_k.md says how "auto" was chosen. The command line's --preset reads them too.
 PRESETS = {
@@ -45,21 +45,11 @@ class RPCADenoiser(nn.Module):
     Args:
         k: neighbourhood size (>= 3), the point itself included; "auto" (per cloud and pass,
             from the data) or "adaptive" (per point).
-        weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
-        shift: feature-preserving shift along the normal (eq. 6-7).
-        shrink: shrinkage prevention, the tangent-plane projection (eq. 8-9).
-        bias_correction: True (eq. 10), False, or "auto" (noise-aware).
-        knn_backend: "auto", "brute", "kdtree" or "torch_cluster".
-        eigen_solver: "auto" (closed form for D = 3), "eigh" or "closed_form".
-        chunk_size: neighbourhoods processed at once (memory bound; the result does not change).
-        recompute_knn: search neighbourhoods again for every pass (the paper); False reuses the first.
-        iterations: passes before the bias correction (1: the paper), or "auto".
-        k_candidates: the sizes k="auto" or "adaptive" choose from (None: the mode's default).
-        k_criterion: for k="adaptive".
-        sharpness_angle: None (the paper), or degrees in (0, 90): the sharp variant, which keeps
-            edges sharper than about this angle (see :func:`rpca_torch.rpca_denoise`).
         learnable: make the continuous choices parameters (needs an integer ``iterations``).
         return_normals: ``forward`` returns ``RPCAResult(points, normals)`` instead of the points.
+        **options: any other field of :class:`rpca_torch.DenoiseOptions` (weighting, shift, shrink,
+            bias_correction, iterations, sharpness_angle, ...), validated here and kept as
+            attributes of the same names, which ``forward`` passes on.
 
     Shape:
         - x: (N, D), (B, N, D) with optional ``lengths`` (B,), or packed (N, D)
@@ -76,36 +66,13 @@ class RPCADenoiser(nn.Module):
         RPCADenoiser(k='auto', weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto', iterations='auto')
     """
 
-    def __init__(
-        self,
-        k: Union[int, str] = 16,
-        weighting: str = "inverse",
-        shift: bool = True,
-        shrink: bool = True,
-        bias_correction: Union[bool, str] = True,
-        knn_backend: str = "auto",
-        eigen_solver: str = "auto",
-        chunk_size: int = DEFAULT_CHUNK_SIZE,
-        recompute_knn: bool = True,
-        iterations: Union[int, str] = 1,
-        k_candidates: Optional[Sequence[int]] = None,
-        k_criterion: str = "residual",
-        sharpness_angle: Optional[float] = None,
-        learnable: bool = False,
-        return_normals: bool = False,
-    ) -> None:
+    def __init__(self, k: Union[int, str] = 16, *, learnable: bool = False, return_normals: bool = False, **options) -> None:
         super().__init__()
-        plan = DenoisePlan.validated(
-            k, weighting, shift, shrink, bias_correction, iterations, knn_backend, eigen_solver, chunk_size,
-            recompute_knn, k_candidates, k_criterion, FilterParams(), sharpness_angle,
-        )
-        self.k = k if plan.k_mode != "fixed" else plan.k
-        self.weighting, self.shift, self.shrink = plan.weighting, plan.shift, plan.shrink
-        self.bias_correction, self.iterations = plan.bias_correction, plan.iterations
-        self.knn_backend, self.eigen_solver = plan.knn_backend, plan.eigen_solver
-        self.chunk_size, self.recompute_knn = plan.chunk_size, plan.recompute_knn
-        self.k_candidates = None if k_candidates is None else tuple(sorted(set(k_candidates)))
-        self.k_criterion, self.sharpness_angle = plan.criterion, plan.sharpness_angle
+        if learnable and "params" in options:
+            raise ValueError("learnable=True makes the strengths parameters: pass no params with it")
+        plan = DenoisePlan.validated(k=k, **options)
+        for name in OPTION_NAMES:
+            setattr(self, name, getattr(plan.options, name))
         self.learnable = bool(learnable)
         self.return_normals = _checks.check_switch(return_normals, "return_normals")
         if self.learnable:
@@ -130,9 +97,9 @@ class RPCADenoiser(nn.Module):
         return cls(**{**PRESETS[name], **overrides})
 
     def filter_params(self) -> FilterParams:
-        """The continuous knobs passed to the filter: the parameters, or the paper's constants."""
+        """The continuous knobs passed to the filter: the parameters, or the fixed ``params``."""
         if not self.learnable:
-            return FilterParams()
+            return self.params
         return FilterParams(
             weight_exponent=self.weight_exponent.clamp(0.0, MAX_WEIGHT_EXPONENT),
             shift=self.shift_strength,
@@ -153,25 +120,8 @@ class RPCADenoiser(nn.Module):
         params = self.filter_params()
         if self.learnable:  # computed in x's dtype
             params = FilterParams(*(p.to(x.dtype) for p in params[:4]), [s.to(x.dtype) for s in params.steps])
-        result = rpca_denoise(
-            x,
-            self.k,
-            lengths,
-            batch,
-            weighting=self.weighting,
-            shift=self.shift,
-            shrink=self.shrink,
-            bias_correction=self.bias_correction,
-            iterations=self.iterations,
-            knn_backend=self.knn_backend,
-            eigen_solver=self.eigen_solver,
-            chunk_size=self.chunk_size,
-            recompute_knn=self.recompute_knn,
-            k_candidates=self.k_candidates,
-            k_criterion=self.k_criterion,
-            sharpness_angle=self.sharpness_angle,
-            params=params,
-        )
+        options = {name: getattr(self, name) for name in OPTION_NAMES}
+        result = rpca_denoise(x, lengths=lengths, batch=batch, **{**options, "params": params})
         return result if self.return_normals else result.points
 
     def __prepare_scriptable__(self):
@@ -179,23 +129,20 @@ class RPCADenoiser(nn.Module):
         raise RuntimeError(_NOT_CAPTURABLE.format(how="torch.jit.script"))
 
     def extra_repr(self) -> str:
-        """The paper's hyperparameters always; the others where they differ from the defaults."""
-        text = (
-            f"k={self.k!r}, weighting={self.weighting!r}, shift={self.shift}, shrink={self.shrink}, "
-            f"bias_correction={self.bias_correction!r}, knn_backend={self.knn_backend!r}"
-        )
-        extras = {
-            "eigen_solver": "auto",
-            "chunk_size": DEFAULT_CHUNK_SIZE,
-            "recompute_knn": True,
-            "iterations": 1,
-            "k_candidates": None,
-            "k_criterion": "residual",
-            "sharpness_angle": None,
-            "learnable": False,
-            "return_normals": False,
-        }
-        for name, default in extras.items():
-            if getattr(self, name) != default:
-                text += f", {name}={getattr(self, name)!r}"
-        return text
+        """The paper's hyperparameters always; the other options where they differ from their defaults."""
+        defaults = DenoiseOptions()
+        shown = [name for name in OPTION_NAMES if name in ALWAYS_SHOWN or _differs(getattr(self, name), getattr(defaults, name))]
+        shown += [name for name in ("learnable", "return_normals") if getattr(self, name)]
+        return ", ".join(f"{name}={getattr(self, name)!r}" for name in shown)
+
+
+# The options extra_repr always shows: the paper's (k and its stages) and the neighbour search.
+ALWAYS_SHOWN = ("k", "weighting", "shift", "shrink", "bias_correction", "knn_backend")
+
+
+def _differs(value, default) -> bool:
+    """value != default, also for FilterParams holding tensors."""
+    try:
+        return bool(value != default)
+    except RuntimeError:  # a comparison of several tensor elements
+        return True

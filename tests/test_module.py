@@ -4,7 +4,7 @@ import pytest
 import torch
 from helpers import unit_sphere
 
-from rpca_torch import RPCADenoiser, rpca_denoise
+from rpca_torch import OPTION_NAMES, DenoiseOptions, FilterParams, RPCADenoiser, rpca_denoise
 
 
 @pytest.fixture
@@ -39,6 +39,40 @@ def test_module_passes_every_option(cloud):
     den = RPCADenoiser(k=8, eigen_solver="eigh", chunk_size=50, recompute_knn=False)
     expected = rpca_denoise(cloud, 8, eigen_solver="eigh", chunk_size=50, recompute_knn=False).points
     assert torch.equal(den(cloud), expected)
+
+
+# A value other than the default for every option, valid with the others at their defaults.
+NON_DEFAULT = {
+    "k": 9, "weighting": "uniform", "shift": False, "shrink": False, "bias_correction": "auto", "knn_backend": "kdtree",
+    "eigen_solver": "eigh", "chunk_size": 77, "recompute_knn": False, "iterations": 2, "k_candidates": (8, 12),
+    "k_criterion": "eigenentropy", "sharpness_angle": 30.0, "params": FilterParams(weight_exponent=2.0),
+}
+
+
+def test_every_option_is_declared_once_and_reaches_the_filter(cloud, monkeypatch):
+    """Each field of DenoiseOptions is an attribute of the module, shown in its repr when set, and
+    passed to rpca_denoise by forward: adding an option to DenoiseOptions is all the module needs."""
+    assert set(NON_DEFAULT) == set(OPTION_NAMES)
+    defaults = DenoiseOptions()
+    for name in OPTION_NAMES:
+        value = NON_DEFAULT[name]
+        extra = {"shift": True, "shrink": True} if name == "sharpness_angle" else {}
+        module = RPCADenoiser(**{name: value, **extra}) if name != "k" else RPCADenoiser(value)
+        assert getattr(module, name) == value and getattr(defaults, name) != value, name
+        assert f"{name}={value!r}" in repr(module), name
+        seen = {}
+        monkeypatch.setattr("rpca_torch.module.rpca_denoise", lambda x, **options: seen.update(options) or rpca_denoise(x, **options))
+        module(cloud)
+        assert seen[name] == value and set(seen) == set(OPTION_NAMES) | {"lengths", "batch"}, name
+
+
+def test_options_after_k_are_keyword_only_and_unknown_ones_are_named():
+    with pytest.raises(TypeError):
+        RPCADenoiser(16, "uniform")
+    with pytest.raises(TypeError, match="unknown option\\(s\\) 'kk'; the options are k, weighting"):
+        RPCADenoiser(kk=3)
+    with pytest.raises(TypeError, match="unknown option\\(s\\) 'shfit'"):
+        rpca_denoise(torch.rand(50, 3), 8, shfit=False)
 
 
 def test_module_holds_no_state_and_pickles():
