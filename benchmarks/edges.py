@@ -1,27 +1,36 @@
-"""Sharp edges: how much each method rounds them (issue 12's measurement; writes docs/edges.md).
+"""Sharp edges: how much each method rounds them (issue 12; writes docs/edges.md, edges.json, edges.png).
 
     python benchmarks/edges.py [--quick]
 
-Shapes with exact sharp edges: the cube of the paper's Figure 5 (a 12-triangle box), fandisk and
-Icosahedron (../shared/data/meshes), each normalised to the unit sphere; 20K Poisson-disk samples;
-Gaussian noise of 1 % and 2 % of the radius. The edge set: every mesh edge where two triangles meet
-at more than 30 degrees (rpca_torch.metrics.sharp_edges). A point is near an edge when its clean
-position lies within 3 point spacings (3 x the median nearest-neighbour distance of the clean
-sample) of one.
+Shapes with exact sharp edges: the cube of the paper's Figure 5 and a regular octahedron (built
+here, 12 and 8 triangles), fandisk and Icosahedron (../shared/data/meshes), each normalised to the
+unit sphere, 20K Poisson-disk samples, Gaussian noise of 1 % and 2 % of the radius; and the
+Pointfilter CAD clouds (cube_uniform_100K, fandisk_100K, ../shared/data/pointfilter) with their own
+noisy versions (sigma 0.5 % of the bounding-box diagonal). The edge set of a mesh: every edge where
+two triangles meet at more than 30 degrees (rpca_torch.metrics.sharp_edges); of a Pointfilter
+cloud: the clean points that have a clean neighbour within the band whose PCA normal differs from
+their own by more than 30 degrees. A point is near an edge when its clean position lies within 3
+point spacings (3 x the median nearest-neighbour distance of the clean points) of one.
 
-Metrics, x 1e4 where squared: one-way mean squared point-to-surface distance over all points and
-over the near-edge points; the fraction of near-edge points whose output lies within one noise
-sigma of the surface; the mean normal angle error (degrees, unoriented, against the true normal at
-the clean position) near edges and on faces, for the methods that return normals.
+Metrics, x 1e4 where squared: the mean squared distance to the true surface (the mesh; for a
+Pointfilter cloud the tangent plane of the nearest clean point) over all points and over the
+near-edge points; the share of near-edge points that end within one noise sigma of the surface;
+the mean unoriented normal error (degrees) near edges and on faces, against the true normal at the
+clean position and (near edges) at the surface point nearest the output, for the methods that
+return normals.
 
-Methods, each at the settings that need no ground truth: rpca_torch at the paper's defaults
-(k = 16), plain PCA projection (k = 16), preset("auto"); CGAL jet_smooth_point_set (k = 24) and
-bilateral_smooth_point_set (k = 120, sharpness 25 degrees, 3 runs: its example's settings).
+Methods at the settings that need no ground truth: rpca_torch at the paper's defaults (k = 16),
+plain PCA projection (k = 16), preset("auto"), preset("sharp"); CGAL jet_smooth_point_set
+(k = 24) and bilateral_smooth_point_set (k = 120, sharpness 25 degrees, 3 runs), PCL
+MovingLeastSquares at its tutorial's radius (the settings of benchmarks/quality.py, from the
+peers' own examples). The oracle table beside it gives each method with a k the k that minimises
+its near-edge error on a second noise draw, scored against the truth.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import time
@@ -29,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from baselines import cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
+from baselines import PCLWorker, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
+from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, unit_frame
 from scipy.spatial import cKDTree
 
 from rpca_torch import RPCADenoiser
@@ -39,6 +49,14 @@ from rpca_torch.metrics import distance_to_segments, sharp_edges
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 BAND_SPACINGS = 3
+EDGE_ANGLE = 30.0
+K_GRID = (12, 16, 24, 32, 48, 64, 96)
+BILATERAL_K_GRID = (24, 48, 120)
+PAPER, PCA, AUTO, SHARP = "rpca_torch, paper defaults", "plain PCA projection", "rpca_torch, preset('auto')", "rpca_torch, preset('sharp')"
+JET, BILATERAL, MLS = "CGAL jet_smooth_point_set", "CGAL bilateral_smooth_point_set", "PCL MovingLeastSquares (tutorial radius)"
+# docs/edges.png: per shape, the axis its slab is cut across and the direction, in the other two
+# axes, of the corner of the slab's outline that the picture zooms on.
+SLICES = {"cube": (0, (1, 1)), "fandisk": (0, (-1, 1))}
 
 
 def cube_mesh() -> Mesh:
@@ -48,10 +66,88 @@ def cube_mesh() -> Mesh:
     return Mesh(corners, faces)
 
 
-def ours(module: RPCADenoiser):
-    module.return_normals = True
+def octahedron_mesh() -> Mesh:
+    vertices = torch.tensor([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]], dtype=torch.float64)
+    faces = torch.tensor([[a, b, c] for a in (0, 1) for b in (2, 3) for c in (4, 5)], dtype=torch.long)
+    return Mesh(vertices, faces)
 
-    def run(points: np.ndarray):
+
+class Case:
+    """One noisy cloud with its truth: clean (N, 3), noisy and validation draws, near (N,) bool,
+    the surface distance and the true normals (at the clean points, and nearest any points)."""
+
+    def __init__(self, shape: str, sigma: float, clean: np.ndarray, noisy: np.ndarray, validation: np.ndarray, normals: np.ndarray,
+                 near: np.ndarray, spacing: float, surface) -> None:
+        self.shape, self.sigma, self.clean, self.noisy, self.validation = shape, sigma, clean, noisy, validation
+        self.normals, self.near, self.spacing, self.surface = normals, near, spacing, surface
+
+
+def mesh_surface(mesh: Mesh):
+    """points (N, 3) -> their distances (N,) to the mesh and the normals (N, 3) of the nearest faces."""
+    import point_cloud_utils as pcu
+
+    vertices, faces = mesh.vertices.numpy(), mesh.faces.numpy().astype(np.int32)
+    face_normals = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    face_normals /= np.linalg.norm(face_normals, axis=1, keepdims=True)
+
+    def surface(points: np.ndarray):
+        distance, face, _ = pcu.closest_points_on_mesh(points, vertices, faces)
+        return distance, face_normals[face]
+
+    return surface
+
+
+def cloud_surface(clean: np.ndarray, normals: np.ndarray):
+    """The same for a dense clean cloud: the distance to the nearest clean point's tangent plane."""
+    tree = cKDTree(clean)
+
+    def surface(points: np.ndarray):
+        _, nearest = tree.query(points, workers=-1)
+        return np.abs(((points - clean[nearest]) * normals[nearest]).sum(1)), normals[nearest]
+
+    return surface
+
+
+def spacing_of(clean: np.ndarray) -> float:
+    return float(np.median(cKDTree(clean).query(clean, k=2)[0][:, 1]))
+
+
+def mesh_cases(quick: bool):
+    meshes = {"cube": cube_mesh()} if quick else {"cube": cube_mesh(), "octahedron": octahedron_mesh(),
+                                                   **{name.split(".")[0]: load_mesh(DATA / "meshes" / name) for name in ("fandisk.obj", "Icosahedron.off")}}
+    for shape, mesh in meshes.items():
+        mesh = normalise_mesh(mesh)
+        clean, normals = (t.numpy() for t in sample_mesh(mesh, 20_000, method="poisson", seed=0))
+        spacing = spacing_of(clean)
+        near = distance_to_segments(torch.as_tensor(clean), sharp_edges(mesh.vertices, mesh.faces, EDGE_ANGLE)).numpy() < BAND_SPACINGS * spacing
+        for sigma in (0.01,) if quick else (0.01, 0.02):
+            noisy, validation = (clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2))
+            yield Case(shape, sigma, clean, noisy, validation, normals, near, spacing, mesh_surface(mesh))
+
+
+def pointfilter_cases():
+    for path in sorted((DATA / "pointfilter").glob("*_100K.npy")):
+        raw_clean = np.load(path).astype(np.float64)
+        raw_noisy = np.load(path.with_name(path.stem + "_0.005.npy")).astype(np.float64)
+        centre, scale = unit_frame(raw_clean)
+        clean, noisy = (raw_clean - centre) / scale, (raw_noisy - centre) / scale
+        sigma = float(np.std(noisy - clean))
+        normals = pca_normals(clean)
+        spacing = spacing_of(clean)
+        tree = cKDTree(clean)
+        near = np.zeros(len(clean), dtype=bool)
+        for i, nb in enumerate(tree.query_ball_point(clean, BAND_SPACINGS * spacing, workers=-1)):
+            near[i] = np.abs(normals[nb] @ normals[i]).min() < np.cos(np.radians(EDGE_ANGLE))
+        validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
+        yield Case(f"Pointfilter {path.stem}", sigma, clean, noisy, validation, normals, near, spacing, cloud_surface(clean, normals))
+
+
+def ours(make):
+    """A method from ``make(k)`` -> RPCADenoiser (k None: the module's own rule)."""
+
+    def run(points: np.ndarray, k=None):
+        module = make(k)
+        module.return_normals = True
         with torch.no_grad():
             res = module(torch.as_tensor(points, dtype=torch.float32))
         return res.points.double().numpy(), res.normals.double().numpy()
@@ -59,27 +155,25 @@ def ours(module: RPCADenoiser):
     return run
 
 
-def peer(fn, k: int):
-    return lambda points: (fn(points, k), None)
+def peer(fn):
+    return lambda points, k: (fn(points, k), None)
 
 
-def methods() -> dict:
+def methods(pcl: PCLWorker) -> dict:
+    """name -> (run(points, k), the no-ground-truth k (None: the method's own rule), the oracle's k grid)."""
     table = {
-        "rpca_torch, paper defaults (k = 16)": ours(RPCADenoiser()),
-        "plain PCA projection (k = 16)": ours(RPCADenoiser(weighting="uniform", shift=False, bias_correction=False)),
-        "rpca_torch, preset('auto')": ours(RPCADenoiser.preset("auto")),
+        PAPER: (ours(lambda k: RPCADenoiser(k=k)), 16, K_GRID),
+        PCA: (ours(lambda k: RPCADenoiser(k=k, weighting="uniform", shift=False, bias_correction=False)), 16, K_GRID),
+        AUTO: (ours(lambda k: RPCADenoiser.preset("auto", **({} if k is None else {"k": k}))), None, K_GRID),
+        SHARP: (ours(lambda k: RPCADenoiser.preset("sharp", **({} if k is None else {"k": k}))), None, K_GRID),
     }
     if cgal_available():
-        table["CGAL jet_smooth_point_set (k = 24)"] = peer(cgal_jet_smooth, 24)
-        table["CGAL bilateral_smooth_point_set (k = 120)"] = peer(cgal_bilateral_smooth, 120)
+        table[JET] = (peer(cgal_jet_smooth), CGAL_JET_K, K_GRID)
+        table[BILATERAL] = (peer(cgal_bilateral_smooth), CGAL_BILATERAL_K, BILATERAL_K_GRID)
+    if pcl.available:
+        mls = pcl_tutorial(pcl)
+        table[MLS] = (lambda points, k: (mls(points, k), None), None, ())
     return table
-
-
-def surface_distance(points: np.ndarray, mesh: Mesh) -> np.ndarray:
-    import point_cloud_utils as pcu
-
-    distance, _, _ = pcu.closest_points_on_mesh(points, mesh.vertices.numpy(), mesh.faces.numpy().astype(np.int32))
-    return distance
 
 
 def angle_error(estimated: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -87,55 +181,194 @@ def angle_error(estimated: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
+def score(case: Case, out: np.ndarray, estimated) -> dict:
+    distance, nearest_normals = case.surface(out)
+    row = dict(all=float(np.mean(distance**2)) * 1e4)
+    if len(out) == len(case.clean):  # PCL may drop points: then there is no per-point correspondence
+        near = case.near
+        row.update(edge=float(np.mean(distance[near] ** 2)) * 1e4, within=float(np.mean(distance[near] <= case.sigma)))
+        if estimated is not None:
+            at_clean = angle_error(estimated, case.normals)
+            row.update(normal_edge=float(at_clean[near].mean()), normal_face=float(at_clean[~near].mean()),
+                       normal_edge_nearest=float(angle_error(estimated, nearest_normals)[near].mean()))
+    return row
+
+
+def oracle_k(case: Case, run, grid) -> int:
+    """The k of ``grid`` with the least near-edge error on the validation draw (needs the truth)."""
+    return min(grid, key=lambda k: score(case, *run(case.validation, k)).get("edge", np.inf))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="the cube only, 1 %% noise")
+    parser.add_argument("--quick", action="store_true", help="the cube only, 1 %% noise, no oracle table")
+    parser.add_argument("--figure-only", action="store_true", help="redraw docs/edges.png only (a minute)")
+    parser.add_argument("--render-only", action="store_true", help="rewrite docs/edges.md from the rows of its .json, running nothing")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "edges.md")
     args = parser.parse_args()
-    shapes = {"cube": cube_mesh()}
-    if not args.quick:
-        shapes.update({name.split(".")[0]: load_mesh(DATA / "meshes" / name) for name in ("fandisk.obj", "Icosahedron.off")})
-    start_all = time.perf_counter()
+    pcl = PCLWorker()
+    table = methods(pcl)
+    cases = list(mesh_cases(args.quick)) + ([] if args.quick or args.figure_only else list(pointfilter_cases()))
+    if args.render_only:
+        rows, seconds = json.loads(args.output.with_suffix(".json").read_text()), None
+    elif not args.figure_only:
+        start = time.perf_counter()
+        rows = [row for case in cases for row in case_rows(case, table, oracle=not args.quick, started=start)]
+        seconds = time.perf_counter() - start
+        args.output.with_suffix(".json").write_text(json.dumps(rows, indent=1))
+    if not args.figure_only:
+        args.output.write_text(render(rows, cases, args, seconds))
+        print(args.output.read_text())
+    pcl.close()
+    if args.render_only:
+        return
+    plot([c for c in cases if c.shape in SLICES and c.sigma == 0.01], table, args.output.with_suffix(".png"))
+
+
+def case_rows(case: Case, table: dict, oracle: bool, started: float) -> list:
+    """The rows of every method on ``case``: at its no-ground-truth setting and, with ``oracle``, at its oracle k."""
     rows = []
-    for shape, mesh in shapes.items():
-        mesh = normalise_mesh(mesh)
-        clean, normals = (t.numpy() for t in sample_mesh(mesh, 20_000, method="poisson", seed=0))
-        spacing = float(np.median(cKDTree(clean).query(clean, k=2)[0][:, 1]))
-        near = distance_to_segments(torch.as_tensor(clean), sharp_edges(mesh.vertices, mesh.faces)).numpy() < BAND_SPACINGS * spacing
-        for sigma in (0.01,) if args.quick else (0.01, 0.02):
-            noisy = clean + sigma * np.random.default_rng(1).standard_normal(clean.shape)
-            for name, fn in methods().items():
-                out, estimated = fn(noisy)
-                d = surface_distance(out, mesh)
-                row = dict(shape=shape, sigma=sigma, method=name, near=int(near.sum()), spacing=spacing,
-                           all=float(np.mean(d**2)) * 1e4, edge=float(np.mean(d[near] ** 2)) * 1e4, within=float(np.mean(d[near] <= sigma)))
-                if estimated is not None:
-                    error = angle_error(estimated, normals)
-                    row.update(normal_edge=float(error[near].mean()), normal_face=float(error[~near].mean()))
-                rows.append(row)
-            print(f"{shape} {sigma:.0%} done at {time.perf_counter() - start_all:.0f} s", flush=True)
-    args.output.write_text(render(rows, args, time.perf_counter() - start_all))
-    print(args.output.read_text())
+    for name, (run, default_k, grid) in table.items():
+        rows.append(dict(shape=case.shape, sigma=case.sigma, method=name, table="defaults", k=default_k, **score(case, *run(case.noisy, default_k))))
+        if oracle and grid:
+            k = oracle_k(case, run, grid)
+            rows.append(dict(shape=case.shape, sigma=case.sigma, method=name, table="oracle", k=k, **score(case, *run(case.noisy, k))))
+    print(f"{case.shape} {case.sigma:.2%} done at {time.perf_counter() - started:.0f} s", flush=True)
+    return rows
 
 
-def render(rows, args, seconds) -> str:
+DESIGN = """## preset("sharp"): what it does and where its ideas come from
+
+`RPCADenoiser.preset("sharp")` is `k="auto"` (the residual rule of docs/auto_k.md), `iterations=2` and
+`sharpness_angle=20`. Each pass keeps the paper's robust fit (steps 1-3: the 1/d weights, the weighted
+covariance, the smallest eigenvector) and its bias correction (step 6); steps 4-5, which project p onto one
+plane through the plain mean of a neighbourhood that may straddle an edge, give way to:
+
+1. Bilateral filtering of the normals, 4 rounds over the pass's neighbourhood: n_i <- the unit sum of
+   w_ij s_ij n_j (s_ij orients n_j like n_i). The normal kernel psi = exp(-((1 - |n_i . n_j|) / (1 - cos 20 deg))^2)
+   is the one in CGAL's `bilateral_smooth_point_set` (Huang et al., "Edge-aware point set resampling",
+   2013), made sign-blind because our normals are unoriented; CGAL has a spatial Gaussian too, we weight
+   the k nearest alike. Filtering the normals before moving the points is the two-step scheme of bilateral
+   normal filtering for meshes (Zheng et al. 2011).
+2. p <- p + sum_j w_ij ((p_j - p) . n_j) n_j / sum_j w_ij over the 64 nearest neighbours: each neighbour's
+   own tangent plane pulls p onto it, the projection of Jones et al.'s feature-preserving mesh smoothing
+   (2003). CGAL moves p by the weighted mean of the same offsets along p's own updated normal instead. With
+   every n_j = n_i and w = 1 this is exactly the paper's eq. 6-9 (p projected onto the plane through the
+   plain mean), so the variant is the paper's step with each neighbour keeping its own plane, and only the
+   neighbours on p's side of an edge counting.
+3. The weight w_ij = psi_ij rho_ij adds a residual kernel rho = exp(-((p_j - p) . n_j)^2 / (10^2 lambda_i)),
+   lambda_i the residual variance of p's own robust fit: planes that miss p by far more than its
+   neighbourhood's noise count little. That is the residual weight of robust implicit MLS (Oztireli et al.
+   2009), and what makes a noiseless piecewise-planar cloud a fixed point away from its edges.
+
+Two passes matter: the second filters normals estimated on already-smoothed points (one pass at 2 % noise
+is worse than preset('auto') on every shape we tried). The constants (20 degrees, 4 rounds, 64 planes, 10
+sigmas, 2 passes) were set on 20K samples of the cube, the octahedron, fandisk, Icosahedron and the bunny at
+1, 2 and 3 % noise. 64 planes replaced 32 after the quality benchmark showed 32 losing to preset('auto') at
+3 % on its 50K meshes (on the 20K set, 64 gives 16 % less error overall, up to 50 % more on the bunny and
+Icosahedron at 1 %). The Pointfilter and PU-Net clouds were not looked at for any of them.
+""".splitlines() + [""]
+
+COLUMNS = ("| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near edges, at the nearest surface point "
+           "| on faces |")
+
+
+def render(rows, cases, args, seconds) -> str:
     cmd = "python benchmarks/edges.py" + (" --quick" if args.quick else "")
-    lines = [f"# Sharp edges (`{cmd}`, {seconds:.0f} s on {platform.machine()}, {os.cpu_count()} cores)", "",
-             "20K Poisson-disk points on the unit-sphere-normalised shape. P2S: mean squared distance to the true surface x 1e4, "
-             f"over all points and over those whose clean position is within {BAND_SPACINGS} point spacings of a sharp edge "
-             "(dihedral angle over 30 degrees); within sigma: the share of those near-edge points that end within one noise sigma "
-             "of the surface; normal error: mean unoriented angle (degrees) near edges / on faces. "
-             "See the docstring of benchmarks/edges.py.", ""]
-    for shape in dict.fromkeys(r["shape"] for r in rows):
-        first = next(r for r in rows if r["shape"] == shape)
-        lines += [f"## {shape} ({first['near']} of 20000 points near an edge; spacing {first['spacing']:.4f})", "",
-                  "| method | noise | P2S all | P2S near edges | near edges within sigma | normal error near edges | on faces |",
-                  "|---|---:|---:|---:|---:|---:|---:|"]
-        for r in (r for r in rows if r["shape"] == shape):
-            normal = f"{r['normal_edge']:.1f} | {r['normal_face']:.1f}" if "normal_edge" in r else "- | -"
-            lines.append(f"| {r['method']} | {r['sigma']:.0%} | {r['all']:.3f} | {r['edge']:.3f} | {r['within']:.2f} | {normal} |")
+    took = f"{seconds / 60:.0f} min" if seconds is not None else "the rows of its last run (--render-only)"
+    lines = [f"# Sharp edges (`{cmd}`, {took} on {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__})", "",
+             "P2S: mean squared distance to the true surface x 1e4, over all points and over those whose clean position is within "
+             f"{BAND_SPACINGS} point spacings of a sharp edge (faces meeting at more than {EDGE_ANGLE:.0f} degrees); within sigma: the "
+             "share of those near-edge points that end within one noise sigma of the surface; normal error: mean unoriented angle "
+             "(degrees) against the true normal at the clean position (near edges, on faces) and at the surface point nearest the "
+             "output (near edges). Each method first at the settings that need no ground truth (k: '-' where the method sets its "
+             "own), then, marked oracle, at the k that minimises its near-edge error on a second noise draw, scored against the "
+             "truth. See the docstring of benchmarks/edges.py.", ""]
+    lines += targets(rows) + DESIGN
+    for case in dict((c.shape, c) for c in cases).values():
+        lines += [f"## {case.shape} ({int(case.near.sum())} of {len(case.clean)} points near an edge; spacing {case.spacing:.4f})", "",
+                  COLUMNS, "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in (r for r in rows if r["shape"] == case.shape):
+            lines.append(table_row(r))
         lines.append("")
     return "\n".join(lines)
+
+
+def table_row(r: dict) -> str:
+    def number(key, digits=3):
+        return f"{r[key]:.{digits}f}" if key in r else "-"
+
+    name = r["method"] + (" (oracle)" if r["table"] == "oracle" else "")
+    return (f"| {name} | {r['sigma']:.2%} | {r['k'] if r['k'] is not None else '-'} | {number('all')} | {number('edge')} | {number('within', 2)} | "
+            f"{number('normal_edge', 1)} | {number('normal_edge_nearest', 1)} | {number('normal_face', 1)} |")
+
+
+def targets(rows) -> list:
+    """Issue 12's targets, computed from the rows (an empty list for a run without the oracle)."""
+    if not any(r["table"] == "oracle" for r in rows):
+        return []
+
+    def get(case, method, table="defaults"):
+        return next((r for r in rows if (r["shape"], r["sigma"]) == case and r["method"] == method and r["table"] == table), None)
+
+    cases = list(dict.fromkeys((r["shape"], r["sigma"]) for r in rows))
+    lines = ["## Targets (issue 12)", "", "| target | met in | worst case |", "|---|---:|---|"]
+    checks = [
+        ("near-edge P2S of preset('sharp') <= 0.6 x CGAL bilateral's (its example's settings)", "edge", BILATERAL, "defaults", 0.6),
+        ("near-edge P2S of preset('sharp') <= 0.6 x CGAL jet's at its oracle k", "edge", JET, "oracle", 0.6),
+        ("P2S over all points of preset('sharp') <= 1.05 x preset('auto')'s", "all", AUTO, "defaults", 1.05),
+        ("near-edge normal error of preset('sharp') <= 0.5 x plain PCA's (at the clean position)", "normal_edge", PCA, "defaults", 0.5),
+        ("the same at the surface point nearest the output", "normal_edge_nearest", PCA, "defaults", 0.5),
+    ]
+    for text, key, other, table, bound in checks:
+        ratios = [(get(c, SHARP)[key] / get(c, other, table)[key], c) for c in cases if get(c, other, table) is not None and key in get(c, other, table)]
+        if ratios:
+            worst, (shape, sigma) = max(ratios)
+            met = sum(ratio <= bound for ratio, _ in ratios)
+            lines.append(f"| {text} | {met} of {len(ratios)} | {worst:.2f} x ({shape}, {sigma:.2%}) |")
+    return lines + [""]
+
+
+def plot(cases: list, table: dict, path: Path) -> None:
+    """For each case of SLICES: a slab through two of its edges, the clean positions grey and each
+    shown method's outputs of the same points on top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = ("noisy input", PAPER, SHARP, BILATERAL)
+    fig, axes = plt.subplots(len(cases), len(shown), figsize=(3.2 * len(shown), 3.3 * len(cases)), squeeze=False)
+    for row, case in enumerate(cases):
+        rows_in, window, (u, v) = slab(case.clean, *SLICES[case.shape])
+        for col, name in enumerate(shown):
+            ax = axes[row, col]
+            ax.scatter(case.clean[rows_in, u], case.clean[rows_in, v], s=2, c="0.75")
+            if name == "noisy input" or name in table:
+                out = case.noisy if name == "noisy input" else table[name][0](case.noisy, table[name][1])[0]
+                ax.scatter(out[rows_in, u], out[rows_in, v], s=3, c="C3" if name == "noisy input" else "C0")
+            ax.set_xlim(window[0]), ax.set_ylim(window[1])
+            ax.set_aspect("equal"), ax.set_xticks([]), ax.set_yticks([])
+            ax.set_title(f"{case.shape}: {name.replace('rpca_torch, ', '').replace('_smooth_point_set', '')}", fontsize=8)
+    fig.suptitle("1 % noise: a slab 2 spacings thick across an edge; grey: the clean positions of the same points", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def slab(clean: np.ndarray, axis: int, direction):
+    """The points (N,) bool of a slab 2 spacings thick across ``axis`` through the middle, a window
+    (two (low, high)) at the corner of the slab's outline farthest along ``direction`` in the other
+    two axes, and those axes."""
+    u, v = [a for a in range(3) if a != axis]
+    spacing = spacing_of(clean)
+    rows_in = np.abs(clean[:, axis] - np.median(clean[:, axis])) < spacing
+    inside = clean[rows_in]
+    corner = inside[np.argmax(direction[0] * inside[:, u] + direction[1] * inside[:, v])]
+    side, inner = 0.24, 0.8  # the window's side; the share of it on the shape's side of the corner
+    low_u, low_v = (corner[u] - inner * side, corner[v] - inner * side)
+    window_u = (low_u, low_u + side) if direction[0] > 0 else (corner[u] - (1 - inner) * side, corner[u] + inner * side)
+    window_v = (low_v, low_v + side) if direction[1] > 0 else (corner[v] - (1 - inner) * side, corner[v] + inner * side)
+    return rows_in, (window_u, window_v), (u, v)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ Pointfilter).
 
 Two settings of every method:
 - "what a user gets" (the headline): no parameter chosen against the truth. Ours at the paper's
-  defaults (k = 16) and at preset("auto") (k chosen from the data); CGAL jet_smooth_point_set at
+  defaults (k = 16), at preset("auto") (k chosen from the data) and at preset("sharp"); CGAL jet_smooth_point_set at
   k = 24 (its example: "default is 24 for real-life point sets"); CGAL bilateral_smooth_point_set
   at k = 120, sharpness 25 degrees, 3 runs (its example's settings); PCL MovingLeastSquares at the
   resampling tutorial's radius (0.03 m on the 0.25 m bunny scan, i.e. 12 % of the bounding-box
@@ -106,6 +106,7 @@ def methods(pcl: PCLWorker) -> dict:
         "bias_correction='auto'": rpca(bias_correction="auto"),
         "learned strengths (benchmarks/train.py)": rpca_module(learned_module()),
         "preset('auto'), k searched": rpca_module(RPCADenoiser.preset("auto")),
+        SHARP_ORACLE: rpca_module(RPCADenoiser.preset("sharp")),
         "bilateral filter": bilateral_filter,
     }
     if cgal_available():
@@ -142,6 +143,7 @@ def default_methods(pcl: PCLWorker) -> dict:
         "noisy input": None,
         "rpca_torch, paper defaults (k = 16)": fixed(rpca(), 16),
         "rpca_torch, preset('auto')": rpca_module(RPCADenoiser.preset("auto"), search_k=False),
+        SHARP: rpca_module(RPCADenoiser.preset("sharp"), search_k=False),
     }
     if cgal_available():
         table[f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})"] = fixed(cgal_jet_smooth, CGAL_JET_K)
@@ -305,6 +307,7 @@ def group_line(method: str, mrows: list, noises) -> str:
 
 PRESET, PAPER, JET_ORACLE = "rpca_torch, preset('auto')", "rpca_torch, paper defaults (k = 16)", "CGAL jet_smooth_point_set"
 PRESET_ORACLE = "preset('auto'), k searched"
+SHARP, SHARP_ORACLE = "rpca_torch, preset('sharp')", "preset('sharp'), k searched"
 # benchmarks/train.py and benchmarks/calibrate_auto_k.py fit to other samples of these (in-sample shapes).
 TRAINING_MESHES = ("stanford-bunny.obj", "cow.obj", "spot.obj")
 
@@ -330,7 +333,26 @@ def targets(rows) -> list:
                  f"{len(over)} of {len(every)}" + (f" ({'; '.join(over)})" if over else "") + ".")
     cost = [value[(*c, PRESET)]["seconds"] / max(value[(*c, PAPER)]["seconds"], 1e-9) for c in every]
     lines.append(f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest {max(cost):.1f}x (target <= 2x).")
-    return lines
+    return lines + sharp_against_auto(value, cases)
+
+
+def sharp_against_auto(value, cases) -> list:
+    """Issue 12's question for smooth shapes: does preset('sharp') cost anything against preset('auto')?"""
+    both = [c for c in cases if (*c, SHARP) in value and (*c, PRESET) in value]
+    if not both:
+        return []
+    ratio = np.array([value[(*c, SHARP)]["second"] / value[(*c, PRESET)]["second"] for c in both])
+    worst = sorted(zip(ratio, both), reverse=True)[:3]
+    cost = [value[(*c, SHARP)]["seconds"] / max(value[(*c, PRESET)]["seconds"], 1e-9) for c in both]
+    mesh = [c for c in both if c[0].startswith("meshes") and (*c, JET_ORACLE) in value]
+    wins = [c for c in mesh if value[(*c, SHARP)]["second"] <= value[(*c, JET_ORACLE)]["second"]]
+    unseen = [c for c in mesh if c[1] not in TRAINING_MESHES]
+    return [f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; on the "
+            f"meshes preset('auto')'s calibration never saw: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
+            f"- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean {np.exp(np.log(ratio).mean()):.2f}, "
+            f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; worst: "
+            + "; ".join(f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {r:.2f}" for r, c in worst)
+            + f". Time: median {np.median(cost):.1f}x preset('auto')'s."]
 
 
 # P2M x 1e4 from the P2P-Bridge paper's table (Vogel et al., ECCV 2024), PU-Net's 20 test meshes:
@@ -356,7 +378,7 @@ def score_denoise(rows, mesh_groups, names) -> list:
              "The learned methods were trained on PU-Net's training meshes; nothing of ours saw Icosahedron or fandisk "
              f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto').", "",
              f"| method | meshes | {head} |", "|---|---|" + "---:|" * len(columns)]
-    chosen = [PRESET, PAPER, f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})", PRESET_ORACLE, JET_ORACLE]
+    chosen = [PRESET, SHARP, PAPER, f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})", PRESET_ORACLE, SHARP_ORACLE, JET_ORACLE]
     for subset, label in ((SCORE_DENOISE_MESHES, "Icosahedron, fandisk"), (None, "all 5")):
         for method in chosen:
             values = [[r["second"] for r in rows if r["group"] == g and r["noise"] == n and r["method"] == method
