@@ -256,17 +256,22 @@ plane through the plain mean of a neighbourhood that may straddle an edge, give 
    every n_j = n_i and w = 1 this is exactly the paper's eq. 6-9 (p projected onto the plane through the
    plain mean), so the variant is the paper's step with each neighbour keeping its own plane, and only the
    neighbours on p's side of an edge counting.
-3. The weight w_ij = psi_ij rho_ij adds a residual kernel rho = exp(-((p_j - p) . n_j)^2 / (10^2 lambda_i)),
-   lambda_i the residual variance of p's own robust fit: planes that miss p by far more than its
-   neighbourhood's noise count little. That is the residual weight of robust implicit MLS (Oztireli et al.
-   2009), and what makes a noiseless piecewise-planar cloud a fixed point away from its edges.
+3. The weight w_ij = psi_ij rho_ij adds a residual kernel rho = exp(-((p_j - p) . n_j)^2 / (20^2 v_i)):
+   planes that miss p by far more than the noise count little, the residual weight of robust implicit MLS
+   (Oztireli et al. 2009). The noise variance v_i is the smallest residual variance (smallest eigenvalue)
+   of the robust fits within 3 rings of neighbours of p, the most planar fit nearby: on a noiseless
+   piecewise-planar cloud it is 0 everywhere, only planes exactly through p count, and the cloud comes
+   back unchanged, edges and corners included (tests/test_sharp.py; with p's own fit's variance instead,
+   points near an edge moved by up to 0.9 spacings).
 
 Two passes matter: the second filters normals estimated on already-smoothed points (one pass at 2 % noise
-is worse than preset('auto') on every shape we tried). The constants (20 degrees, 4 rounds, 64 planes, 10
-sigmas, 2 passes) were set on 20K samples of the cube, the octahedron, fandisk, Icosahedron and the bunny at
+is worse than preset('auto') on every shape we tried). The constants (20 degrees, 4 rounds, 64 planes, 20
+sigmas over 3 rings, 2 passes) were set on 20K samples of the cube, the octahedron, fandisk, Icosahedron and the bunny at
 1, 2 and 3 % noise. 64 planes replaced 32 after the quality benchmark showed 32 losing to preset('auto') at
 3 % on its 50K meshes (on the 20K set, 64 gives 16 % less error overall, up to 50 % more on the bunny and
-Icosahedron at 1 %). The Pointfilter and PU-Net clouds were not looked at for any of them.
+Icosahedron at 1 %); the 3 rings and 20 sigmas replaced p's own fit and 10 sigmas to make the noiseless
+cube and octahedron fixed points, for 1 % more error overall and 3 % less near edges on that set. The
+Pointfilter and PU-Net clouds were not looked at for any of them.
 """.splitlines() + [""]
 
 COLUMNS = ("| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near edges, at the nearest surface point "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple, Optional, Sequence, Tuple, Union
@@ -43,11 +44,13 @@ AUTO_BIAS_RATIO = 0.1
 AUTO_STALL = 0.85
 AUTO_MAX_ITERATIONS = 5
 # sharpness_angle: rounds of bilateral normal filtering before the position update, the nearest
-# neighbours whose planes that update averages, and the width of the residual kernel in standard
-# deviations of the point's own fit (docs/edges.md says how they were set and what they give).
+# neighbours whose planes that update averages, the width of the residual kernel in standard
+# deviations, and the rings of neighbours over which the smallest fit residual sets that deviation
+# (docs/edges.md says how they were set and what they give).
 SHARP_NORMAL_ROUNDS = 4
 SHARP_PLANES = 64
-SHARP_RESIDUAL_SCALE = 10.0
+SHARP_RESIDUAL_SCALE = 20.0
+SHARP_VARIANCE_RINGS = 3
 
 
 class FilterParams(NamedTuple):
@@ -195,7 +198,10 @@ def _sharp_update(points: torch.Tensor, neighbours: torch.Tensor, normals: torch
     (:func:`filtered_normal`), then each point moved onto the planes of its SHARP_PLANES nearest
     neighbours that share its side of an edge (:func:`planes_projection`). A neighbour counts by
     the agreement of its normal (:func:`normal_agreement`) times how near its plane passes
-    (:func:`plane_agreement`), so a noiseless piecewise-planar cloud stays where it is.
+    (:func:`plane_agreement`) on the scale of the smallest residual variance of the fits within
+    SHARP_VARIANCE_RINGS rings of neighbours. On a noiseless piecewise-planar cloud that variance is
+    0 wherever a face has a point whose whole neighbourhood lies on it, only planes through p count,
+    and the cloud is a fixed point.
 
     Args:
         points: (P, D) table of points; neighbours: (M, k) rows into it, column 0 the point.
@@ -208,6 +214,9 @@ def _sharp_update(points: torch.Tensor, neighbours: torch.Tensor, normals: torch
     owners = neighbours[:, 0]
     mask = None if bool((neighbours >= 0).all()) else neighbours >= 0
     safe = neighbours.clamp(min=0)
+    for _ in range(SHARP_VARIANCE_RINGS):  # the noise scale: the most planar fit within these rings
+        table = variances.new_full(points.shape[:1], math.inf).index_put((owners,), variances)
+        variances = (table[safe] if mask is None else torch.where(mask, table[safe], math.inf)).amin(1)
     chunks = [slice(start, start + chunk_size) for start in range(0, len(neighbours), chunk_size)]
     for _ in range(SHARP_NORMAL_ROUNDS):
         table = points.new_zeros(points.shape).index_put((owners,), normals)  # every point's normal

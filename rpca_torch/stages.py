@@ -128,15 +128,15 @@ def plane_agreement(point: torch.Tensor, neighbours: torch.Tensor, neighbour_nor
                     scale: float) -> torch.Tensor:
     """How well each neighbour's tangent plane passes through the point (the sharp variant's residual kernel).
 
-    rho_j = exp(-((p_j - p) . n_j)^2 / (scale^2 v)), with v the residual variance of the point's own
-    fit: planes that miss p by much more than its neighbourhood's noise count little, as in robust
-    implicit MLS (Oztireli et al. 2009). Where v is 0 (a noiseless plane) only planes through p count.
+    rho_j = exp(-((p_j - p) . n_j)^2 / (scale^2 v)), with v a residual variance of the fits near p:
+    planes that miss p by much more than the noise count little, as in robust implicit MLS
+    (Oztireli et al. 2009). Where v is 0 (a noiseless plane) only planes through p count.
 
     Args:
         point: (..., D) the point p.
         neighbours: (..., k, D) its neighbours p_j (same origin).
         neighbour_normals: (..., k, D) their unit normals n_j.
-        variance: (...,) v, the smallest eigenvalue of the point's weighted covariance.
+        variance: (...,) v, the noise variance (a smallest eigenvalue of a weighted covariance nearby).
         scale: how many standard deviations of residual still count (exp(-1) there).
 
     Returns:

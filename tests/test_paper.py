@@ -45,7 +45,7 @@ def test_figure5_edges_no_worse_than_plain_pca():
 
 def test_figure5_edges_kept_by_the_sharp_variant():
     """What the paper shows, delivered by preset("sharp") on the same cube: near the edges it ends
-    at most 0.6 times as far from the cube as the defaults and plain PCA (0.52 and 0.53 measured
+    at most 0.6 times as far from the cube as the defaults and plain PCA (0.51 and 0.52 measured
     at 20K points over 2 seeds, README), and nearer over all points."""
     res = cube_experiment(n=20_000, k=16, seeds=1)
     sharp = res["preset('sharp')"]

@@ -106,17 +106,21 @@ class TestCube:
             assert errors["sharp"][1] < 0.6 * errors[other][1], errors
             assert errors["sharp"][0] < errors[other][0], errors
 
-    def test_noiseless_cube_stays_on_the_cube(self):
-        """A noiseless cube is a fixed point away from its edges and corners (where every
-        neighbourhood lies on one face), and every point stays within a tenth of the point
-        spacing of the surface on average (a few near the edges move along mixed normals)."""
-        shape, _ = noisy_cube(12_000, 0.0)
-        res = rpca_denoise(shape.points, k=16, iterations=2, sharpness_angle=ANGLE, bias_correction=False)
-        spacing = math.sqrt(6 / 12_000)  # the area per point's side
-        inside = ~near_edges(shape.points, band=8 * spacing)
-        assert (res.points - shape.points)[inside].abs().max() < 1e-6
-        assert float(shape.distance(res.points).mean()) < 0.1 * spacing
-        assert float(shape.distance(res.points).max()) < spacing
+    @pytest.mark.parametrize("sampling", ["uniform", "Poisson-disk"])
+    def test_noiseless_cube_is_a_fixed_point(self, sampling):
+        """preset("sharp") returns a noiseless cube unchanged, edges and corners included: the noise
+        scale there is the smallest fit residual within SHARP_VARIANCE_RINGS rings, 0 on a cube."""
+        if sampling == "uniform":
+            points = noisy_cube(12_000, 0.0)[0].points
+        else:
+            from rpca_torch.data.mesh import Mesh, sample_mesh
+
+            corners = torch.tensor([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=torch.float64)
+            quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+            faces = torch.tensor([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+            points = sample_mesh(Mesh(corners, faces), 12_000, method="poisson", seed=0)[0].float()
+        out = RPCADenoiser.preset("sharp")(points)
+        assert float((out - points).abs().max()) < 1e-6
 
     def test_face_normals_on_faces(self):
         shape, noisy = noisy_cube(12_000, 0.01)
