@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from baselines import PCLWorker, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
-from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, unit_frame
+from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, pointfilter_clouds
 from scipy.spatial import cKDTree
 
 from rpca_torch import RPCADenoiser
@@ -126,12 +126,7 @@ def mesh_cases(quick: bool):
 
 
 def pointfilter_cases():
-    for path in sorted((DATA / "pointfilter").glob("*_100K.npy")):
-        raw_clean = np.load(path).astype(np.float64)
-        raw_noisy = np.load(path.with_name(path.stem + "_0.005.npy")).astype(np.float64)
-        centre, scale = unit_frame(raw_clean)
-        clean, noisy = (raw_clean - centre) / scale, (raw_noisy - centre) / scale
-        sigma = float(np.std(noisy - clean))
+    for name, clean, noisy, sigma in pointfilter_clouds():
         normals = pca_normals(clean)
         spacing = spacing_of(clean)
         tree = cKDTree(clean)
@@ -139,7 +134,7 @@ def pointfilter_cases():
         for i, nb in enumerate(tree.query_ball_point(clean, BAND_SPACINGS * spacing, workers=-1)):
             near[i] = np.abs(normals[nb] @ normals[i]).min() < np.cos(np.radians(EDGE_ANGLE))
         validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
-        yield Case(f"Pointfilter {path.stem}", sigma, clean, noisy, validation, normals, near, spacing, cloud_surface(clean, normals))
+        yield Case(f"Pointfilter {name}", sigma, clean, noisy, validation, normals, near, spacing, cloud_surface(clean, normals))
 
 
 def ours(make):

@@ -195,17 +195,23 @@ def cases(quick: bool):
             draws = [clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2)]
             p2s = lambda p, c=clean, nn=normals: tangent_plane_distance(c, nn, p)  # noqa: E731
             yield dict(group="PU-Net clouds, 5K", name=path.stem, noise=sigma, clean=clean, noisy=draws[0], validation=draws[1], second=("P2S", p2s))
+    for name, clean, noisy, sigma in pointfilter_clouds():
+        validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
+        normals = pca_normals(clean)
+        p2s = lambda p, c=clean, nn=normals: tangent_plane_distance(c, nn, p)  # noqa: E731
+        yield dict(group="Pointfilter clouds, 100K (given noise)", name=name, noise=0.005, clean=clean, noisy=noisy,
+                   validation=validation, second=("P2S", p2s))
+
+
+def pointfilter_clouds():
+    """Yield each Pointfilter cloud's name, clean and given noisy points (N, 3) in the clean cloud's
+    unit frame, and the noise's standard deviation there."""
     for path in sorted((DATA / "pointfilter").glob("*_100K.npy")):
         raw_clean = np.load(path).astype(np.float64)
         raw_noisy = np.load(path.with_name(path.stem + "_0.005.npy")).astype(np.float64)
         centre, scale = unit_frame(raw_clean)
         clean, noisy = (raw_clean - centre) / scale, (raw_noisy - centre) / scale
-        sigma = float(np.std(noisy - clean))
-        validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
-        normals = pca_normals(clean)
-        p2s = lambda p, c=clean, nn=normals: tangent_plane_distance(c, nn, p)  # noqa: E731
-        yield dict(group="Pointfilter clouds, 100K (given noise)", name=path.stem, noise=0.005, clean=clean, noisy=noisy,
-                   validation=validation, second=("P2S", p2s))
+        yield path.stem, clean, noisy, float(np.std(noisy - clean))
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
