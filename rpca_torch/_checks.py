@@ -48,17 +48,17 @@ def check_finite(x: torch.Tensor, valid: torch.Tensor, name: str = "x") -> None:
         raise ValueError(f"{name} holds {count} point(s) with NaN or Inf coordinates; all points must be finite")
 
 
-def check_k(k: int, minimum: int, name: str = "k") -> int:
-    """Return ``k`` as an int, or raise unless it is an integer >= ``minimum``."""
-    if isinstance(k, bool) or isinstance(k, torch.Tensor):
-        raise TypeError(f"{name} must be a Python integer >= {minimum}, got {k!r}")
+def check_int(value: int, minimum: int, name: str) -> int:
+    """Return ``value`` as an int, or raise unless it is an integer >= ``minimum``."""
+    if isinstance(value, bool) or isinstance(value, torch.Tensor):
+        raise TypeError(f"{name} must be a Python integer >= {minimum}, got {value!r}")
     try:
-        k = operator.index(k)
+        value = operator.index(value)
     except TypeError:
-        raise TypeError(f"{name} must be an integer >= {minimum}, got {type(k).__name__} {k!r}") from None
-    if k < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {k}")
-    return k
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {type(value).__name__} {value!r}") from None
+    if value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value}")
+    return value
 
 
 def check_switch(value, name: str, allowed: Sequence[str] = ()) -> Union[bool, str]:

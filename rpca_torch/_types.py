@@ -1,4 +1,15 @@
-"""Names of the choices the public API accepts."""
+"""The choices the public API accepts: each a ``Literal`` type for annotations and, derived from it
+by ``typing.get_args`` so that the two cannot drift apart, the tuple of names that the checks and
+the command line use."""
 
-WEIGHTINGS = ("inverse", "uniform")
-KNN_BACKENDS = ("auto", "brute", "kdtree", "torch_cluster")
+from typing import Literal, get_args
+
+Weighting = Literal["inverse", "uniform"]
+KnnBackend = Literal["auto", "brute", "kdtree", "torch_cluster"]
+EigenSolver = Literal["auto", "eigh", "closed_form"]
+KCriterion = Literal["residual", "eigenentropy", "surface_variation"]
+
+WEIGHTINGS = get_args(Weighting)
+KNN_BACKENDS = get_args(KnnBackend)
+EIGEN_SOLVERS = get_args(EigenSolver)
+K_CRITERIA = get_args(KCriterion)

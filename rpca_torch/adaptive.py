@@ -12,9 +12,9 @@ from typing import Optional, Sequence, Tuple
 
 import torch
 
+from ._types import K_CRITERIA  # noqa: F401  (re-exported: the criteria this module implements)
 from .linalg import eigvalsh3, smallest_eigenpair
 
-K_CRITERIA = ("residual", "eigenentropy", "surface_variation")
 # "residual": a neighbourhood fits the noise while its plane residual is at most this many times
 # the cloud's median (measured on the mesh samples of benchmarks/quality.py, docs/beyond.md).
 RESIDUAL_SLACK = 2.0

@@ -12,14 +12,14 @@ import torch
 from torch.profiler import record_function
 
 from . import _checks
-from ._types import KNN_BACKENDS
+from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
 from .batching import cloud_frame, compute_dtype, lengths_to_mask, to_padded
 from .adaptive import (
-    AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_MAX_PASSES, AUTO_K_REFERENCE, AUTO_K_SAMPLE, K_CRITERIA,
+    AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_MAX_PASSES, AUTO_K_REFERENCE, AUTO_K_SAMPLE,
     MAD_TO_SIGMA, candidate_scores, choose_cloud_sizes, choose_sizes,
     cloud_medians, noise_scale, prefix_eigenvalues, truncate,
 )
-from .linalg import EIGEN_SOLVERS, resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
+from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import (
     Strength, feature_shift, filtered_normal, normal_agreement, plane_agreement, planes_projection, robust_weights, shrink_back,
@@ -118,17 +118,17 @@ class DenoiseOptions:
     """
 
     k: Union[int, str] = 16
-    weighting: str = "inverse"
+    weighting: Weighting = "inverse"
     shift: bool = True
     shrink: bool = True
     bias_correction: Union[bool, str] = True
-    knn_backend: str = "auto"
-    eigen_solver: str = "auto"
+    knn_backend: KnnBackend = "auto"
+    eigen_solver: EigenSolver = "auto"
     chunk_size: int = DEFAULT_CHUNK_SIZE
     recompute_knn: bool = True
     iterations: Union[int, str] = 1
     k_candidates: Optional[Sequence[int]] = None
-    k_criterion: str = "residual"
+    k_criterion: KCriterion = "residual"
     sharpness_angle: Optional[float] = None
     params: FilterParams = FilterParams()
 
@@ -400,11 +400,11 @@ class DenoisePlan:
         if isinstance(o.iterations, str):
             iterations = _checks.check_choice(o.iterations, ("auto",), "iterations (a string)")
         else:
-            iterations = _checks.check_k(o.iterations, 1, "iterations")
+            iterations = _checks.check_int(o.iterations, 1, "iterations")
         if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
             raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
         sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
-        chunk_size = _checks.check_k(o.chunk_size, 1, "chunk_size")
+        chunk_size = _checks.check_int(o.chunk_size, 1, "chunk_size")
         normalised = replace(o, k=k if k_mode == "fixed" else o.k, shift=shift, shrink=shrink, bias_correction=bias_correction,
                              recompute_knn=recompute_knn, iterations=iterations, chunk_size=chunk_size, sharpness_angle=sharpness_angle,
                              k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))), params=params)
@@ -415,13 +415,13 @@ class DenoisePlan:
 def _checked_sizes(k, k_candidates, k_criterion) -> Tuple[int, str, Tuple[int, ...]]:
     """(the search size, the k mode, the candidates) of a k and its candidates."""
     if not isinstance(k, str):
-        return _checks.check_k(k, 3), "fixed", ()
+        return _checks.check_int(k, 3, "k"), "fixed", ()
     if k not in K_MODES:
         raise ValueError(f"k must be an integer >= 3, 'auto' or 'adaptive'; got {k!r}")
     given = k_candidates if k_candidates is not None else (AUTO_K_CANDIDATES if k == "auto" else DEFAULT_K_CANDIDATES)
     if isinstance(given, (str, bytes)) or not isinstance(given, SequenceABC):
         raise TypeError(f"k_candidates must be a sequence of sizes, got {type(given).__name__}")
-    candidates = tuple(sorted({_checks.check_k(c, 3, "k_candidates entries") for c in given}))
+    candidates = tuple(sorted({_checks.check_int(c, 3, "k_candidates entries") for c in given}))
     if not candidates:
         raise ValueError("k_candidates must hold at least one size")
     _checks.check_choice(k_criterion, K_CRITERIA, "k_criterion")

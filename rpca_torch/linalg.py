@@ -7,7 +7,8 @@ from typing import Tuple
 
 import torch
 
-EIGEN_SOLVERS = ("auto", "eigh", "closed_form")
+from ._types import EIGEN_SOLVERS  # noqa: F401  (re-exported: the solvers this module offers)
+
 
 
 def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -95,7 +95,7 @@ def knn(
             [2, 1]])
     """
     _checks.check_points(x)
-    k = _checks.check_k(k, 1)
+    k = _checks.check_int(k, 1, "k")
     _checks.check_choice(backend, KNN_BACKENDS, "backend")
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
@@ -352,7 +352,7 @@ def knn_points(
             raise TypeError(f"{name} must be a floating (B, P, D) tensor, got {type(t).__name__} {getattr(t, 'shape', '')}")
     if p1.shape[0] != p2.shape[0] or p1.shape[2] != p2.shape[2]:
         raise ValueError(f"p1 and p2 must have the same B and D, got {tuple(p1.shape)} and {tuple(p2.shape)}")
-    K = _checks.check_k(K, 1, "K")
+    K = _checks.check_int(K, 1, "K")
     _checks.check_choice(norm, (1, 2), "norm")
     lengths1 = full_lengths(p1) if lengths1 is None else _checks.check_lengths(lengths1, p1)
     lengths2 = full_lengths(p2) if lengths2 is None else _checks.check_lengths(lengths2, p2)

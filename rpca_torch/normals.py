@@ -76,7 +76,7 @@ def estimate_normals(
     batch = _checks.check_batch(batch, x)
     padded, lengths, restore = to_padded(x, _checks.check_lengths(lengths, x), batch)
     padded_normals = to_padded(normals, None, batch)[0] if batch is not None else normals.view_as(padded)
-    k = min(_checks.check_k(k, 3), padded.shape[1])
+    k = min(_checks.check_int(k, 3, "k"), padded.shape[1])
     if orient == "disambiguate":
         return restore(_disambiguated(padded.detach(), padded_normals, lengths, k, knn_backend))
     guide = estimate_normals(padded.detach(), MST_GUIDE_SCALE * k, lengths, robust=robust, knn_backend=knn_backend)

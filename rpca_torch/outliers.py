@@ -46,7 +46,7 @@ def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> t
     _checks.check_points(x)
     if x.dim() != 2:
         raise ValueError(f"outlier_scores takes one cloud of shape (N, D), got {tuple(x.shape)}")
-    k = _checks.check_k(k, 3)
+    k = _checks.check_int(k, 3, "k")
     if len(x) < 2:
         return x.new_zeros(len(x))
     with torch.no_grad():

@@ -16,7 +16,7 @@ import torch
 from . import _checks
 from .batching import cloud_frame, compute_dtype
 from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, rpca_pass
-from .linalg import EIGEN_SOLVERS
+from ._types import EIGEN_SOLVERS
 from .neighbors import self_first, spatial_order
 
 
@@ -52,9 +52,9 @@ def rpca_denoise_tiled(
         raise ValueError(f"rpca_denoise_tiled takes an integer k, got {k!r}: a size chosen per tile would differ between "
                          "neighbouring tiles and leave seams; choose it once with rpca_torch.auto_k on a spatial crop of the cloud "
                          "(a crop keeps the density, a random subsample would not)")
-    k = _checks.check_k(k, 3)
-    max_tile_points = _checks.check_k(max_tile_points, 1, "max_tile_points")
-    chunk_size = _checks.check_k(chunk_size, 1, "chunk_size")
+    k = _checks.check_int(k, 3, "k")
+    max_tile_points = _checks.check_int(max_tile_points, 1, "max_tile_points")
+    chunk_size = _checks.check_int(chunk_size, 1, "chunk_size")
     _checks.check_weighting(weighting)
     _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
     shift, shrink = _checks.check_switch(shift, "shift"), _checks.check_switch(shrink, "shrink")

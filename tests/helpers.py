@@ -57,6 +57,13 @@ def unit_sphere(n: int, generator: torch.Generator, dtype=torch.float64) -> torc
     return x / x.norm(dim=-1, keepdim=True)
 
 
+def noisy_unit_sphere(n: int, sigma: float, seed: int = 0, dtype=torch.float32):
+    """(clean, noisy) (n, 3) points on the unit sphere and with Gaussian noise of ``sigma``."""
+    g = torch.Generator().manual_seed(seed)
+    clean = unit_sphere(n, g, dtype)
+    return clean, clean + sigma * torch.randn(clean.shape, generator=g, dtype=dtype)
+
+
 def reference_knn(points: np.ndarray, k: int) -> list:
     """Per point, the indices of its min(k, L) nearest points, itself first (plain loop)."""
     out = []

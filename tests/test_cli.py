@@ -216,3 +216,11 @@ def test_torchrun_two_processes(scans, tmp_path):
     assert files == sorted(p.relative_to(multi) for p in multi.rglob("*") if p.is_file())
     for name in files:
         np.testing.assert_array_equal(read_cloud(multi / name).points, read_cloud(single / name).points)
+
+
+def test_importing_main_runs_nothing(monkeypatch):
+    """``import rpca_torch.__main__`` (doc generators, pkgutil.walk_packages) runs no command line."""
+    import importlib
+
+    monkeypatch.setattr(sys, "argv", ["rpca-denoise", "--no-such-option"])
+    importlib.import_module("rpca_torch.__main__")

@@ -3,10 +3,10 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import reference_denoise, unit_sphere
+from helpers import noisy_unit_sphere, reference_denoise, unit_sphere
 
-from rpca_torch import rpca_denoise
-from rpca_torch.functional import rpca_pass
+from rpca_torch import FilterParams, RPCADenoiser, rpca_denoise
+from rpca_torch.functional import AUTO_MAX_ITERATIONS, rpca_pass
 from rpca_torch.batching import packed_to_padded
 
 
@@ -278,3 +278,94 @@ class TestExtremeMagnitudes:
         x = (torch.rand(1000, 3, generator=generator) * 65000).half()
         with pytest.raises(OverflowError, match="exceed the range of torch.float16"):
             rpca_denoise(x)
+
+
+class TestPaperPathUnchanged:
+    def test_default_params_are_the_paper(self, generator):
+        x = torch.rand(60, 3, generator=generator, dtype=torch.float64)
+        x[:, 2] *= 0.1
+        expected, _ = reference_denoise(x.numpy(), 7)
+        out = rpca_denoise(x, 7, params=FilterParams(), iterations=1).points
+        torch.testing.assert_close(out, torch.as_tensor(expected), rtol=0, atol=1e-12)
+
+    def test_tensor_params_equal_to_one_match_the_floats(self, generator):
+        _, x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)
+        one = torch.tensor(1.0, dtype=torch.float64)
+        tensors = FilterParams(one, one, one, one, [one])
+        torch.testing.assert_close(rpca_denoise(x, 10, params=tensors).points, rpca_denoise(x, 10).points, rtol=0, atol=1e-12)
+
+
+class TestIterations:
+    def test_two_iterations_are_two_passes(self, generator):
+        _, x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)
+        once = rpca_denoise(x, 10, bias_correction=False).points
+        twice = rpca_denoise(once, 10, bias_correction=False).points
+        torch.testing.assert_close(rpca_denoise(x, 10, iterations=2, bias_correction=False).points, twice, rtol=0, atol=1e-12)
+
+    def test_step_sizes(self, generator):
+        _, x = noisy_unit_sphere(200, 0.01, dtype=torch.float64)
+        f = rpca_denoise(x, 10, bias_correction=False).points
+        half = rpca_denoise(x, 10, bias_correction=False, params=FilterParams(steps=[0.5])).points
+        torch.testing.assert_close(half, x + 0.5 * (f - x))
+        with pytest.raises(ValueError, match="one step per iteration"):
+            rpca_denoise(x, 10, iterations=2, params=FilterParams(steps=[1.0]))
+
+    def test_auto_iterates_more_on_noisier_clouds(self):
+        """A clean-ish and a very noisy sphere in one padded batch: auto adapts per cloud."""
+        clean, low = noisy_unit_sphere(5000, 0.002, seed=1)
+        _, high = noisy_unit_sphere(5000, 0.03, seed=2)
+        batch = torch.stack([low, high])
+        auto = rpca_denoise(batch, 16, iterations="auto", bias_correction=False).points
+        for b, x in enumerate((low, high)):
+            errors = [((rpca_denoise(x, 16, iterations=t, bias_correction=False).points.norm(dim=-1) - 1).abs().mean(), t)
+                      for t in range(1, AUTO_MAX_ITERATIONS + 1)]
+            chosen = min(errors, key=lambda e: abs(e[0] - (auto[b].norm(dim=-1) - 1).abs().mean()))[1]
+            if b == 0:
+                low_t = chosen
+            else:
+                assert chosen > low_t
+
+    def test_auto_beats_the_paper_on_noisy_spheres(self):
+        """At sigma = 2-3 % of the radius the paper's one pass and correction leave most of the
+        noise (the calibration, docs/beyond.md); auto does better than both correction choices."""
+        clean, x = noisy_unit_sphere(20_000, 0.02, seed=3)
+        err = lambda p: (p.norm(dim=-1) - 1).abs().mean()  # noqa: E731
+        auto = err(rpca_denoise(x, 16, iterations="auto", bias_correction="auto").points)
+        assert auto < 0.7 * err(rpca_denoise(x, 16).points)
+        assert auto < 0.8 * err(rpca_denoise(x, 16, bias_correction=False).points)
+
+    def test_auto_bias_correction_at_low_noise_keeps_it(self):
+        _, x = noisy_unit_sphere(5000, 0.002, seed=4)
+        torch.testing.assert_close(rpca_denoise(x, 16, bias_correction="auto").points, rpca_denoise(x, 16).points, rtol=0, atol=1e-6)
+
+    def test_bad_values(self):
+        x = torch.rand(50, 3)
+        with pytest.raises(ValueError, match="iterations"):
+            rpca_denoise(x, 8, iterations="many")
+        with pytest.raises(ValueError, match="integer >= 1"):
+            rpca_denoise(x, 8, iterations=0)
+        with pytest.raises(ValueError, match="bias_correction"):
+            rpca_denoise(x, 8, bias_correction="sometimes")
+
+
+def test_auto_decisions_are_logged_per_cloud(caplog):
+    """At INFO, one line per filtered cloud says what preset('auto') did; nothing below that level."""
+    import logging
+
+    g = torch.Generator().manual_seed(0)
+    x = unit_sphere(1500, g, torch.float32).expand(3, -1, -1).clone()
+    x[1] += 0.05 * torch.randn(1500, 3, generator=g)
+    lengths = torch.tensor([1500, 1500, 2])  # the last cloud is too small to filter: no line
+    with caplog.at_level(logging.WARNING, logger="rpca_torch"):
+        RPCADenoiser.preset("auto")(x, lengths=lengths)
+    assert not caplog.records
+    with caplog.at_level(logging.INFO, logger="rpca_torch"):
+        quiet = RPCADenoiser.preset("auto")(x, lengths=lengths)
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 2 and lines[0].startswith("cloud 0 of 3: ") and lines[1].startswith("cloud 1 of 3: ")
+    assert all("(chosen), " in line and "pass(es)" in line and "bias correction applied" in line for line in lines)
+    with caplog.at_level(logging.INFO, logger="rpca_torch"):
+        caplog.clear()
+        RPCADenoiser.preset("auto", k=16, bias_correction="auto")(x, lengths=lengths)
+    assert all("pass(es), noise ratio 0." in r.getMessage() for r in caplog.records)
+    assert torch.equal(quiet, RPCADenoiser.preset("auto")(x, lengths=lengths))  # logging changes nothing

@@ -2,7 +2,7 @@ import pickle
 
 import pytest
 import torch
-from helpers import unit_sphere
+from helpers import noisy_unit_sphere, unit_sphere
 
 from rpca_torch import OPTION_NAMES, DenoiseOptions, FilterParams, RPCADenoiser, rpca_denoise
 
@@ -123,3 +123,59 @@ class TestGraphCapture:
         """Non-strict export raises our error; strict export wraps it in Dynamo's, message included."""
         with pytest.raises(Exception, match="cannot be captured by torch.export"):
             torch.export.export(RPCADenoiser(), (torch.rand(300, 3),), strict=strict)
+
+
+class TestLearnable:
+    def test_parameters_start_at_the_paper_and_get_gradients(self):
+        _, x = noisy_unit_sphere(500, 0.01)
+        learned = RPCADenoiser(k=12, learnable=True, iterations=2)
+        assert {n for n, _ in learned.named_parameters()} == {"weight_exponent", "shift_strength", "shrink_strength", "bias_strength", "step_sizes"}
+        paper = RPCADenoiser(k=12, iterations=2)
+        torch.testing.assert_close(learned(x), paper(x), rtol=0, atol=1e-5)
+        learned(x).norm(dim=-1).sub(1).square().mean().backward()
+        assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in learned.parameters())
+
+    def test_gradcheck_in_the_strengths(self, generator):
+        x = torch.rand(30, 3, generator=generator, dtype=torch.float64)
+        x[:, 2] *= 0.2
+
+        def f(alpha, shift, shrink, bias, step):
+            return rpca_denoise(x, 6, params=FilterParams(alpha, shift, shrink, bias, [step])).points
+
+        values = [torch.tensor(v, dtype=torch.float64, requires_grad=True) for v in (1.3, 0.8, 0.7, 0.5, 0.9)]
+        assert torch.autograd.gradcheck(f, values)
+
+    def test_a_few_steps_of_training_lower_the_loss(self):
+        clean, x = noisy_unit_sphere(3000, 0.02, seed=5)
+        model = RPCADenoiser(k=16, learnable=True)
+        optimiser = torch.optim.Adam(model.parameters(), lr=0.05)
+        losses = []
+        for _ in range(15):
+            loss = (model(x).norm(dim=-1) - 1).square().mean()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            losses.append(loss.item())
+        assert losses[-1] < 0.8 * losses[0]
+
+    def test_learnable_needs_integer_iterations(self):
+        with pytest.raises(ValueError, match="integer number of iterations"):
+            RPCADenoiser(learnable=True, iterations="auto")
+
+    def test_state_dict_round_trip(self):
+        model = RPCADenoiser(learnable=True, iterations=2)
+        with torch.no_grad():
+            model.bias_strength.fill_(0.25)
+        again = RPCADenoiser(learnable=True, iterations=2)
+        again.load_state_dict(model.state_dict())
+        assert again.bias_strength.item() == 0.25
+
+
+class TestPresets:
+    def test_presets(self):
+        assert repr(RPCADenoiser.preset("paper")) == repr(RPCADenoiser())
+        auto = RPCADenoiser.preset("auto")
+        assert auto.k == "auto" and auto.iterations == "auto" and auto.bias_correction is True
+        assert RPCADenoiser.preset("auto", k=24).k == 24
+        with pytest.raises(ValueError, match="preset must be one of"):
+            RPCADenoiser.preset("best")

@@ -59,12 +59,6 @@ def test_pyg_batch_keeps_clouds_apart(generator):
         torch.testing.assert_close(denoised, rpca_denoise(cloud, 8).points, rtol=0, atol=1e-6)
 
 
-def test_importing_main_runs_nothing():
-    import importlib
-
-    importlib.import_module("rpca_torch.__main__")
-
-
 def test_is_a_pyg_transform_that_composes_and_runs_in_workers(generator):
     require_module("torch_geometric")
     from torch_geometric.data import Data
