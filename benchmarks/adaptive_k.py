@@ -10,20 +10,18 @@ mean over the meshes. The picture: the sizes chosen on fandisk at 1 % noise.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from _common import DATA, ROOT
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import candidate_scores, choose_sizes, prefix_eigenvalues
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.functional import DEFAULT_K_CANDIDATES
 from rpca_torch.metrics import point_to_mesh_distance
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 CRITERIA = ("residual", "eigenentropy", "surface_variation")
 
 

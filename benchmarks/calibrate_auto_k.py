@@ -25,11 +25,11 @@ import functools
 import itertools
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from _common import DATA
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import (
     AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_QUANTILE, AUTO_K_REFERENCE, AUTO_K_SAMPLE, AUTO_K_SLACK_NOISY,
@@ -39,7 +39,6 @@ from rpca_torch.data import cube, sphere, torus
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
 
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 SIZES = sorted({*AUTO_K_CANDIDATES, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE})
 SLACKS, ISOTROPY = (4.0, 6.0, 8.0), (0.3, 0.4, 0.5, 0.6, float("inf"))  # inf: one regime
 

@@ -17,21 +17,19 @@
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 from pathlib import Path
 
 import torch
 from speed import sphere, timed
 
+from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser, knn, rpca_denoise
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.linalg import smallest_eigenpair, weighted_mean_cov
 from rpca_torch.metrics import point_to_mesh_distance
 from rpca_torch.stages import robust_weights
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 MESHES = ["fandisk.obj", "stanford-bunny.obj", "cow.obj", "spot.obj", "Icosahedron.off"]
 
 

@@ -42,12 +42,11 @@ from baselines import PCLWorker, cgal_available, cgal_bilateral_smooth, cgal_jet
 from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, pointfilter_clouds
 from scipy.spatial import cKDTree
 
+from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser
 from rpca_torch.data.mesh import Mesh, load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import distance_to_segments, sharp_edges
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 BAND_SPACINGS = 3
 EDGE_ANGLE = 30.0
 K_GRID = (12, 16, 24, 32, 48, 64, 96)

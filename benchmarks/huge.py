@@ -9,7 +9,8 @@ import argparse
 import subprocess
 import sys
 
-# VmHWM, not ru_maxrss: Linux carries a parent's ru_maxrss into its children.
+from _common import PEAK_MB_SOURCE
+
 RUN = """
 import sys, time, torch
 from rpca_torch import rpca_denoise
@@ -17,8 +18,9 @@ from rpca_torch.tiling import rpca_denoise_tiled
 n, tile = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+""" + PEAK_MB_SOURCE + """
 def peak_gb():
-    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")) / 2**20
+    return peak_mb() / 1024
 before = peak_gb()
 start = time.perf_counter()
 out = rpca_denoise_tiled(x, 16, max_tile_points=tile) if tile else rpca_denoise(x, 16)

@@ -7,13 +7,14 @@
 import subprocess
 import sys
 
+from _common import DATA, PEAK_MB_SOURCE
+
 RUN = """
 import sys, time, torch, trimesh
 from rpca_torch.data import gaussian_noise
 from rpca_torch.data.mesh import Mesh, load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
-def peak_mb():
-    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")) / 1024
+""" + PEAK_MB_SOURCE + """
 mesh = normalise_mesh(load_mesh(sys.argv[1]))
 if sys.argv[2] == "1":
     tm = trimesh.Trimesh(mesh.vertices.numpy(), mesh.faces.numpy(), process=False).subdivide()
@@ -27,10 +28,6 @@ print(f"{len(mesh.faces):,} faces: {time.perf_counter() - start:.2f} s, peak mem
 """
 
 if __name__ == "__main__":
-    from pathlib import Path
-    import os
-
-    data = Path(os.environ.get("RPCA_TORCH_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
     for subdivide in ("0", "1"):
-        out = subprocess.run([sys.executable, "-c", RUN, str(data / "meshes" / "stanford-bunny.obj"), subdivide], capture_output=True, text=True, check=True)
+        out = subprocess.run([sys.executable, "-c", RUN, str(DATA / "meshes" / "stanford-bunny.obj"), subdivide], capture_output=True, text=True, check=True)
         print(out.stdout.strip())

@@ -22,7 +22,6 @@ neighbourhood, eigenvector of the smallest eigenvalue), which is ``robust=False`
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 from pathlib import Path
 
@@ -30,11 +29,10 @@ import numpy as np
 import torch
 from speed import timed
 
+from _common import DATA, ROOT
 from rpca_torch import estimate_normals
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 MESHES = ["fandisk.obj", "stanford-bunny.obj", "cow.obj", "spot.obj", "Icosahedron.off"]
 
 

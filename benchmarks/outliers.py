@@ -19,19 +19,17 @@ the grid of spacing 0.034).
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from _common import DATA, ROOT
 from rpca_torch import remove_outliers, rpca_denoise
 from rpca_torch.data import uniform_outliers
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 
 
 def open3d_keep(points: torch.Tensor, radius: float = None) -> torch.Tensor:

@@ -46,13 +46,12 @@ import torch
 from baselines import PCLWorker, bilateral_filter, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
 from scipy.spatial import cKDTree
 
+from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser, rpca_denoise
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import chamfer_distance, point_to_mesh_distance
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 MESHES = ["fandisk.obj", "stanford-bunny.obj", "cow.obj", "spot.obj", "Icosahedron.off"]
 K_GRID = (8, 16, 32, 64)
 # CGAL's examples: jet_smoothing_example.cpp ("default is 24 for real-life point sets") and

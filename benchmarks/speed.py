@@ -34,10 +34,9 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
+from _common import DATA, PEAK_MB_SOURCE, ROOT
 from rpca_torch import rpca_denoise
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")
 
 
@@ -87,12 +86,10 @@ def stage_times(x: torch.Tensor, **kwargs) -> dict:
     return out
 
 
-# VmHWM, not ru_maxrss: Linux carries a parent's ru_maxrss into its children.
 PEAK_MEMORY = """
 import sys, torch
 from rpca_torch import rpca_denoise
-def peak_mb():
-    return next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM")) / 1024
+""" + PEAK_MB_SOURCE + """
 n, chunk = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
