@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 # The CPU wheel on this machine's disk; a bare "torch" would pull a multi-GB CUDA build.
 TORCH := torch==2.13.0
 
-.PHONY: demo test bench-knn clean
+.PHONY: demo test docs bench-knn clean
 
 # torch first, then the package, so that pip never resolves torch on its own.
 $(VENV)/.base: pyproject.toml
@@ -28,6 +28,13 @@ demo: $(VENV)/.base
 test: $(VENV)/.test
 	$(PY) -m ruff check rpca_torch tests benchmarks
 	$(PY) -m pytest
+
+# Every generated doc, from scratch (hours on 2 cores: quality.py alone about 95 min). The peers
+# come with the bench extra; PCL, where used, is Debian's python3-pcl in /usr/bin/python3.
+DOC_SCRIPTS := train quality edges speed choices knn_backends normals outliers adaptive_k
+docs: $(VENV)/.test
+	$(PIP) install --quiet -e '.[viz,test,cluster,bench]'
+	for script in $(DOC_SCRIPTS); do $(PY) benchmarks/$$script.py || exit 1; done
 
 bench-knn: $(VENV)/.test
 	$(PY) benchmarks/knn_backends.py

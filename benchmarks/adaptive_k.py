@@ -5,6 +5,8 @@
 10K Poisson-disk samples of the 5 meshes (unit sphere), isotropic noise 1 %, 2 %, 3 %; the paper's
 passes with k = 16 against k="adaptive" (candidates 8-48) with each criterion; point-to-mesh x 1e4,
 mean over the meshes. The picture: the sizes chosen on fandisk at 1 % noise.
+
+Writes a doc: docs/adaptive_k.md and docs/adaptive_k.png (`make docs`).
 """
 
 from __future__ import annotations

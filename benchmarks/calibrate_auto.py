@@ -8,6 +8,8 @@ noise ratio rho_t (1.4826 median plane residual over median 16-NN radius) after 
 distance to the true surface after T = 1..5 passes with bias strength 0, 0.5 or 1. Prints each
 case's best (T, beta), the paper's default, and what rpca_denoise(iterations="auto",
 bias_correction="auto") achieves.
+
+A study: prints its tables, writes no doc (docs/beyond.md quotes it).
 """
 
 from __future__ import annotations

@@ -16,6 +16,8 @@ by the best of the paper's method over fixed k in {8, 16, 32, 64, 96} with one p
 k in {16, 32, 64} with two. Prints the rules by geometric-mean regret on each data set, with the
 worst ratio to the paper's defaults (k = 16); then the cost of k="auto" against the paper's k = 16,
 side by side.
+
+A study: prints its tables, writes no doc (its printout is docs/auto_k_calibration.txt).
 """
 
 from __future__ import annotations

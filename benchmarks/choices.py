@@ -12,6 +12,8 @@
    searching anew (the paper's F(F(P))), for the paper's defaults and for preset("auto"):
    point-to-mesh distance x 1e4 on the 5 meshes, 10K and 50K Poisson-disk samples, noise 1 %,
    2 %, 3 %, k = 16.
+
+Writes a doc: docs/choices.md (`make docs`).
 """
 
 from __future__ import annotations

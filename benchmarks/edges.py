@@ -25,6 +25,8 @@ plain PCA projection (k = 16), preset("auto"), preset("sharp"); CGAL jet_smooth_
 MovingLeastSquares at its tutorial's radius (the settings of benchmarks/quality.py, from the
 peers' own examples). The oracle table beside it gives each method with a k the k that minimises
 its near-edge error on a second noise draw, scored against the truth.
+
+Writes a doc: docs/edges.md, .json and .png (`make docs`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,8 @@
 """Peak memory and time for one huge cloud, tiled against untiled (each in its own process).
 
     python benchmarks/huge.py [--points 10000000] [--tile 1000000]
+
+A study: prints its figures, writes no doc (README quotes them).
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@
 Points are uniform on the unit sphere (float32, k = 16); each figure is the
 median of several runs after a warm-up, all backends measured in this one
 process so their ratios are comparable.
+
+Writes a doc: docs/knn_backends.md (`make docs`).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 (69K faces) and its subdivision (278K faces), each in its own process.
 
     python benchmarks/mesh_distance.py
+
+A study: prints its figures, writes no doc (README quotes them).
 """
 
 import subprocess

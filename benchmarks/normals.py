@@ -17,6 +17,8 @@ methods see the same samples here.
 PyTorch3D does not install here (no wheel for this torch); its ``estimate_pointcloud_normals`` is
 the plain PCA of the k nearest neighbours (its published code path: covariance of the centred
 neighbourhood, eigenvector of the smallest eigenvalue), which is ``robust=False`` here.
+
+Writes a doc: docs/normals.md (`make docs`).
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ points) beside 900 or 1100 points at the origin (invalid depth pixels), a clean 
 and 200 sphere points plus one far point scaled by 1e20 and 1e150 (float64), with Open3D's
 statistical filter as above and its radius filter (16 points within 0.2 for the sphere, 0.1 for
 the grid of spacing 0.034).
+
+Writes a doc: docs/outliers.md (`make docs`).
 """
 
 from __future__ import annotations

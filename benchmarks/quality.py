@@ -29,6 +29,8 @@ Two settings of every method:
   second, independent noise draw of the same input (a validation draw; for Pointfilter, whose
   noise is given, the clean cloud with our own noise of the same sigma). The table reports the
   other draw.
+
+Writes a doc: docs/quality.md, .json and .png (`make docs`).
 """
 
 from __future__ import annotations

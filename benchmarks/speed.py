@@ -15,6 +15,8 @@
 
 Every figure is the median of several runs after a warm-up (one run in --quick),
 all in this process except peak memory and PCL (own processes).
+
+Writes a doc: docs/speed.md and .json (`make docs`).
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ RPCADenoiser(k=16, learnable=True, iterations=3): the weights' exponent, shift, 
 bias-correction strengths and three step sizes, starting from the paper's values, Adam (lr 0.02).
 Test shapes: fandisk and Icosahedron (never seen in training), point-to-mesh distance x 1e4 at each
 noise level, against the paper's defaults, the "auto" preset and CGAL's jet smoothing (k = 16).
+
+Writes a doc: docs/learned.md and docs/learned.json, which quality.py reads (`make docs`).
 """
 
 from __future__ import annotations

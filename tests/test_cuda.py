@@ -1,4 +1,4 @@
-"""The same filter on CUDA (run by benchmarks/gpu_check.sh on a GPU machine; skipped without a GPU)."""
+"""The same filter on CUDA (run by .ci/gpu_check.sh on a GPU machine; skipped without a GPU)."""
 
 import pytest
 import torch

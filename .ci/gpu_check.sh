@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One short GPU check (under 5 minutes) for sessions lent a CUDA machine:
 # the test suite on CUDA, then speed items 1, 3 and 4 on the GPU.
-#   bash benchmarks/gpu_check.sh [OUTPUT_DIR]
+#   bash .ci/gpu_check.sh [OUTPUT_DIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-${OUT:-out/gpu}}
