@@ -8,6 +8,6 @@ out=${1:-${OUT:-out/gpu}}
 mkdir -p "$out"
 python3 -m pip install -q -e . pytest 2>&1 | tail -1
 nvidia-smi --query-gpu=name,memory.total --format=csv | tee "$out/gpu.txt"
-python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_functional.py tests/test_gradients.py 2>&1 | tee "$out/tests.txt" | tail -3
+python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_functional.py tests/test_gradients.py tests/test_neighbors.py tests/test_module.py 2>&1 | tee "$out/tests.txt" | tail -3
 python3 benchmarks/speed.py --quick --device cuda --output "$out/speed_cuda.md" 2>&1 | tail -3
 cat "$out/speed_cuda.md"

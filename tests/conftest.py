@@ -11,6 +11,15 @@ def backend(request):
     return request.param
 
 
+# Every device this machine has: the core test files run on each (kornia's device fixture).
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request):
+    return torch.device(request.param)
+
+
 @pytest.fixture
 def generator():
     return torch.Generator().manual_seed(0)

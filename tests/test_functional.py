@@ -53,13 +53,14 @@ class TestReference:
         ],
         ids=["defaults", "no-bias", "no-shrink", "no-shift", "uniform", "plain-pca", "reuse-knn"],
     )
-    def test_matches_reference_loop(self, generator, dim, switches):
+    def test_matches_reference_loop(self, generator, dim, switches, device):
         x = random_cloud(60, dim, generator)
         x[:, -1] *= 0.1  # a noisy sheet/strip: well-defined normals
         expected, expected_normals = reference_denoise(x.numpy(), 7, **switches)
-        res = rpca_denoise(x, k=7, knn_backend="brute", **switches)
-        np.testing.assert_allclose(res.points.numpy(), expected, rtol=0, atol=1e-12)
-        cos = (res.normals.numpy() * expected_normals).sum(-1)
+        res = rpca_denoise(x.to(device), k=7, knn_backend="brute", **switches)
+        assert res.points.device == x.to(device).device
+        np.testing.assert_allclose(res.points.cpu().numpy(), expected, rtol=0, atol=1e-12)
+        cos = (res.normals.cpu().numpy() * expected_normals).sum(-1)
         np.testing.assert_allclose(np.abs(cos), 1.0, atol=1e-9)
 
     def test_matches_reference_with_duplicates(self, generator):
@@ -140,10 +141,10 @@ class TestBatches:
     def _clouds(self, generator, sizes=(40, 25, 0, 2, 60)):
         return [noisy_sphere(n, generator) for n in sizes]
 
-    def test_padded_equals_each_cloud_alone(self, generator):
-        clouds = self._clouds(generator)
-        lengths = torch.tensor([len(c) for c in clouds])
-        padded = torch.full((len(clouds), int(lengths.max()), 3), 7.0, dtype=torch.float64)
+    def test_padded_equals_each_cloud_alone(self, generator, device):
+        clouds = [cloud.to(device) for cloud in self._clouds(generator)]
+        lengths = torch.tensor([len(c) for c in clouds], device=device)
+        padded = torch.full((len(clouds), int(lengths.max()), 3), 7.0, dtype=torch.float64, device=device)
         for b, cloud in enumerate(clouds):
             padded[b, : len(cloud)] = cloud
         res = rpca_denoise(padded, k=8, lengths=lengths)
@@ -162,10 +163,10 @@ class TestBatches:
         torch.testing.assert_close(res.points[0, :30], res.points[1, :30], rtol=0, atol=0)
         assert torch.isnan(res.points[1, 30:]).all()
 
-    def test_packed_equals_padded(self, generator):
-        clouds = self._clouds(generator)
+    def test_packed_equals_padded(self, generator, device):
+        clouds = [cloud.to(device) for cloud in self._clouds(generator)]
         packed = torch.cat(clouds)
-        batch = torch.repeat_interleave(torch.arange(len(clouds)), torch.tensor([len(c) for c in clouds]))
+        batch = torch.repeat_interleave(torch.arange(len(clouds)), torch.tensor([len(c) for c in clouds])).to(device)
         res = rpca_denoise(packed, k=8, batch=batch)
         padded, lengths = packed_to_padded(packed, batch)
         padded_res = rpca_denoise(padded, k=8, lengths=lengths)

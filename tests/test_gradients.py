@@ -65,11 +65,12 @@ class TestGradcheck:
         ids=["defaults", "uniform", "no-shift", "no-shrink", "no-bias"],
     )
     @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
-    def test_random_cloud(self, generator, switches, solver):
+    def test_random_cloud(self, generator, switches, solver, device):
         # 30 points: in smaller clouds with shrink=False many points share a neighbourhood, so
         # F(P) holds duplicates whose second-pass normals are undefined (not differentiable).
         x = torch.rand(30, 3, generator=generator, dtype=torch.float64)
         x[:, 2] *= 0.2
+        x = x.to(device)
         assert torch.autograd.gradcheck(_loss_fn(k=6, eigen_solver=solver, **switches), (x.requires_grad_(),))
 
     def test_2d(self, generator):

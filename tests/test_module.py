@@ -17,8 +17,9 @@ def cloud(generator):
     "switches",
     [{}, {"weighting": "uniform", "shift": False}, {"shrink": False, "bias_correction": False}],
 )
-def test_module_equals_function(cloud, switches):
-    den = RPCADenoiser(k=12, **switches)
+def test_module_equals_function(cloud, switches, device):
+    den = RPCADenoiser(k=12, **switches).to(device)
+    cloud = cloud.to(device)
     torch.testing.assert_close(den(cloud), rpca_denoise(cloud, 12, **switches).points, rtol=0, atol=0)
 
 
@@ -88,9 +89,9 @@ def test_repr_names_every_hyperparameter():
     )
 
 
-def test_in_a_sequential_with_gradients(cloud):
-    model = torch.nn.Sequential(RPCADenoiser(k=8), torch.nn.Linear(3, 4))
-    x = cloud.clone().requires_grad_()
+def test_in_a_sequential_with_gradients(cloud, device):
+    model = torch.nn.Sequential(RPCADenoiser(k=8), torch.nn.Linear(3, 4)).to(device)
+    x = cloud.to(device).clone().requires_grad_()
     model(x).sum().backward()
     assert x.grad.shape == x.shape and torch.isfinite(x.grad).all()
     assert model[1].weight.grad is not None

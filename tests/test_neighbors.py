@@ -30,12 +30,14 @@ class TestAgainstReference:
         torch.testing.assert_close(d, d_ref, rtol=1e-5, atol=1e-7)
         assert (idx[:, 0] == torch.arange(3000)).all()
 
-    def test_backends_agree_on_padded_batch(self, backend, generator):
-        x = torch.rand(3, 80, 3, generator=generator)
-        lengths = torch.tensor([80, 5, 0])
+    def test_backends_agree_on_padded_batch(self, backend, generator, device):
+        if device.type == "cuda" and backend == "kdtree":
+            pytest.skip("the kdtree backend is CPU only (TestAuto checks that it refuses CUDA)")
+        x = torch.rand(3, 80, 3, generator=generator).to(device)
+        lengths = torch.tensor([80, 5, 0], device=device)
         idx = knn(x, 8, lengths=lengths, backend=backend)
         ref = knn(x, 8, lengths=lengths, backend="brute")
-        assert torch.equal(idx, ref)
+        assert idx.device == x.device and torch.equal(idx, ref)
 
 
 class TestBatchedKdtree:
