@@ -13,6 +13,7 @@ from typing import Optional, Sequence, Tuple
 import torch
 
 from ._types import K_CRITERIA  # noqa: F401  (re-exported: the criteria this module implements)
+from .batching import gather_centred
 from .linalg import eigvalsh3, smallest_eigenpair
 
 # "residual": a neighbourhood fits the noise while its plane residual is at most this many times
@@ -179,11 +180,7 @@ def noise_scale(points: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.T
     radius (distance to its farthest neighbour). The median of the first, over a cloud, times
     MAD_TO_SIGMA, estimates the noise's standard deviation (noise_level)."""
     with torch.no_grad():
-        mask = neighbours >= 0
-        nb = points[neighbours.clamp(min=0)]
-        maskf = mask[..., None].to(points.dtype)
-        mean = (nb * maskf).sum(1) / maskf.sum(1)
-        centred = (nb - mean[:, None]) * maskf
+        mask, nb, mean, centred = gather_centred(points, neighbours, complete=False)
         cov = centred.transpose(1, 2) @ centred
         _, normal = smallest_eigenpair(cov, "closed_form" if points.shape[-1] == 3 else "eigh")
         residual = ((points[neighbours[:, 0]] - mean) * normal).sum(-1).abs()

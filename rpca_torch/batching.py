@@ -7,7 +7,41 @@ from __future__ import annotations
 
 from typing import Optional, Tuple
 
+import numpy as np
 import torch
+
+
+def segment_starts(counts):
+    """The first index of each of S consecutive segments of ``counts`` (S,) items: torch or numpy.
+
+    >>> segment_starts(torch.tensor([2, 0, 3]))
+    tensor([0, 2, 2])
+    """
+    return np.cumsum(counts) - counts if isinstance(counts, np.ndarray) else torch.cumsum(counts, 0) - counts
+
+
+def gather_centred(points: torch.Tensor, neighbours: torch.Tensor, complete: bool):
+    """Each neighbourhood gathered and centred on its plain mean, empty slots masked out.
+
+    Args:
+        points: (P, D) table of points.
+        neighbours: (M, k) rows of ``points``, -1 for an empty slot (at least one real per row).
+        complete: no empty slots anywhere (then no mask is built).
+
+    Returns:
+        mask (M, k) bool or None when ``complete``, neighbourhoods (M, k, D) (empty slots hold
+        row 0), plain means (M, D) of the real neighbours, and the neighbourhoods minus their
+        means (M, k, D), zero in empty slots.
+    """
+    if complete:
+        gathered = points.index_select(0, neighbours.reshape(-1)).view(*neighbours.shape, -1)
+        mean = gathered.mean(-2)
+        return None, gathered, mean, gathered - mean[:, None]
+    mask = neighbours >= 0
+    gathered = points.index_select(0, neighbours.clamp(min=0).view(-1)).view(*neighbours.shape, -1)
+    maskf = mask[..., None].to(points.dtype)
+    mean = (gathered * maskf).sum(-2) / maskf.sum(-2)
+    return mask, gathered, mean, (gathered - mean[:, None]) * maskf
 
 
 def compute_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -32,8 +66,7 @@ def lengths_to_mask(lengths: torch.Tensor, num_points: int) -> torch.Tensor:
 
 def _positions(batch: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
     """Row of each packed point inside its own cloud, (N,)."""
-    starts = torch.cumsum(counts, 0) - counts
-    return torch.arange(batch.numel(), device=batch.device) - starts[batch]
+    return torch.arange(batch.numel(), device=batch.device) - segment_starts(counts)[batch]
 
 
 def packed_to_padded(

@@ -13,7 +13,7 @@ from torch.profiler import record_function
 
 from . import _checks
 from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
-from .batching import cloud_frame, compute_dtype, lengths_to_mask, to_padded
+from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
 from .adaptive import (
     AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_MAX_PASSES, AUTO_K_REFERENCE, AUTO_K_SAMPLE,
     MAD_TO_SIGMA, candidate_scores, choose_cloud_sizes, choose_sizes,
@@ -248,17 +248,7 @@ def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, so
     The profiler ranges name the stages that benchmarks/speed.py times.
     """
     with record_function("rpca_torch.statistics"):
-        if complete:
-            mask = None
-            neighbourhood = points.index_select(0, neighbours.view(-1)).view(*neighbours.shape, -1)  # (M, k, D)
-            mean = neighbourhood.mean(-2)
-            centred = neighbourhood - mean[:, None]  # relative to m
-        else:
-            mask = neighbours >= 0
-            neighbourhood = points.index_select(0, neighbours.clamp(min=0).view(-1)).view(*neighbours.shape, -1)
-            maskf = mask[..., None].to(points.dtype)
-            mean = (neighbourhood * maskf).sum(-2) / maskf.sum(-2)
-            centred = (neighbourhood - mean[:, None]) * maskf
+        mask, _, mean, centred = gather_centred(points, neighbours, complete)  # centred: relative to m
         weights = robust_weights(centred, mask, weighting, params.weight_exponent)
         weighted_mean, cov = weighted_mean_cov(centred, weights)
     with record_function("rpca_torch.eigen"):

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from . import _checks
-from .batching import full_lengths
+from .batching import full_lengths, segment_starts
 from .neighbors import knn_points
 
 
@@ -226,7 +226,7 @@ def sharp_edges(vertices: torch.Tensor, faces: torch.Tensor, angle: float = 30.0
     owner = torch.arange(len(tri), device=tri.device).repeat(3)
     unique, which, count = torch.unique(edges, dim=0, return_inverse=True, return_counts=True)
     order = torch.argsort(which, stable=True)
-    first = torch.cumsum(count, 0) - count  # each unique edge's first slot in ``order``
+    first = segment_starts(count)  # each unique edge's first slot in ``order``
     pair = count == 2
     left, right = owner[order[first[pair]]], owner[order[first[pair] + 1]]
     bent = (normal[left] * normal[right]).sum(-1) < np.cos(np.radians(angle))

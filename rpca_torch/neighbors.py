@@ -26,7 +26,7 @@ import torch
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed
+from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed, segment_starts
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
@@ -112,7 +112,7 @@ def knn(
         padded = torch.where(valid[..., None], (padded - centre) / radius, 0.0)
     idx = knn_padded(padded, lengths, k, backend)
     if batch is not None:
-        starts = torch.cumsum(lengths, 0) - lengths
+        starts = segment_starts(lengths)
         return padded_to_packed(torch.where(idx >= 0, idx + starts[:, None, None], idx), batch)
     return idx if x.dim() == 3 else idx[0]
 
@@ -210,7 +210,7 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
     valid = lengths_to_mask(lengths.cpu(), num_points).numpy()
     points = x.detach().cpu().double().numpy()[valid]  # (M, D), cloud after cloud
     cloud = np.repeat(np.arange(batch_size), lengths_np)
-    starts = np.cumsum(lengths_np) - lengths_np
+    starts = segment_starts(lengths_np)
     if batch_size > 1:
         offsets = _separating_offsets(points, cloud, batch_size)
         if offsets is None:  # clouds of very different sizes: the shifts would cost the small ones precision
@@ -243,7 +243,7 @@ def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) 
     clouds are single repeated points (no scale to size a gap by)."""
     counts = np.bincount(cloud, minlength=batch_size)
     present = counts > 0
-    starts = (np.cumsum(counts) - counts)[present]
+    starts = segment_starts(counts)[present]
     lowest = np.zeros((batch_size, points.shape[1]))
     extent = np.zeros((batch_size, points.shape[1]))
     lowest[present] = np.minimum.reduceat(points, starts)  # clouds are contiguous in points
@@ -254,7 +254,7 @@ def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) 
         return None
     gap = 2.0 * largest
     widths = extent[:, 0] + gap
-    begin = np.cumsum(widths) - widths
+    begin = segment_starts(widths)
     return (begin - lowest[:, 0])[cloud]
 
 
@@ -271,8 +271,8 @@ def _knn_torch_cluster(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.
         order = torch.argsort(query, stable=True)
         query, found = query[order], found[order]
     counts = torch.bincount(query, minlength=points.shape[0])
-    slot = torch.arange(query.numel(), device=x.device) - (torch.cumsum(counts, 0) - counts)[query]
-    starts = torch.cumsum(lengths, 0) - lengths
+    slot = torch.arange(query.numel(), device=x.device) - segment_starts(counts)[query]
+    starts = segment_starts(lengths)
     packed = torch.full((points.shape[0], k), -1, dtype=torch.long, device=x.device)
     packed[query, slot] = found - starts[cloud[found]]
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
