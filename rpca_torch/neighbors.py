@@ -26,7 +26,7 @@ import torch
 
 from . import _checks
 from ._types import KNN_BACKENDS
-from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, packed_to_padded, padded_to_packed, segment_starts
+from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, segment_starts, to_padded
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
@@ -99,22 +99,16 @@ def knn(
     _checks.check_choice(backend, KNN_BACKENDS, "backend")
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
-    if batch is not None:
-        padded, lengths = packed_to_padded(x.detach(), batch)
-    else:
-        padded = x.detach() if x.dim() == 3 else x.detach().unsqueeze(0)
-        if lengths is None:
-            lengths = full_lengths(padded)
+    padded, lengths, restore = to_padded(x.detach(), lengths, batch)
     valid = lengths_to_mask(lengths, padded.shape[1])
     _checks.check_finite(padded, valid)
     if padded.numel():  # each cloud in its own unit frame: distances neither overflow nor underflow
         centre, radius = cloud_frame(padded.to(compute_dtype(padded.dtype)), valid)
         padded = torch.where(valid[..., None], (padded - centre) / radius, 0.0)
     idx = knn_padded(padded, lengths, k, backend)
-    if batch is not None:
-        starts = segment_starts(lengths)
-        return padded_to_packed(torch.where(idx >= 0, idx + starts[:, None, None], idx), batch)
-    return idx if x.dim() == 3 else idx[0]
+    if batch is not None:  # packed indices count within the whole of x
+        idx = torch.where(idx >= 0, idx + segment_starts(lengths)[:, None, None], idx)
+    return restore(idx)
 
 
 def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_ordered: bool = False) -> torch.Tensor:
