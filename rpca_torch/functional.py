@@ -180,6 +180,8 @@ def rpca_pass(
     """
     solver = resolve_eigen_solver(eigen_solver, points.shape[-1])
     complete = bool((neighbours >= 0).all())
+    if sharpness_angle is not None:  # the sharp update needs only the fits' normals and residuals
+        shift = shrink = False
     pieces = [
         _pass_chunk(points, neighbours[start : start + chunk_size], complete, weighting, shift, shrink, solver, params)
         for start in range(0, neighbours.shape[0], chunk_size)
@@ -353,24 +355,19 @@ def auto_k(
 
 @dataclass(frozen=True)
 class DenoisePlan:
-    """The validated options of one :func:`rpca_denoise` call."""
+    """The validated options of one :func:`rpca_denoise` call: what k means for the search, and
+    every option (``plan.weighting`` and the like read :attr:`options`)."""
 
     k: int  # the search size: k, or the largest candidate
     k_mode: str  # "fixed", "auto" (per cloud and pass) or "adaptive" (per point)
     candidates: Tuple[int, ...]
-    criterion: str
-    weighting: str
-    shift: bool
-    shrink: bool
-    bias_correction: Union[bool, str]
-    iterations: Union[int, str]
-    knn_backend: str
-    eigen_solver: str
-    chunk_size: int
-    recompute_knn: bool
-    params: FilterParams
-    sharpness_angle: Optional[float]
     options: DenoiseOptions  # every option as given, normalised (what RPCADenoiser stores)
+
+    def __getattr__(self, name: str):
+        """The options themselves (called only for names that are not fields)."""
+        if name in OPTION_NAMES:
+            return getattr(self.options, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @classmethod
     def validated(cls, **given) -> "DenoisePlan":
@@ -398,8 +395,7 @@ class DenoisePlan:
         normalised = replace(o, k=k if k_mode == "fixed" else o.k, shift=shift, shrink=shrink, bias_correction=bias_correction,
                              recompute_knn=recompute_knn, iterations=iterations, chunk_size=chunk_size, sharpness_angle=sharpness_angle,
                              k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))), params=params)
-        return cls(k, k_mode, candidates, o.k_criterion, o.weighting, shift, shrink, bias_correction, iterations,
-                   o.knn_backend, o.eigen_solver, chunk_size, recompute_knn, params, sharpness_angle, normalised)
+        return cls(k, k_mode, candidates, normalised)
 
 
 def _checked_sizes(k, k_candidates, k_criterion) -> Tuple[int, str, Tuple[int, ...]]:
@@ -519,8 +515,8 @@ class _Batch:
         if plan.k_mode == "adaptive":
             with torch.no_grad():
                 usable = [c for c in plan.candidates if c <= idx.shape[1]]
-                scores = candidate_scores(_prefix_eigenvalues(current, idx, usable, plan.chunk_size), plan.criterion)
-                idx = truncate(idx, choose_sizes(scores, usable, plan.criterion, (idx >= 0).sum(1), self.cloud_of_row))
+                scores = candidate_scores(_prefix_eigenvalues(current, idx, usable, plan.chunk_size), plan.k_criterion)
+                idx = truncate(idx, choose_sizes(scores, usable, plan.k_criterion, (idx >= 0).sum(1), self.cloud_of_row))
         return idx
 
     def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: Optional[torch.Tensor] = None):
