@@ -1,14 +1,14 @@
 """rpca_torch: batched, differentiable robust-PCA point-cloud denoising in PyTorch."""
 
-from .functional import OPTION_NAMES, DenoiseOptions, FilterParams, RPCAResult, auto_k, rpca_denoise
+from .functional import OPTION_NAMES, CloudDecision, DenoiseOptions, FilterParams, RPCAResult, auto_k, rpca_denoise
 from .module import RPCADenoiser
 from .neighbors import knn, knn_points
 from .normals import estimate_normals
 from .outliers import outlier_scores, remove_outliers
 
 __all__ = [
-    "OPTION_NAMES", "DenoiseOptions", "FilterParams", "RPCADenoise", "RPCADenoiser", "RPCAResult", "auto_k", "estimate_normals", "knn", "knn_points",
-    "outlier_scores", "remove_outliers", "rpca_denoise",
+    "OPTION_NAMES", "CloudDecision", "DenoiseOptions", "FilterParams", "RPCADenoise", "RPCADenoiser", "RPCAResult", "auto_k",
+    "estimate_normals", "knn", "knn_points", "outlier_scores", "remove_outliers", "rpca_denoise",
 ]
 
 

@@ -41,6 +41,8 @@ AUTO_K_MAX_PASSES = 2
 AUTO_K_SAMPLE = 16384
 # The median absolute deviation of a Gaussian times this is its standard deviation.
 MAD_TO_SIGMA = 1.4826
+# The noise level reported per cloud: from the plane residuals of the 16 nearest (the paper's k).
+NOISE_NEIGHBOURS = 16
 
 
 def cloud_medians(values: torch.Tensor, cloud: torch.Tensor, num_clouds: int) -> torch.Tensor:

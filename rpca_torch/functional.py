@@ -16,7 +16,7 @@ from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCrite
 from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
 from .adaptive import (
     AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_MAX_PASSES, AUTO_K_REFERENCE, AUTO_K_SAMPLE,
-    MAD_TO_SIGMA, candidate_scores, choose_cloud_sizes, choose_sizes,
+    MAD_TO_SIGMA, NOISE_NEIGHBOURS, candidate_scores, choose_cloud_sizes, choose_sizes,
     cloud_medians, noise_scale, prefix_eigenvalues, truncate,
 )
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
@@ -147,6 +147,35 @@ class RPCAResult(NamedTuple):
 
     points: torch.Tensor
     normals: torch.Tensor
+
+
+@dataclass(frozen=True)
+class CloudDecision:
+    """What :func:`rpca_denoise` did with one filtered cloud. At INFO level the ``rpca_torch``
+    logger gets one record per cloud, its message :meth:`describe` and this as ``record.decision``.
+
+    cloud, num_clouds: the cloud's index in the batch, and the batch size.
+    k: the neighbourhood size of the last pass where k="auto" chose it, else None.
+    passes: passes of F kept before the bias correction.
+    noise: the input's estimated noise sigma, in the input's units (:meth:`_Batch.noise_levels`:
+        from the plane residuals of the NOISE_NEIGHBOURS nearest; low where the noise is wider).
+    noise_ratio: the noise ratio after the passes, where an "auto" rule estimated it, else None.
+    bias_correction: whether the correction was applied.
+    """
+
+    cloud: int
+    num_clouds: int
+    k: Optional[int]
+    passes: int
+    noise: float
+    noise_ratio: Optional[float]
+    bias_correction: bool
+
+    def describe(self) -> str:
+        size = f"k {self.k} (chosen), " if self.k is not None else ""
+        ratio = f", noise ratio {self.noise_ratio:.3f}" if self.noise_ratio is not None else ""
+        return (f"cloud {self.cloud} of {self.num_clouds}: {size}{self.passes} pass(es){ratio}, noise sigma {self.noise:.3g}, "
+                f"bias correction {'applied' if self.bias_correction else 'not applied'}")
 
 
 def rpca_pass(
@@ -526,14 +555,29 @@ class _Batch:
         ``noisy`` None decides it)."""
         plan, lengths = self.plan, self.layout.active_lengths
         sizes = sorted({*plan.candidates, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE})
-        # A cloud's statistics need a sample of its rows, not all: every stride-th in Z-order.
-        stride = (lengths // AUTO_K_SAMPLE + 1)[self.cloud_of_row]
-        sample = ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
+        sample = self.sample_rows()
         eigenvalues = _prefix_eigenvalues(current, neighbours[sample], sizes, plan.chunk_size)
         picked, noisy = choose_cloud_sizes(eigenvalues, sizes, (neighbours[sample] >= 0).sum(1), self.cloud_of_row[sample], len(lengths), noisy)
         # Only the candidates may be chosen; the reference sizes are measured, not offered.
         allowed = torch.as_tensor(plan.candidates, device=picked.device)
         return allowed[(allowed[None, :] <= picked[:, None]).sum(1).clamp(min=1) - 1], noisy
+
+    def sample_rows(self) -> torch.Tensor:
+        """(S,) indices of about AUTO_K_SAMPLE filtered rows per cloud, every stride-th in Z-order:
+        a cloud's statistics need a sample of its rows, not all."""
+        stride = (self.layout.active_lengths // AUTO_K_SAMPLE + 1)[self.cloud_of_row]
+        return ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
+
+    def noise_levels(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        """Per cloud (B,), the estimated noise sigma in x's units: MAD_TO_SIGMA times the median
+        distance of a sample of rows of ``current`` (B N, D) to the plain PCA plane of their first
+        NOISE_NEIGHBOURS ``neighbours`` (M, K, sorted). Where the noise is wider than those
+        neighbourhoods the plane fits part of it and the estimate is low: on a unit sphere with
+        sigma = 1 % it is 1.00x sigma at 5K points and 0.80x at 50K; at 3 % and 20K, 0.52x."""
+        sample = self.sample_rows()
+        residual, _ = noise_scale(current.detach(), neighbours[sample, :NOISE_NEIGHBOURS])
+        sigma = MAD_TO_SIGMA * cloud_medians(residual, self.cloud_of_row[sample], self.batch_size)
+        return sigma * self.layout.scale.view(-1)
 
     def sized(self, neighbours: torch.Tensor, sizes: Optional[torch.Tensor]) -> torch.Tensor:
         """neighbours (M, K) cut to their cloud's size (sizes (B,), k="auto"); unchanged for None."""
@@ -598,6 +642,7 @@ class _PassState:
     noisy: Optional[torch.Tensor]
     running: torch.Tensor
     passes: torch.Tensor
+    noise: Optional[torch.Tensor] = None  # (B,) the input's noise sigma, estimated only for the INFO log
 
 
 def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -607,8 +652,8 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
     batch = _Batch(x, lengths, plan)
     state = _iterate(batch, plan)
     corrected = torch.full_like(state.running, bool(plan.bias_correction)) if plan.bias_correction != "auto" else state.ratio < AUTO_BIAS_RATIO
-    if _log.isEnabledFor(logging.INFO):
-        _log_decisions(batch.cloud_of_row, state.passes, state.ratio, corrected, batch.batch_size, state.sizes)
+    if state.noise is not None:
+        _log_decisions(batch.cloud_of_row, state, corrected, batch.batch_size)
     current, normals = state.current, state.normals
     if plan.bias_correction:
         second, normals = batch.filter_pass(current, batch.sized(state.neighbours, state.sizes))
@@ -632,9 +677,10 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
     ratio_stops = auto_iterations and sizes is None
     needs_ratio = ratio_stops or plan.bias_correction == "auto"
     rows = len(batch.cloud_of_row)
+    noise = batch.noise_levels(table, neighbours) if _log.isEnabledFor(logging.INFO) else None
     state = _PassState(table, torch.zeros_like(table), neighbours,
                        batch.noise_ratio(table, batch.sized(neighbours, sizes)) if needs_ratio else None, sizes, noisy,
-                       torch.ones(rows, dtype=torch.bool, device=table.device), torch.zeros(rows, dtype=torch.long, device=table.device))
+                       torch.ones(rows, dtype=torch.bool, device=table.device), torch.zeros(rows, dtype=torch.long, device=table.device), noise)
     most = (AUTO_K_MAX_PASSES if sizes is not None else AUTO_MAX_ITERATIONS) if auto_iterations else plan.iterations
     for t in range(most):
         if sizes is not None and t > 0 and not _auto_k_goes_on(batch, plan, state, auto_iterations):
@@ -703,19 +749,17 @@ def _prefix_eigenvalues(current: torch.Tensor, neighbours: torch.Tensor, sizes: 
     return torch.cat([prefix_eigenvalues(current.detach(), safe[s : s + chunk_size], usable) for s in range(0, len(safe), chunk_size)])
 
 
-def _log_decisions(cloud_of_row: torch.Tensor, passes: torch.Tensor, ratio: Optional[torch.Tensor], corrected: torch.Tensor,
-                   batch_size: int, sizes: Optional[torch.Tensor]) -> None:
-    """One INFO line per filtered cloud: k (where chosen), passes kept, noise ratio (where estimated),
-    correction. passes, ratio and corrected are per filtered row (M,), a cloud's rows sharing their
-    values; sizes (B,) is k="auto"'s size for each cloud's last pass."""
+def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
+    """One INFO record per filtered cloud, carrying its :class:`CloudDecision`. cloud_of_row and
+    corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values."""
     row_of_cloud = torch.full((batch_size,), -1, dtype=torch.long, device=cloud_of_row.device)
     row_of_cloud.scatter_reduce_(0, cloud_of_row, torch.arange(len(cloud_of_row), device=cloud_of_row.device), "amin", include_self=False)
     for cloud, row in enumerate(row_of_cloud.tolist()):
         if row >= 0:
-            noise = f", noise ratio {float(ratio[row]):.3f}" if ratio is not None else ""
-            size = f"k {int(sizes[cloud])} (chosen), " if sizes is not None else ""
-            _log.info("cloud %d of %d: %s%d pass(es)%s, bias correction %s", cloud, batch_size, size, int(passes[row]), noise,
-                      "applied" if bool(corrected[row]) else "not applied")
+            decision = CloudDecision(
+                cloud, batch_size, int(state.sizes[cloud]) if state.sizes is not None else None, int(state.passes[row]),
+                float(state.noise[cloud]), float(state.ratio[row]) if state.ratio is not None else None, bool(corrected[row]))
+            _log.info("%s", decision.describe(), extra={"decision": decision})
 
 
 def _check_representable(points: torch.Tensor, active: torch.Tensor, dtype: torch.dtype) -> None:

@@ -370,3 +370,23 @@ def test_auto_decisions_are_logged_per_cloud(caplog):
         RPCADenoiser.preset("auto", k=16, bias_correction="auto")(x, lengths=lengths)
     assert all("pass(es), noise ratio 0." in r.getMessage() for r in caplog.records)
     assert torch.equal(quiet, RPCADenoiser.preset("auto")(x, lengths=lengths))  # logging changes nothing
+
+
+def test_each_log_record_carries_the_clouds_decision_and_noise_in_input_units(caplog):
+    """record.decision is a CloudDecision; its noise is sigma in the input's units, whatever the frame."""
+    import logging
+
+    from rpca_torch import CloudDecision
+
+    g = torch.Generator().manual_seed(1)
+    clean = unit_sphere(5000, g, torch.float64)
+    x = torch.stack([clean + 0.01 * torch.randn(clean.shape, generator=g, dtype=torch.float64) for _ in range(2)])
+    x[1] = x[1] * 7.0 + 1e3  # same noise ratio, 7x the noise in these units
+    with caplog.at_level(logging.INFO, logger="rpca_torch"):
+        rpca_denoise(x, 16)
+    decisions = [r.decision for r in caplog.records]
+    assert all(isinstance(d, CloudDecision) for d in decisions) and [d.cloud for d in decisions] == [0, 1]
+    assert decisions[0].k is None and decisions[0].passes == 1 and decisions[0].bias_correction
+    assert decisions[0].noise == pytest.approx(0.01, rel=0.1)
+    assert decisions[1].noise == pytest.approx(7 * decisions[0].noise, rel=0.1)
+    assert caplog.records[0].getMessage() == decisions[0].describe()
