@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import argparse
 import glob
+import importlib.util
 import json
+import logging
 import multiprocessing
 import os
 import signal
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -28,7 +31,7 @@ import torch
 
 from ._types import KNN_BACKENDS, WEIGHTINGS
 from .data.io import FORMATS, CloudFileError, create_temporary, read_cloud, remove_stale_temporaries, write_cloud
-from .functional import DenoiseOptions, rpca_denoise
+from .functional import CloudDecision, DenoiseOptions, rpca_denoise
 from .module import PRESETS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -94,7 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
     existing.add_argument("--skip-existing", action="store_true", help="leave outputs that already exist (resume an interrupted run)")
     existing.add_argument("--overwrite", action="store_true",
                           help="replace existing outputs; also allows writing into an input's own folder (never over an input)")
-    parser.add_argument("--report", type=Path, help="write a JSON line per file (path, output, status, points, seconds, error) as files finish")
+    parser.add_argument("--report", type=Path, help="write a JSON line per file (path, output, status, points, seconds, error, and what the "
+                        "filter did: k, passes, noise, bias_correction) as files finish, and print a line per file at the end")
+    parser.add_argument("--preview", type=Path, metavar="DIR",
+                        help="also write a before/after PNG per file into DIR (named after the output, plus .png; needs matplotlib)")
     parser.add_argument("--rendezvous-timeout", type=float, default=120.0, help="seconds to wait for the other processes of a distributed run")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line; failures are still listed")
     return parser
@@ -194,7 +200,7 @@ def execute(run: Run, args: argparse.Namespace) -> int:
     if run.rank == 0:
         if run.report is not None and not run.report.finish(records):
             code = EXIT_FAILED
-        _summary(records, time.perf_counter() - start, run.world, args.quiet, stopped, len(run.jobs) + len(run.unusable))
+        _summary(records, time.perf_counter() - start, run.world, args.quiet, stopped, len(run.jobs) + len(run.unusable), bool(args.report))
     return 128 + int(stopped) if stopped else code
 
 
@@ -268,6 +274,11 @@ def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
             raise UsageError(f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose another path")
         if report.is_dir():
             raise UsageError(f"--report {args.report} is a folder; give a file path")
+    if args.preview is not None:
+        if args.preview.exists() and not args.preview.is_dir():
+            raise UsageError(f"--preview {args.preview} is a file; give a folder")
+        if importlib.util.find_spec("matplotlib") is None:
+            raise UsageError("--preview needs matplotlib: pip install 'rpca-torch[viz]'")
 
 
 def distributed_environment() -> Tuple[int, int, int]:
@@ -374,9 +385,10 @@ def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, a
                     bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend, iterations=args.iterations,
                     sharpness_angle=args.sharpness_angle)
     settings = (args.k, device, getattr(torch, args.dtype), switches, args.normals)
+    preview = _preview_paths(args)
     progress = None if args.quiet else _progress(len(todo), *where)
     for batch in read_batches(todo, args.batch_size, args.workers, add):
-        for record in _process_batch(batch, settings):
+        for record in _process_batch(batch, settings, preview):
             add(record)
         if progress is not None:
             progress.update(len(batch))
@@ -474,26 +486,57 @@ def read_job(job: Job):
         return None, f"cannot open: {error.strerror or error}"
 
 
-def _process_batch(batch, settings) -> List[dict]:
-    """Denoise and write a batch of (job, cloud); a batch that fails is retried cloud by cloud, so
-    one bad cloud fails only its own file."""
+def _process_batch(batch, settings, preview) -> List[dict]:
+    """Denoise and write a batch of (job, cloud), and each file's preview picture (preview: job ->
+    its path, or None); a batch that fails is retried cloud by cloud, so one bad cloud fails only
+    its own file."""
     began = time.perf_counter()
     try:
         results = _denoise_batch([cloud for _, cloud in batch], *settings)
     except Exception as error:
         if len(batch) > 1:
-            return [record for one in batch for record in _process_batch([one], settings)]
+            return [record for one in batch for record in _process_batch([one], settings, preview)]
         job, cloud = batch[0]
         return [_record(job, "failed", points=len(cloud.points), error=f"{type(error).__name__}: {error}")]
     seconds = (time.perf_counter() - began) / len(batch)
     records = []
-    for (job, cloud), (points, normals) in zip(batch, results):
+    for (job, cloud), (points, normals, decision) in zip(batch, results):
         try:
             write_cloud(job.target, cloud, points, normals)
-            records.append(_record(job, "done", points=len(cloud.points), seconds=seconds))
         except Exception as error:
             records.append(_record(job, "failed", points=len(cloud.points), error=f"cannot write: {error}"))
+            continue
+        record = {**_record(job, "done", points=len(cloud.points), seconds=seconds), **decision}
+        picture = preview(job)
+        if picture is not None:
+            try:
+                _write_preview(picture, cloud.points, points, f"{job.source}: {_describe(record)}")
+            except Exception as error:
+                record.update(status="failed", error=f"the output was written, but not its preview {picture}: {error}")
+        records.append(record)
     return records
+
+
+def _preview_paths(args: argparse.Namespace):
+    """job -> the path of its --preview picture (the output's path under the preview folder, plus
+    .png), or None without --preview."""
+    if args.preview is None:
+        return lambda job: None
+    return lambda job: args.preview / job.target.relative_to(args.output_dir).with_name(job.target.name + ".png")
+
+
+def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str) -> None:
+    """The before/after picture (points (N, 3) each), written to a temporary beside ``path`` and
+    renamed into place, as the outputs are."""
+    from .render import before_after
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = create_temporary(path)
+    try:
+        before_after(temporary, before, after, title)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
 
 
 def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
@@ -506,7 +549,8 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
         padded[b, : len(cloud.points)] = torch.as_tensor((cloud.points - centre) / radius, dtype=dtype)
-    res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
+    with _decisions() as decisions:
+        res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
@@ -514,8 +558,49 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
         denoised = cloud.points if n < 3 else points[b, :n] * radius + centre
         if not np.isfinite(denoised).all():
             raise OverflowError("the denoised coordinates exceed the float64 range")
-        out.append((denoised, normals[b, :n] if want_normals else None))
+        out.append((denoised, normals[b, :n] if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
     return out
+
+
+@contextmanager
+def _decisions():
+    """Collect the filter's :class:`rpca_torch.CloudDecision` records, by cloud, while in the block."""
+    collected: Dict[int, CloudDecision] = {}
+
+    class Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            decision = getattr(record, "decision", None)
+            if decision is not None:
+                collected[decision.cloud] = decision
+
+    logger, handler = logging.getLogger("rpca_torch"), Collect(logging.INFO)
+    level = logger.level
+    logger.addHandler(handler)
+    if not logger.isEnabledFor(logging.INFO):
+        logger.setLevel(logging.INFO)
+    try:
+        yield collected
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
+def _decision_fields(decision: Optional[CloudDecision], k: Union[int, str], radius: float) -> dict:
+    """A report record's account of what the filter did: the k of its last pass (chosen, or --k),
+    passes, noise sigma in the file's units (the filter saw the cloud scaled by 1 / radius) and
+    the correction; for a cloud it passed through (fewer than 3 points) no k, no pass, no noise."""
+    if decision is None:
+        return {"k": None, "passes": 0, "noise": None, "bias_correction": False}
+    return {"k": decision.k if decision.k is not None else k, "passes": decision.passes,
+            "noise": float(f"{decision.noise * radius:.4g}"), "bias_correction": decision.bias_correction}
+
+
+def _describe(record: dict) -> str:
+    """One line: what the filter did with a file (from its report record)."""
+    size = f"k {record['k']}, " if record["k"] is not None else ""
+    noise = f"noise sigma ~ {record['noise']:.3g}, " if record["noise"] is not None else ""
+    correction = "bias correction applied" if record["bias_correction"] else "no bias correction"
+    return f"{record['points']:,} points, {noise}{size}{record['passes']} pass(es), {correction}"
 
 
 def _unit_frame(points: np.ndarray) -> Tuple[np.ndarray, float]:
@@ -549,8 +634,9 @@ def _gather_records(records: List[dict], group) -> List[dict]:
     return sorted((r for part in gathered for r in part), key=lambda r: r["path"])
 
 
-def _summary(records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int) -> None:
-    """The summary line (unless quiet), and always the failed files and an interruption."""
+def _summary(records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int, per_file: bool) -> None:
+    """The summary line and, with per_file (--report), a line per file written (unless quiet), and
+    always the failed files and an interruption."""
     count = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}
     points = sum(r["points"] for r in records if r["status"] == "done")
     where = f" on {world} processes" if world > 1 else ""
@@ -558,6 +644,9 @@ def _summary(records: List[dict], seconds: float, world: int, quiet: bool, stopp
         print(f"rpca-denoise: stopped by {signal.Signals(stopped).name} after {len(records)} of {total} files", file=sys.stderr)
     if not quiet:
         print(f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}", file=sys.stderr)
+        for r in records if per_file else ():
+            if r["status"] == "done":
+                print(f"  {r['path']}: {_describe(r)}, {r['seconds']:.2f} s", file=sys.stderr)
     for r in records:
         if r["status"] == "failed":
             print(f"  failed: {r['path']}: {r['error']}", file=sys.stderr)

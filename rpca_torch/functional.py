@@ -575,6 +575,8 @@ class _Batch:
         neighbourhoods the plane fits part of it and the estimate is low: on a unit sphere with
         sigma = 1 % it is 1.00x sigma at 5K points and 0.80x at 50K; at 3 % and 20K, 0.52x."""
         sample = self.sample_rows()
+        if len(sample) == 0:  # no cloud large enough to filter
+            return current.new_zeros(self.batch_size)
         residual, _ = noise_scale(current.detach(), neighbours[sample, :NOISE_NEIGHBOURS])
         sigma = MAD_TO_SIGMA * cloud_medians(residual, self.cloud_of_row[sample], self.batch_size)
         return sigma * self.layout.scale.view(-1)

@@ -16,6 +16,7 @@ import torch
 from rpca_torch import rpca_denoise
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PRESET_OPTIONS, main
 from rpca_torch.data.io import read_cloud
+from rpca_torch.adaptive import AUTO_K_CANDIDATES as PRESETS_AUTO_CANDIDATES
 from rpca_torch.module import PRESETS
 
 
@@ -86,6 +87,41 @@ def test_corrupt_file_among_good_ones(scans, tmp_path):
     assert {"path", "status", "points", "seconds", "error"} <= set(records["a.xyz"])
     assert (tmp_path / "out" / "sub" / "c.ply").exists() and not (tmp_path / "out" / "broken.xyz").exists()
     assert digests(scans) == before  # inputs byte-identical
+
+
+def test_report_says_what_the_filter_did_per_file(tmp_path, capsys):
+    """--report: each record and a printed line give points, noise sigma in the file's units, k,
+    passes and the correction; a cloud too small to filter says that it was not."""
+    folder = tmp_path / "clouds"
+    folder.mkdir()
+    np.savetxt(folder / "tiny.xyz", np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    np.savetxt(folder / "a.xyz", sphere_cloud(5000, 0))  # sigma 0.01 on a unit sphere, dense enough to see it
+    np.savetxt(folder / "big.xyz", 50.0 * sphere_cloud(5000, 0) + 1e3)
+    report = tmp_path / "r.json"
+    assert main([str(folder), "-o", str(tmp_path / "out"), "--report", str(report), "--preset", "auto"]) == EXIT_OK
+    records = {Path(r["path"]).name: r for r in read_report(report)}
+    small, big = records["a.xyz"], records["big.xyz"]
+    assert small["k"] in PRESETS_AUTO_CANDIDATES and small["passes"] >= 1 and small["bias_correction"] is True
+    assert small["noise"] == pytest.approx(0.01, rel=0.15)
+    assert big["noise"] == pytest.approx(50 * small["noise"], rel=0.02) and big["k"] == small["k"]
+    assert records["tiny.xyz"] | {"seconds": 0} == records["tiny.xyz"] | {"k": None, "passes": 0, "noise": None, "bias_correction": False, "seconds": 0}
+    err = capsys.readouterr().err
+    assert f"a.xyz: 5,000 points, noise sigma ~ {small['noise']:.3g}, k {small['k']}, {small['passes']} pass(es), bias correction applied" in err
+    assert main([str(folder / "a.xyz"), "-o", str(tmp_path / "o2"), "--report", str(tmp_path / "r2.json"), "--k", "12"]) == EXIT_OK
+    assert read_report(tmp_path / "r2.json")[0]["k"] == 12  # a fixed k is reported as given
+
+
+def test_preview_writes_a_picture_per_file_beside_nothing_else(scans, tmp_path):
+    from rpca_torch.render import is_blank
+
+    out, pictures = tmp_path / "out", tmp_path / "pictures"
+    assert main([str(scans), "-r", "-o", str(out), "--preview", str(pictures), "-q"]) == EXIT_OK
+    written = sorted(str(p.relative_to(pictures)) for p in pictures.rglob("*") if p.is_file())
+    assert written == ["a.xyz.png", "b.npy.png", "sub/c.ply.png"]  # no temporaries left
+    assert not any(is_blank(pictures / name) for name in written)
+    (tmp_path / "file").write_text("")
+    assert main([str(scans / "a.xyz"), "-o", str(tmp_path / "o2"), "--preview", str(tmp_path / "file"), "-q"]) == EXIT_USAGE
+    assert not (tmp_path / "o2").exists()  # refused before any file is written
 
 
 def test_refuses_an_inputs_folder_unless_overwrite(scans, tmp_path):

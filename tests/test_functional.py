@@ -390,3 +390,7 @@ def test_each_log_record_carries_the_clouds_decision_and_noise_in_input_units(ca
     assert decisions[0].noise == pytest.approx(0.01, rel=0.1)
     assert decisions[1].noise == pytest.approx(7 * decisions[0].noise, rel=0.1)
     assert caplog.records[0].getMessage() == decisions[0].describe()
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="rpca_torch"):  # nothing to filter: no record, no failure
+        assert torch.equal(rpca_denoise(x[:, :2], 16).points, x[:, :2])
+    assert not caplog.records
