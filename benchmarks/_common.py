@@ -14,3 +14,26 @@ PEAK_MB_SOURCE = '''
 def peak_mb():
     return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM")) / 1024
 '''
+
+# One colour per method in every plot of the docs (quality.py, edges.py, gallery.py): ours in
+# saturated colours, the peers in muted greys. A method is matched by a word of its row name.
+OURS_PAPER, OURS_AUTO, OURS_SHARP = "#e69f00", "#0072b2", "#d55e00"
+METHOD_STYLES = (  # (words in the name, matplotlib style), first match wins
+    (("preset('sharp')",), dict(color=OURS_SHARP, linewidth=2.6, marker="o")),
+    (("preset('auto')",), dict(color=OURS_AUTO, linewidth=2.6, marker="o")),
+    (("paper defaults",), dict(color=OURS_PAPER, linewidth=2.0, marker="o")),
+    (("noisy input",), dict(color="#c8c8c8", linewidth=1.2, linestyle=":", marker=".")),
+    (("plain PCA",), dict(color="#8c6d31", linewidth=1.2, linestyle="--", marker="v")),
+    (("jet_smooth",), dict(color="#444444", linewidth=1.4, linestyle="--", marker="s")),
+    (("bilateral_smooth",), dict(color="#8a8a8a", linewidth=1.4, linestyle="-.", marker="^")),
+    (("MovingLeastSquares",), dict(color="#b0b0b0", linewidth=1.2, linestyle="--", marker="x")),
+    (("weighting='uniform'",), dict(color="#56b4e9", linewidth=1.4, marker="d")),
+    (("shift=False",), dict(color="#009e73", linewidth=1.4, marker="d")),
+    (("shrink=False",), dict(color="#cc79a7", linewidth=1.4, marker="d")),
+    (("bias_correction=False",), dict(color="#000000", linewidth=1.4, marker="d")),
+)
+
+
+def method_style(name: str) -> dict:
+    """The plot style of the method whose row is called ``name`` (grey for one not listed)."""
+    return next((dict(style) for words, style in METHOD_STYLES if any(w in name for w in words)), dict(color="#777777"))

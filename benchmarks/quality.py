@@ -1,6 +1,6 @@
 """Denoising quality of rpca_torch and its peers on real shapes: the README's benchmark tables.
 
-    python benchmarks/quality.py [--quick] [--reuse] [--output docs/quality.md]
+    python benchmarks/quality.py [--quick] [--reuse | --plots-only] [--output docs/quality.md]
 
 Inputs (../shared/data, or RPCA_TORCH_DATA):
 - meshes/: 5 meshes, normalised to the unit sphere (bounding-box centre, farthest vertex at 1),
@@ -30,7 +30,8 @@ Two settings of every method:
   noise is given, the clean cloud with our own noise of the same sigma). The table reports the
   other draw.
 
-Writes a doc: docs/quality.md, .json and .png (`make docs`).
+Writes a doc: docs/quality.md, .json, .png (ours against the peers) and _stages.png (the paper's
+stages switched off one at a time) (`make docs`).
 """
 
 from __future__ import annotations
@@ -42,13 +43,14 @@ import platform
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
 from baselines import PCLWorker, bilateral_filter, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
 from scipy.spatial import cKDTree
 
-from _common import DATA, ROOT
+from _common import DATA, ROOT, method_style
 from rpca_torch import RPCADenoiser, rpca_denoise
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
@@ -241,7 +243,11 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "quality.md")
     parser.add_argument("--reuse", action="store_true",
                         help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) instead of running them again")
+    parser.add_argument("--plots-only", action="store_true", help="redraw the pictures from OUTPUT's .json and stop (seconds)")
     args = parser.parse_args()
+    if args.plots_only:
+        plots(json.loads(args.output.with_suffix(".json").read_text()), args.output)
+        return
     previous = {}
     if args.reuse and args.output.with_suffix(".json").exists():
         previous = {(r["group"], r["shape"], r["noise"], r["method"]): r for r in json.loads(args.output.with_suffix(".json").read_text())}
@@ -264,7 +270,7 @@ def main() -> None:
     reused = sum((r["group"], r["shape"], r["noise"], r["method"]) in previous for r in rows)
     names = {setting: list(table) for setting, table in tables.items()}
     args.output.write_text(render(rows, names, args, total, reused))
-    plot(rows, names[DEFAULTS], args.output.with_suffix(".png"))
+    plots(rows, args.output)
     print(args.output.read_text())
 
 
@@ -283,12 +289,15 @@ def render(rows, names: dict, args, total, reused) -> str:
         by_group[row["group"]].append(row)
     lines += ["", "## What a user gets: no parameter chosen against the truth", "", "P2M (meshes) or P2S (clouds) x 1e4.", "",
               *summary(by_group, names[DEFAULTS])]
+    lines += ["", "![P2M and P2S against the noise level: ours and the peers at their documented settings](quality.png)", "",
+              "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level (table above)."]
     lines += ["", "## Targets (issue 11)", "", *targets(rows)]
     mesh_groups = [g for g in by_group if g.startswith("meshes")]
     if mesh_groups:
         lines += ["", *score_denoise(rows, mesh_groups, names)]
     lines += ["", f"## With an oracle k (k in {{{', '.join(map(str, K_GRID))}}} chosen against the truth on a validation draw)", "",
               *summary(by_group, ["noisy input", *names[ORACLE]])]
+    lines += ["", "![each stage of the paper switched off in turn, its error over the paper's defaults](quality_stages.png)"]
     for group, group_rows in by_group.items():
         noises = sorted({r["noise"] for r in group_rows})
         second = group_rows[0]["second_name"]
@@ -409,28 +418,60 @@ def summary(by_group, method_names) -> list:
     return lines
 
 
-def plot(rows, method_names, path: Path) -> None:
+# The plots' panels: (title, group) and their series, at most 6 a panel.
+PLOT_GROUPS = (("meshes, 10K points", "meshes, 10K Poisson-disk"), ("meshes, 50K points", "meshes, 50K Poisson-disk"),
+               ("PU-Net clouds, 5K points", "PU-Net clouds, 5K"))
+PEER_SERIES = ("noisy input", "rpca_torch, paper defaults (k = 16)", "rpca_torch, preset('auto')", SHARP,
+               f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})", f"CGAL bilateral_smooth_point_set (k = {CGAL_BILATERAL_K})")
+STAGE_SERIES = ("rpca_torch (paper defaults)", "  weighting='uniform'", "  shift=False", "  shrink=False", "  bias_correction=False",
+                "plain PCA projection")
+
+
+def plot(rows, setting: str, series, title: str, path: Path, relative_to: Optional[str] = None) -> None:
+    """Error against noise level, one panel per group of PLOT_GROUPS, one line per method of
+    ``series`` (its rows of ``setting``), styled by _common.method_style; with ``relative_to``,
+    each line divided by that method's."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter, LogLocator
 
-    groups = list(dict.fromkeys(r["group"] for r in rows))
-    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 5), squeeze=False)
-    for ax, group in zip(axes[0], groups):
-        noises = sorted({r["noise"] for r in rows if r["group"] == group})
-        width = 0.8 / len(method_names)
-        for i, method in enumerate(method_names):
-            values = [np.mean([r["second"] for r in rows if r["group"] == group and r["method"] == method and r["noise"] == n]) for n in noises]
-            ax.bar(np.arange(len(noises)) + i * width, values, width, label=method.strip())
-        ax.set_xticks(np.arange(len(noises)) + 0.4, [f"{n:.1%}" for n in noises])
-        ax.set_title(group)
-        ax.set_ylabel(f"{rows[0]['second_name'] if group.startswith('meshes') else 'P2S'} x 1e4")
-        ax.set_yscale("log")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
+    fig, axes = plt.subplots(1, len(PLOT_GROUPS), figsize=(4.4 * len(PLOT_GROUPS), 4.6), layout="constrained")
+    for ax, (panel, group) in zip(axes, PLOT_GROUPS):
+        mine = [r for r in rows if r["group"] == group and r["setting"] == setting]
+        noises = sorted({r["noise"] for r in mine})
+
+        def mean(method):
+            return np.array([np.mean([r["second"] for r in mine if r["method"] == method and r["noise"] == n] or [np.nan]) for n in noises])
+
+        base = mean(relative_to) if relative_to else 1.0
+        for method in series:
+            ax.plot([100 * n for n in noises], mean(method) / base, label=method.strip(), **method_style(method))
+        if not relative_to:  # absolute errors span decades; ratios stay near 1
+            ax.set_yscale("log")
+            ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+            ax.yaxis.set_minor_formatter(FormatStrFormatter(""))
+        ax.set_xticks([100 * n for n in noises])
+        ax.set_xlabel("noise sigma (% of the unit-sphere radius)")
+        metric = f"{mine[0]['second_name'] if mine else ''} x 1e4"
+        ax.set_ylabel(f"{metric} / that of {relative_to.strip()}" if relative_to else f"{metric} (mean over shapes)")
+        ax.set_title(panel, fontsize=10)
+        ax.grid(True, which="major", alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=len(series), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=11)
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plots(rows, output: Path) -> None:
+    """The page's two pictures: does ours beat the peers (what a user gets), and what each stage
+    of the paper does (the ablations, each at its oracle k, against all stages on)."""
+    plot(rows, DEFAULTS, PEER_SERIES, "What a user gets: no parameter chosen against the truth (lower is better)", output.with_suffix(".png"))
+    plot(rows, ORACLE, STAGE_SERIES, "What each stage does: error with one switched off, over the paper's (above 1: the stage helps)",
+         output.with_name(output.stem + "_stages.png"), relative_to=STAGE_SERIES[0])
 
 
 if __name__ == "__main__":
