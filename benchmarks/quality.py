@@ -65,6 +65,7 @@ CGAL_JET_K = 24
 CGAL_BILATERAL_K = 120
 PCL_TUTORIAL_RADIUS_SHARE = 0.03 / 0.2502
 DEFAULTS, ORACLE = "what a user gets", "oracle k"
+FROM_SCRATCH_MINUTES = 95  # the last full run's time (76 min for the oracle rows, 17 for the rest, since added)
 
 
 def rpca(**switches):
@@ -277,10 +278,16 @@ def main() -> None:
 def render(rows, names: dict, args, total, reused) -> str:
     """docs/quality.md: the no-ground-truth table, the targets, the Score-Denoise table, the oracle table, the groups."""
     cmd = "python benchmarks/quality.py" + (" --quick" if args.quick else "")
+    if reused == len(rows):  # a re-rendering: its minute says nothing of the benchmark's cost
+        when = [f"# Denoising quality (`{cmd}`, on {platform.machine()}, {os.cpu_count()} cores)", "",
+                f"This page was rewritten from the rows of earlier runs (`--reuse`, all {len(rows)} reused); "
+                f"from scratch the benchmark took about {FROM_SCRATCH_MINUTES} min on this machine.", ""]
+    else:
+        when = [f"# Denoising quality (`{cmd}`, {total / 60:.0f} min on {platform.machine()}, {os.cpu_count()} cores)", "",
+                *([f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.", ""]
+                  if reused else [])]
     lines = [
-        f"# Denoising quality (`{cmd}`, {total / 60:.0f} min on {platform.machine()}, {os.cpu_count()} cores)",
-        "",
-        *([f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.", ""] if reused else []),
+        *when,
         "Mean over the shapes of each group; Chamfer and P2M/P2S x 1e4 in the unit-sphere frame (lower is better).",
         "See the docstring of benchmarks/quality.py for the protocol and each peer's settings.",
     ]
