@@ -44,7 +44,7 @@ from baselines import PCLWorker, cgal_available, cgal_bilateral_smooth, cgal_jet
 from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, pointfilter_clouds
 from scipy.spatial import cKDTree
 
-from _common import DATA, ROOT
+from _common import DATA, ROOT, method_style
 from rpca_torch import RPCADenoiser
 from rpca_torch.data.mesh import Mesh, load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import distance_to_segments, sharp_edges
@@ -344,14 +344,15 @@ def plot(cases: list, table: dict, path: Path) -> None:
         rows_in, window, (u, v) = slab(case.clean, *SLICES[case.shape])
         for col, name in enumerate(shown):
             ax = axes[row, col]
-            ax.scatter(case.clean[rows_in, u], case.clean[rows_in, v], s=2, c="0.75")
+            ax.scatter(case.clean[rows_in, u], case.clean[rows_in, v], s=3, c="#9ecae1", linewidths=0)
             if name == "noisy input" or name in table:
                 out = case.noisy if name == "noisy input" else table[name][0](case.noisy, table[name][1])[0]
-                ax.scatter(out[rows_in, u], out[rows_in, v], s=3, c="C3" if name == "noisy input" else "C0")
+                colour = "#909090" if name == "noisy input" else method_style(name)["color"]  # the noise a shade darker than its plot line
+                ax.scatter(out[rows_in, u], out[rows_in, v], s=6, c=colour, linewidths=0)
             ax.set_xlim(window[0]), ax.set_ylim(window[1])
             ax.set_aspect("equal"), ax.set_xticks([]), ax.set_yticks([])
             ax.set_title(f"{case.shape}: {name.replace('rpca_torch, ', '').replace('_smooth_point_set', '')}", fontsize=8)
-    fig.suptitle("1 % noise: a slab 2 spacings thick across an edge; grey: the clean positions of the same points", fontsize=9)
+    fig.suptitle("1 % noise: a slab 2 spacings thick across an edge; light blue: the clean positions of the same points", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
