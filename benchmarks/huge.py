@@ -2,7 +2,7 @@
 
     python benchmarks/huge.py [--points 10000000] [--tile 1000000]
 
-A study: prints its figures, writes no doc (README quotes them).
+A study: prints its figures, writes no doc (docs/benchmarks.md quotes them).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 
     python benchmarks/mesh_distance.py
 
-A study: prints its figures, writes no doc (README quotes them).
+A study: prints its figures, writes no doc (docs/benchmarks.md quotes them).
 """
 
 import subprocess

@@ -1,4 +1,4 @@
-"""Denoising quality of rpca_torch and its peers on real shapes: the README's benchmark tables.
+"""Denoising quality of rpca_torch and its peers on real shapes: the benchmark tables of the README and docs/benchmarks.md.
 
     python benchmarks/quality.py [--quick] [--reuse | --plots-only] [--output docs/quality.md]
 

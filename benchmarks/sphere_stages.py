@@ -5,7 +5,7 @@
 Prints the mean distance to the sphere after denoising, as a fraction of the
 noisy input's, for the paper's defaults and with each stage switched off.
 
-A study: prints its table, writes no doc (README quotes it).
+A study: prints its table, writes no doc (docs/api.md quotes it).
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ def test_bias_correction_costs_accuracy_where_the_first_pass_is_unbiased():
 def test_figure5_edges_no_worse_than_plain_pca():
     """The paper shows sharp cube edges kept by the robust fit and the shift. We measure no
     advantage over plain PCA near edges (distance and normal error within a few per cent either
-    way, README); the defaults must at least not be worse by more than 10 %."""
+    way, docs/paper.md); the defaults must at least not be worse by more than 10 %."""
     res = cube_experiment(n=10_000, k=16, seeds=1)
     ours, plain = res["paper defaults"], res["plain PCA (uniform, no shift)"]
     assert ours["distance_near_edges"] < 1.1 * plain["distance_near_edges"], res
@@ -46,7 +46,7 @@ def test_figure5_edges_no_worse_than_plain_pca():
 def test_figure5_edges_kept_by_the_sharp_variant():
     """What the paper shows, delivered by preset("sharp") on the same cube: near the edges it ends
     at most 0.6 times as far from the cube as the defaults and plain PCA (0.51 and 0.52 measured
-    at 20K points over 2 seeds, README), and nearer over all points."""
+    at 20K points over 2 seeds, docs/paper.md), and nearer over all points."""
     res = cube_experiment(n=20_000, k=16, seeds=1)
     sharp = res["preset('sharp')"]
     for other in ("paper defaults", "plain PCA (uniform, no shift)"):

@@ -1,0 +1,63 @@
+"""The README and docs/ as a newcomer meets them: the landing page's shape, every relative link and
+picture there, and the README's Python example runs."""
+
+import re
+from pathlib import Path
+
+import pytest
+from helpers import require_module
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def relative_links(page: Path):
+    """(target path, anchor) of every Markdown link or image of ``page`` that is not a URL."""
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # code blocks hold no links
+    for target in LINK.findall(text):
+        if not re.match(r"(https?|mailto):", target):
+            path, _, anchor = target.partition("#")
+            yield (page.parent / path).resolve() if path else page, anchor
+
+
+def anchors(page: Path) -> set:
+    """GitHub's anchors of a page's headings: lower case, punctuation dropped, spaces to dashes."""
+    headings = re.findall(r"^#+ (.+)$", re.sub(r"```.*?```", "", page.read_text(), flags=re.S), flags=re.M)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in headings}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+def test_every_relative_link_resolves(page):
+    for target, anchor in relative_links(page):
+        assert target.exists(), f"{page.name} links to {target}, which does not exist"
+        if anchor and target.suffix == ".md":
+            assert anchor in anchors(target), f"{page.name} links to #{anchor}, not a heading of {target.name}"
+
+
+def test_readme_is_a_landing_page():
+    """At most about 150 lines, the quickstart first with its two commands, a picture, the
+    documentation table linking every hand-written page."""
+    text = (ROOT / "README.md").read_text()
+    headings = re.findall(r"^## (.+)$", text, flags=re.M)
+    assert len(text.splitlines()) <= 150 and headings[0] == "Quickstart"
+    quickstart = text.split("## Quickstart", 1)[1].split("\n## ", 1)[0]
+    assert "make demo" in quickstart and "make test" in quickstart
+    assert "![" in text
+    for page in ("method", "paper", "beyond_the_paper", "api", "cli", "benchmarks", "gallery", "design", "index"):
+        assert f"(docs/{page}.md)" in text, page
+
+
+def test_every_picture_in_the_docs_is_there_and_not_blank():
+    require_module("matplotlib")
+    from rpca_torch.render import is_blank
+
+    pictures = {target for page in PAGES for target, _ in relative_links(page) if target.suffix == ".png"}
+    assert len(pictures) >= 8
+    blank = sorted(p.name for p in pictures if is_blank(p))
+    assert not blank, blank
+
+
+def test_the_readme_python_example_runs():
+    block = re.search(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S).group(1)
+    exec(compile(block, "README.md", "exec"), {})
