@@ -5,10 +5,11 @@ from .module import RPCADenoiser
 from .neighbors import knn, knn_points
 from .normals import estimate_normals
 from .outliers import outlier_scores, remove_outliers
+from .tiling import rpca_denoise_tiled
 
 __all__ = [
     "OPTION_NAMES", "CloudDecision", "DenoiseOptions", "FilterParams", "RPCADenoise", "RPCADenoiser", "RPCAResult", "auto_k",
-    "estimate_normals", "knn", "knn_points", "outlier_scores", "remove_outliers", "rpca_denoise",
+    "estimate_normals", "knn", "knn_points", "outlier_scores", "remove_outliers", "rpca_denoise", "rpca_denoise_tiled",
 ]
 
 

@@ -15,32 +15,22 @@ import torch
 
 from . import _checks
 from .batching import cloud_frame, compute_dtype
-from .functional import DEFAULT_CHUNK_SIZE, RPCAResult, rpca_pass
-from ._types import EIGEN_SOLVERS
+from .functional import DenoiseOptions, DenoisePlan, RPCAResult, rpca_pass
 from .neighbors import self_first, spatial_order
 
 
 @torch.no_grad()
-def rpca_denoise_tiled(
-    x: torch.Tensor,
-    k: int = 16,
-    *,
-    max_tile_points: int = 1_000_000,
-    weighting: str = "inverse",
-    shift: bool = True,
-    shrink: bool = True,
-    bias_correction: bool = True,
-    eigen_solver: str = "auto",
-    chunk_size: int = DEFAULT_CHUNK_SIZE,
-    recompute_knn: bool = True,
-) -> RPCAResult:
+def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1_000_000, **options) -> RPCAResult:
     """:func:`rpca_torch.rpca_denoise` on one large cloud x (N, D), tile by tile.
 
     The neighbour search is scipy's cKDTree on the CPU (the filter itself runs
     on x's device); no gradients. Memory grows with ``max_tile_points``, not N.
 
-    ``bias_correction`` is True or False: the noise-aware "auto" rule of
-    :func:`rpca_torch.rpca_denoise` needs whole-cloud statistics per pass and is refused.
+    Takes the options of :func:`rpca_torch.rpca_denoise` (:class:`rpca_torch.DenoiseOptions`,
+    checked the same way) and refuses, with the reason, those a tile cannot run exactly:
+    k="auto" or "adaptive", iterations="auto" and bias_correction="auto" (whole-cloud
+    statistics or per-tile choices, which would leave seams), sharpness_angle (its wider
+    neighbourhood rings), and a knn_backend other than "auto" or "kdtree".
 
     Returns:
         :class:`RPCAResult`, points and normals (N, D), as the untiled call gives.
@@ -52,39 +42,58 @@ def rpca_denoise_tiled(
         raise ValueError(f"rpca_denoise_tiled takes an integer k, got {k!r}: a size chosen per tile would differ between "
                          "neighbouring tiles and leave seams; choose it once with rpca_torch.auto_k on a spatial crop of the cloud "
                          "(a crop keeps the density, a random subsample would not)")
-    k = _checks.check_int(k, 3, "k")
+    plan = DenoisePlan.validated(k=k, **options)
+    _refuse_untileable(plan.options)
     max_tile_points = _checks.check_int(max_tile_points, 1, "max_tile_points")
-    chunk_size = _checks.check_int(chunk_size, 1, "chunk_size")
-    _checks.check_weighting(weighting)
-    _checks.check_choice(eigen_solver, EIGEN_SOLVERS, "eigen_solver")
-    shift, shrink = _checks.check_switch(shift, "shift"), _checks.check_switch(shrink, "shrink")
-    bias_correction = _checks.check_switch(bias_correction, "rpca_denoise_tiled's bias_correction")
-    recompute_knn = _checks.check_switch(recompute_knn, "recompute_knn")
     _checks.check_finite(x, torch.ones(x.shape[0], dtype=torch.bool, device=x.device)[None])
     num_points, dim = x.shape
     if num_points < dim:
         return RPCAResult(x.clone(), torch.zeros_like(x))
-    k = min(k, num_points)  # a cloud of fewer than k points uses all of them
+    k = min(plan.k, num_points)  # a cloud of fewer than k points uses all of them
 
     work = x.to(compute_dtype(x.dtype))
     everything = torch.ones(1, num_points, dtype=torch.bool, device=x.device)
     centre, scale = cloud_frame(work[None], everything)
     table = (work - centre[0]) / scale[0]
     order = spatial_order(table[None], torch.tensor([num_points], device=x.device))[0]
-    table = table[order]
-    tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
-    switches = (weighting, shift, shrink, eigen_solver, chunk_size)
-
-    keep = bias_correction and not recompute_knn
-    first, normals, neighbours = _tiled_pass(table, tiles, k, switches, None, keep)
-    if bias_correction:
-        second, normals, _ = _tiled_pass(first, tiles, k, switches, neighbours, False)
-        first = 2.0 * first - second
+    current, normals = _tiled_passes(table[order], k, max_tile_points, plan.options)
 
     inverse = torch.empty_like(order)
     inverse[order] = torch.arange(num_points, device=x.device)
-    points = (first[inverse] * scale[0] + centre[0]).to(x.dtype)
+    points = (current[inverse] * scale[0] + centre[0]).to(x.dtype)
     return RPCAResult(points, normals[inverse].to(x.dtype))
+
+
+def _refuse_untileable(o: DenoiseOptions) -> None:
+    """Raise ValueError for the validated options (``o``) a tiled run cannot give exactly."""
+    refused = {"iterations": o.iterations == "auto", "bias_correction": o.bias_correction == "auto",
+               "sharpness_angle": o.sharpness_angle is not None, "knn_backend": o.knn_backend not in ("auto", "kdtree")}
+    for name, bad in refused.items():
+        if bad:
+            raise ValueError(f"rpca_denoise_tiled cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
+                             "cKDTree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
+                             "and other search backends are left to rpca_denoise")
+
+
+def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseOptions):
+    """The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``_iterate``
+    with a fixed k and iteration count) on the Z-ordered table (N, D), tile by tile: the
+    filtered table and the last pass's normals."""
+    num_points = len(table)
+    tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
+    switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
+    current, neighbours = table, None  # neighbours: the first pass's, kept where recompute_knn is off
+    for t in range(o.iterations):
+        keep = not o.recompute_knn and neighbours is None and (t < o.iterations - 1 or bool(o.bias_correction))
+        filtered, normals, found = _tiled_pass(current, tiles, k, switches, neighbours, keep)
+        neighbours = neighbours if found is None else found
+        step = 1.0 if o.params.steps is None else o.params.steps[t]
+        current = filtered if isinstance(step, float) and step == 1.0 else current + step * (filtered - current)
+    if o.bias_correction:
+        second, normals, _ = _tiled_pass(current, tiles, k, switches, neighbours, False)
+        bias = o.params.bias
+        current = 2.0 * current - second if isinstance(bias, float) and bias == 1.0 else current + bias * (current - second)
+    return current, normals
 
 
 def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool):

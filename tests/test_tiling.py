@@ -2,8 +2,7 @@ import pytest
 import torch
 from helpers import unit_sphere
 
-from rpca_torch import rpca_denoise
-from rpca_torch.tiling import rpca_denoise_tiled
+from rpca_torch import FilterParams, rpca_denoise, rpca_denoise_tiled
 
 
 @pytest.fixture
@@ -48,10 +47,31 @@ def test_rejects_batches():
         rpca_denoise_tiled(torch.rand(2, 10, 3))
 
 
-def test_auto_bias_correction_is_refused():
-    """A8: the tiled run cannot apply the noise-aware rule, so it refuses instead of running the full correction."""
-    with pytest.raises(ValueError, match="bias_correction must be True or False"):
-        rpca_denoise_tiled(torch.rand(100, 3), bias_correction="auto")
+@pytest.mark.parametrize("options", [
+    {"iterations": 3},
+    {"iterations": 3, "recompute_knn": False},
+    {"iterations": 2, "params": FilterParams(weight_exponent=0.5, shift=0.5, shrink=0.8, bias=1.5, steps=[1.0, 0.7])},
+    {"weighting": "uniform", "eigen_solver": "eigh", "chunk_size": 100, "knn_backend": "kdtree"},
+])
+def test_every_option_it_takes_gives_the_untiled_result(cloud, options):
+    whole = rpca_denoise(cloud, k=12, **options)
+    tiled = rpca_denoise_tiled(cloud, k=12, max_tile_points=700, **options)
+    torch.testing.assert_close(tiled.points, whole.points, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name, value", [("bias_correction", "auto"), ("iterations", "auto"), ("sharpness_angle", 20.0),
+                                         ("knn_backend", "brute")])
+def test_options_a_tile_cannot_run_exactly_are_refused_with_the_reason(name, value):
+    """A8: e.g. the tiled run cannot apply the noise-aware rule, so it refuses instead of running the full correction."""
+    with pytest.raises(ValueError, match=f"cannot take {name}="):
+        rpca_denoise_tiled(torch.rand(100, 3), **{name: value})
+
+
+def test_options_are_checked_as_rpca_denoise_checks_them():
+    with pytest.raises(TypeError, match="unknown option"):
+        rpca_denoise_tiled(torch.rand(100, 3), iteration=2)
+    with pytest.raises(ValueError, match="iterations"):
+        rpca_denoise_tiled(torch.rand(100, 3), iterations=0)
 
 
 def test_auto_k_is_refused_with_the_reason():
