@@ -12,13 +12,13 @@ by the cloud's median and MAD, so a threshold reads as robust standard deviation
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 import torch
 
 from . import _checks
 from .adaptive import MAD_TO_SIGMA
-from .batching import cloud_frame, compute_dtype
+from .batching import cloud_frame, compute_dtype, lengths_to_mask, to_padded
 from .neighbors import knn
 from .stages import robust_weights
 
@@ -31,10 +31,22 @@ from .stages import robust_weights
 MIN_LOG_SPREAD = 0.4
 
 
-def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> torch.Tensor:
-    """Robust z-scores (N,) of the outlier score of each point of x (N, D); higher is more outlying.
+def outlier_scores(
+    x: torch.Tensor, k: int = 16, lengths: Optional[torch.Tensor] = None, batch: Optional[torch.Tensor] = None, knn_backend: str = "auto"
+) -> torch.Tensor:
+    """Robust z-scores of the outlier score of each point; higher is more outlying.
 
-    Computed in the cloud's unit frame, so any finite scale gives the same scores. Points whose
+    Args:
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``
+            (the layouts of :func:`rpca_torch.rpca_denoise`); each cloud is scored on its own.
+        k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses all of them).
+        lengths: (B,) real points of each padded cloud.
+        batch: (N,) sorted cloud id of each point of a packed input.
+
+    Returns:
+        (N,) or (B, N) scores, x's layout without D; padding rows score 0.
+
+    Computed in each cloud's unit frame, so any finite scale gives the same scores. Points whose
     neighbours all coincide with them (duplicates, such as the zeros of invalid depth pixels)
     score lowest and are left out of the median and MAD, so a cloud that is mostly duplicates
     keeps its surface; the MAD is floored at MIN_LOG_SPREAD.
@@ -44,13 +56,22 @@ def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> t
     True
     """
     _checks.check_points(x)
-    if x.dim() != 2:
-        raise ValueError(f"outlier_scores takes one cloud of shape (N, D), got {tuple(x.shape)}")
     k = _checks.check_int(k, 3, "k")
+    lengths, batch = _checks.check_lengths(lengths, x), _checks.check_batch(batch, x)
+    padded, lengths, restore = to_padded(x.detach(), lengths, batch)
+    _checks.check_finite(padded, lengths_to_mask(lengths, padded.shape[1]))
+    scores = padded.new_zeros(padded.shape[:2])
+    for b, n in enumerate(lengths.tolist()):
+        scores[b, :n] = _cloud_scores(padded[b, :n], k, knn_backend)
+    return restore(scores[..., None])[..., 0]
+
+
+def _cloud_scores(x: torch.Tensor, k: int, knn_backend: str) -> torch.Tensor:
+    """:func:`outlier_scores` of one cloud x (N, D)."""
     if len(x) < 2:
         return x.new_zeros(len(x))
     with torch.no_grad():
-        points = x.detach().to(compute_dtype(x.dtype))
+        points = x.to(compute_dtype(x.dtype))
         everything = torch.ones(1, len(points), dtype=torch.bool, device=points.device)
         centre, radius = cloud_frame(points[None], everything)
         points = (points - centre[0]) / radius[0]
@@ -69,13 +90,26 @@ def outlier_scores(x: torch.Tensor, k: int = 16, knn_backend: str = "auto") -> t
         return ((score - centre) / spread).to(x.dtype)
 
 
-def remove_outliers(x: torch.Tensor, k: int = 16, threshold: float = 3.0, knn_backend: str = "auto") -> Tuple[torch.Tensor, torch.Tensor]:
-    """The points of x (N, D) whose :func:`outlier_scores` is at most ``threshold`` (a finite
-    number, robust standard deviations), and the keep mask (N,) bool.
+def remove_outliers(
+    x: torch.Tensor, k: int = 16, threshold: float = 3.0, lengths: Optional[torch.Tensor] = None, batch: Optional[torch.Tensor] = None,
+    knn_backend: str = "auto",
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The points of x whose :func:`outlier_scores` is at most ``threshold`` (a finite number,
+    robust standard deviations), and the keep mask.
+
+    Args:
+        x, k, lengths, batch: as for :func:`outlier_scores`.
+
+    Returns:
+        (kept (M, D), keep): keep is (N,) bool, or (B, N) for a padded batch (padding rows
+        False); kept is ``x[keep]``, for a batch the kept points packed cloud after cloud
+        (``keep.sum(-1)`` of each padded cloud; ``batch[keep]`` their ids when packed).
 
     Open3D's ``remove_statistical_outlier`` returns the kept cloud and the kept *indices*; this
     returns a mask, ``keep.nonzero()`` gives the indices.
     """
     threshold = _checks.check_strength(threshold, "threshold")
-    keep = outlier_scores(x, k, knn_backend) <= threshold
+    keep = outlier_scores(x, k, lengths, batch, knn_backend) <= threshold
+    if lengths is not None:  # a padded batch's padding rows are never kept
+        keep &= lengths_to_mask(_checks.check_lengths(lengths, x), x.shape[1])
     return x[keep], keep

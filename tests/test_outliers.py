@@ -27,8 +27,28 @@ class TestOutliers:
     def test_scores_shape_and_errors(self):
         assert outlier_scores(torch.rand(100, 2), k=8).shape == (100,)
         assert outlier_scores(torch.rand(1, 3)).shape == (1,)
-        with pytest.raises(ValueError, match=r"one cloud"):
-            outlier_scores(torch.rand(2, 10, 3))
+        with pytest.raises(ValueError, match="lengths describes a padded"):
+            outlier_scores(torch.rand(10, 3), lengths=torch.tensor([10]))
+        with pytest.raises(ValueError, match="NaN"):
+            outlier_scores(torch.full((10, 3), float("nan")))
+
+    def test_padded_and_packed_batches_score_each_cloud_alone(self):
+        """The layouts of rpca_denoise: each cloud scored as if alone; padding rows score 0 and are never kept."""
+        g = torch.Generator().manual_seed(3)
+        clouds = [torch.cat([noisy_unit_sphere(n, 0.005, seed=n)[1], 3 * torch.rand(5, 3, generator=g)]) for n in (400, 250)]
+        alone = [outlier_scores(c) for c in clouds]
+        padded = torch.zeros(2, 405, 3)
+        padded[0], padded[1, :255] = clouds[0], clouds[1]
+        padded[1, 255:] = float("nan")  # padding is never read
+        lengths = torch.tensor([405, 255])
+        scores = outlier_scores(padded, lengths=lengths)
+        assert torch.equal(scores[0], alone[0]) and torch.equal(scores[1, :255], alone[1]) and not scores[1, 255:].any()
+        packed, batch = torch.cat(clouds), torch.repeat_interleave(torch.arange(2), torch.tensor([405, 255]))
+        assert torch.equal(outlier_scores(packed, batch=batch), torch.cat(alone))
+        kept, keep = remove_outliers(padded, lengths=lengths)
+        assert keep.shape == (2, 405) and not keep[1, 255:].any()
+        assert torch.equal(kept, torch.cat([c[remove_outliers(c)[1]] for c in clouds]))
+        assert torch.equal(remove_outliers(packed, batch=batch)[1], torch.cat([remove_outliers(c)[1] for c in clouds]))
 
 
 class TestOutlierRobustness:
