@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 import torch
 
+from rpca_torch.data import gaussian_noise, sphere
+
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
 
@@ -53,15 +55,25 @@ def data_path(*parts: str) -> Path:
 
 
 def unit_sphere(n: int, generator: torch.Generator, dtype=torch.float64) -> torch.Tensor:
-    x = torch.randn(n, 3, generator=generator, dtype=dtype)
-    return x / x.norm(dim=-1, keepdim=True)
+    """(n, 3) points uniform on the unit sphere (rpca_torch.data.sphere)."""
+    return sphere(n, generator=generator, dtype=dtype).points
+
+
+def noisy_sphere(n: int, generator: torch.Generator, sigma: float = 0.01, dtype=torch.float64) -> torch.Tensor:
+    """(n, 3) points on the unit sphere with Gaussian noise of ``sigma`` (rpca_torch.data)."""
+    return gaussian_noise(unit_sphere(n, generator, dtype), sigma, generator)
 
 
 def noisy_unit_sphere(n: int, sigma: float, seed: int = 0, dtype=torch.float32):
     """(clean, noisy) (n, 3) points on the unit sphere and with Gaussian noise of ``sigma``."""
     g = torch.Generator().manual_seed(seed)
     clean = unit_sphere(n, g, dtype)
-    return clean, clean + sigma * torch.randn(clean.shape, generator=g, dtype=dtype)
+    return clean, gaussian_noise(clean, sigma, g)
+
+
+def noisy_sphere_array(n: int, seed: int = 0, sigma: float = 0.01) -> np.ndarray:
+    """(n, 3) float64 NumPy points on the unit sphere with noise of ``sigma``, for files."""
+    return noisy_unit_sphere(n, sigma, seed, torch.float64)[1].numpy()
 
 
 def reference_knn(points: np.ndarray, k: int) -> list:

@@ -4,7 +4,7 @@ import logging
 
 import pytest
 import torch
-from helpers import unit_sphere
+from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise
 from rpca_torch.adaptive import (
@@ -13,20 +13,14 @@ from rpca_torch.adaptive import (
 from rpca_torch.data import torus
 
 
-def noisy_sphere(n, sigma, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    clean = unit_sphere(n, g, torch.float32)
-    return clean, clean + sigma * torch.randn(clean.shape, generator=g)
-
-
 class TestChoice:
     def test_grows_with_noise(self):
-        ks = [int(auto_k(noisy_sphere(3000, sigma)[1])) for sigma in (0.0, 0.003, 0.01, 0.03)]
+        ks = [int(auto_k(noisy_unit_sphere(3000, sigma)[1])) for sigma in (0.0, 0.003, 0.01, 0.03)]
         assert ks == sorted(ks) and ks[-1] > ks[0], ks
 
     def test_grows_with_density(self):
         """At one noise level, a denser cloud needs more neighbours to reach the same radius."""
-        ks = [int(auto_k(noisy_sphere(n, 0.003)[1])) for n in (1000, 3000, 10000)]
+        ks = [int(auto_k(noisy_unit_sphere(n, 0.003)[1])) for n in (1000, 3000, 10000)]
         assert ks == sorted(ks) and ks[-1] > ks[0], ks
 
     def test_curvature_limits_it(self):
@@ -34,10 +28,10 @@ class TestChoice:
         g = torch.Generator().manual_seed(1)
         tube = torus(5000, minor=0.08, generator=g).points
         tube = tube + 0.002 * torch.randn(tube.shape, generator=g)
-        assert int(auto_k(tube)) < int(auto_k(noisy_sphere(5000, 0.002)[1]))
+        assert int(auto_k(tube)) < int(auto_k(noisy_unit_sphere(5000, 0.002)[1]))
 
     def test_is_one_of_the_candidates(self):
-        _, x = noisy_sphere(2000, 0.01)
+        _, x = noisy_unit_sphere(2000, 0.01)
         assert int(auto_k(x)) in AUTO_K_CANDIDATES
         assert int(auto_k(x, k_candidates=(10, 20))) in (10, 20)
 
@@ -72,8 +66,8 @@ class TestChoice:
 class TestLayouts:
     def test_each_cloud_chooses_alone(self):
         """A batch's clouds decide independently: padded and packed give each cloud its own choice."""
-        _, quiet = noisy_sphere(2000, 0.002, seed=1)
-        _, loud = noisy_sphere(1500, 0.03, seed=2)
+        _, quiet = noisy_unit_sphere(2000, 0.002, seed=1)
+        _, loud = noisy_unit_sphere(1500, 0.03, seed=2)
         alone = [int(auto_k(quiet)), int(auto_k(loud))]
         padded = torch.zeros(2, 2000, 3)
         padded[0], padded[1, :1500] = quiet, loud
@@ -85,8 +79,8 @@ class TestLayouts:
         assert alone[0] != alone[1]  # the test means something only if they differ
 
     def test_denoised_batch_equals_each_cloud(self):
-        _, quiet = noisy_sphere(2000, 0.002, seed=1)
-        _, loud = noisy_sphere(1500, 0.03, seed=2)
+        _, quiet = noisy_unit_sphere(2000, 0.002, seed=1)
+        _, loud = noisy_unit_sphere(1500, 0.03, seed=2)
         padded = torch.zeros(2, 2000, 3)
         padded[0], padded[1, :1500] = quiet, loud
         out = rpca_denoise(padded, "auto", torch.tensor([2000, 1500]), iterations="auto").points
@@ -95,7 +89,7 @@ class TestLayouts:
         assert torch.equal(out[1, 1500:], padded[1, 1500:])
 
     def test_deterministic(self):
-        _, x = noisy_sphere(3000, 0.01)
+        _, x = noisy_unit_sphere(3000, 0.01)
         assert torch.equal(rpca_denoise(x, "auto").points, rpca_denoise(x, "auto").points)
 
     def test_tiny_and_empty_clouds(self):
@@ -108,18 +102,18 @@ class TestLayouts:
 class TestFilter:
     def test_equals_the_paper_at_the_chosen_k(self):
         """k="auto" with one pass is the paper's method at the size auto_k reports."""
-        _, x = noisy_sphere(3000, 0.01)
+        _, x = noisy_unit_sphere(3000, 0.01)
         k = int(auto_k(x))
         torch.testing.assert_close(rpca_denoise(x, "auto").points, rpca_denoise(x, k).points, rtol=0, atol=1e-6)
 
     def test_gradients_flow(self):
-        _, x = noisy_sphere(400, 0.01)
+        _, x = noisy_unit_sphere(400, 0.01)
         x = x.double().requires_grad_()
         rpca_denoise(x, "auto", iterations="auto").points.square().sum().backward()
         assert x.grad is not None and torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
 
     def test_preset_beats_the_paper_on_noisy_dense_clouds(self):
-        clean, x = noisy_sphere(10000, 0.02)
+        clean, x = noisy_unit_sphere(10000, 0.02)
         paper = (rpca_denoise(x).points.norm(dim=-1) - 1).square().mean()
         auto = (RPCADenoiser.preset("auto")(x).norm(dim=-1) - 1).square().mean()
         assert auto < 0.2 * paper, (auto, paper)
@@ -136,8 +130,8 @@ class TestFilter:
     def test_a_second_pass_only_when_the_noise_asks(self, caplog):
         """iterations="auto": one pass at low noise, more where even the widest neighbourhood is noise-bound."""
         with caplog.at_level(logging.INFO, logger="rpca_torch"):
-            rpca_denoise(noisy_sphere(5000, 0.002)[1], "auto", iterations="auto")
-            rpca_denoise(noisy_sphere(50000, 0.03)[1], "auto", iterations="auto")
+            rpca_denoise(noisy_unit_sphere(5000, 0.002)[1], "auto", iterations="auto")
+            rpca_denoise(noisy_unit_sphere(50000, 0.03)[1], "auto", iterations="auto")
         quiet, loud = [r.getMessage() for r in caplog.records]
         assert ", 1 pass(es)" in quiet and ", 1 pass(es)" not in loud, (quiet, loud)
 

@@ -12,18 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import noisy_sphere_array
 
 from rpca_torch import rpca_denoise
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PRESET_OPTIONS, main
 from rpca_torch.data.io import read_cloud
 from rpca_torch.adaptive import AUTO_K_CANDIDATES as PRESETS_AUTO_CANDIDATES
 from rpca_torch.module import PRESETS
-
-
-def sphere_cloud(n, seed):
-    rng = np.random.default_rng(seed)
-    x = rng.standard_normal((n, 3))
-    return x / np.linalg.norm(x, axis=1, keepdims=True) + 0.01 * rng.standard_normal((n, 3))
 
 
 def expected(points, **kwargs):
@@ -38,12 +33,12 @@ def scans(tmp_path):
     """A folder of clouds in several formats, one in a subfolder."""
     root = tmp_path / "scans"
     (root / "sub").mkdir(parents=True)
-    np.savetxt(root / "a.xyz", sphere_cloud(400, 0))
-    np.save(root / "b.npy", np.hstack([sphere_cloud(300, 1), np.arange(300)[:, None]]))
+    np.savetxt(root / "a.xyz", noisy_sphere_array(400, 0))
+    np.save(root / "b.npy", np.hstack([noisy_sphere_array(300, 1), np.arange(300)[:, None]]))
     from plyfile import PlyData, PlyElement
 
     v = np.empty(350, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1")])
-    p = sphere_cloud(350, 2)
+    p = noisy_sphere_array(350, 2)
     v["x"], v["y"], v["z"], v["red"] = p[:, 0], p[:, 1], p[:, 2], np.arange(350) % 256
     PlyData([PlyElement.describe(v, "vertex")]).write(str(root / "sub" / "c.ply"))
     return root
@@ -95,8 +90,8 @@ def test_report_says_what_the_filter_did_per_file(tmp_path, capsys):
     folder = tmp_path / "clouds"
     folder.mkdir()
     np.savetxt(folder / "tiny.xyz", np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
-    np.savetxt(folder / "a.xyz", sphere_cloud(5000, 0))  # sigma 0.01 on a unit sphere, dense enough to see it
-    np.savetxt(folder / "big.xyz", 50.0 * sphere_cloud(5000, 0) + 1e3)
+    np.savetxt(folder / "a.xyz", noisy_sphere_array(5000, 0))  # sigma 0.01 on a unit sphere, dense enough to see it
+    np.savetxt(folder / "big.xyz", 50.0 * noisy_sphere_array(5000, 0) + 1e3)
     report = tmp_path / "r.json"
     assert main([str(folder), "-o", str(tmp_path / "out"), "--report", str(report), "--preset", "auto"]) == EXIT_OK
     records = {Path(r["path"]).name: r for r in read_report(report)}
@@ -216,7 +211,7 @@ def test_interrupted_run_then_skip_existing(tmp_path):
     src, out = tmp_path / "src", tmp_path / "out"
     src.mkdir()
     for i in range(40):
-        np.save(src / f"cloud{i:02d}.npy", sphere_cloud(3000, i))
+        np.save(src / f"cloud{i:02d}.npy", noisy_sphere_array(3000, i))
     proc = subprocess.Popen([sys.executable, "-m", "rpca_torch", str(src), "-o", str(out), "-q"])
     deadline = time.time() + 120
     while time.time() < deadline and len(list(out.glob("cloud*.npy"))) < 3:
@@ -237,7 +232,7 @@ def test_interrupted_run_then_skip_existing(tmp_path):
 def test_torchrun_two_processes(scans, tmp_path):
     """Each file exactly once across two ranks; outputs identical to a one-process run."""
     for i in range(5):
-        np.save(scans / f"extra{i}.npy", sphere_cloud(200 + 10 * i, 10 + i))
+        np.save(scans / f"extra{i}.npy", noisy_sphere_array(200 + 10 * i, 10 + i))
     report = tmp_path / "report.json"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "rpca_torch",

@@ -17,18 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import noisy_sphere_array
 from plyfile import PlyData, PlyElement
 
 import rpca_torch.cli as cli
 import rpca_torch.data.io as io
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
 from rpca_torch.data.io import read_cloud
-
-
-def sphere(n, seed=0):
-    rng = np.random.default_rng(seed)
-    p = rng.normal(size=(n, 3))
-    return p / np.linalg.norm(p, axis=1, keepdims=True) + 0.01 * rng.normal(size=(n, 3))
 
 
 def ply(path, columns, text=False, **kwargs):
@@ -53,7 +48,7 @@ def run(*args):
 @pytest.fixture
 def cloud_ply(tmp_path):
     path = tmp_path / "a.ply"
-    ply(path, {**xyz_columns(sphere(300)), "red": np.full(300, 7, "u1")}, obj_info=["scanner XYZ-1"], comments=["c1"])
+    ply(path, {**xyz_columns(noisy_sphere_array(300)), "red": np.full(300, 7, "u1")}, obj_info=["scanner XYZ-1"], comments=["c1"])
     return path
 
 
@@ -73,11 +68,11 @@ def test_outputs_with_one_name_are_refused_before_running(tmp_path, capsys):
     """C2: two folders' scan.ply, or scan.ply and scan.xyz under --format npy, would write one file."""
     for folder in ("d1", "d2"):
         (tmp_path / folder).mkdir()
-        np.savetxt(tmp_path / folder / "scan.xyz", sphere(100))
+        np.savetxt(tmp_path / folder / "scan.xyz", noisy_sphere_array(100))
     assert run(tmp_path / "d1" / "scan.xyz", tmp_path / "d2" / "scan.xyz", "-o", tmp_path / "out") == EXIT_USAGE
     message = capsys.readouterr().err
     assert "d1/scan.xyz" in message and "d2/scan.xyz" in message and not (tmp_path / "out").exists()
-    np.save(tmp_path / "d1" / "scan.npy", sphere(100))
+    np.save(tmp_path / "d1" / "scan.npy", noisy_sphere_array(100))
     assert run(tmp_path / "d1", "-o", tmp_path / "out", "--format", "npz") == EXIT_USAGE
     assert not (tmp_path / "out").exists()
 
@@ -86,7 +81,7 @@ def test_outputs_with_one_name_are_refused_before_running(tmp_path, capsys):
 def test_report_on_an_input_or_output_is_refused(tmp_path, role):
     """C3."""
     source = tmp_path / "keep.xyz"
-    np.savetxt(source, sphere(100))
+    np.savetxt(source, noisy_sphere_array(100))
     before = source.read_bytes()
     report = source if role == "input" else tmp_path / "out" / "keep.xyz"
     assert run(source, "-o", tmp_path / "out", "--report", report) == EXIT_USAGE
@@ -95,7 +90,7 @@ def test_report_on_an_input_or_output_is_refused(tmp_path, role):
 
 def test_normals_never_overwrite_attribute_columns(tmp_path):
     """C4: appended to unnamed columns (colours, one-hot vectors), into named nx ny nz, header extended."""
-    p = sphere(200)
+    p = noisy_sphere_array(200)
     rgb = np.random.default_rng(1).integers(0, 255, (200, 3))
     np.save(tmp_path / "rgb.npy", np.c_[p, rgb])
     np.save(tmp_path / "mm.npy", np.round(p * 1000).astype(np.int32))
@@ -129,7 +124,7 @@ def test_normals_never_overwrite_attribute_columns(tmp_path):
 def test_format_conversion_carries_attributes(cloud_ply, tmp_path):
     """C23: into NPZ arrays, PLY properties and CSV columns; refused where the target cannot hold one."""
     with open(tmp_path / "pts.xyz", "w") as f:
-        f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {i} label{i}\n" for i, r in enumerate(sphere(100)))
+        f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {i} label{i}\n" for i, r in enumerate(noisy_sphere_array(100)))
     assert run(cloud_ply, "-o", tmp_path / "npz", "--format", "npz") == EXIT_OK
     with np.load(tmp_path / "npz" / "a.npz") as archive:
         assert sorted(archive.files) == ["points", "red"] and (archive["red"] == 7).all()
@@ -146,7 +141,7 @@ def test_format_conversion_carries_attributes(cloud_ply, tmp_path):
 
 def test_integer_coordinates_are_rounded_never_wrapped(tmp_path):
     """C5: int32 rounded; uint8 values that fall outside [0, 255] are refused with the reason."""
-    p = sphere(200)
+    p = noisy_sphere_array(200)
     np.save(tmp_path / "mm.npy", np.round(p * 1000).astype(np.int32))
     np.save(tmp_path / "mmf.npy", np.round(p * 1000))
     u = np.random.default_rng(0).integers(0, 255, (100, 3)).astype("u1")
@@ -161,7 +156,7 @@ def test_integer_coordinates_are_rounded_never_wrapped(tmp_path):
 
 def test_killed_writes_leave_nothing_behind_after_the_next_run(tmp_path):
     """C11: a SIGKILLed write's temporary is removed by the next run, even one that skips the file."""
-    np.save(tmp_path / "a.npy", sphere(100))
+    np.save(tmp_path / "a.npy", noisy_sphere_array(100))
     out = tmp_path / "out"
     assert run(tmp_path / "a.npy", "-o", out) == EXIT_OK
     stale = out / ".a.npy.k1ll3d0x.tmp.npy"
@@ -174,7 +169,7 @@ def test_killed_writes_leave_nothing_behind_after_the_next_run(tmp_path):
 def test_a_signal_stops_cleanly_with_the_report_of_what_was_done(tmp_path, monkeypatch, capsys, signum):
     """C11, C12: SIGTERM and Ctrl-C mid-write: no temporary left, the finished files reported, 128 + N."""
     for i in range(3):
-        np.save(tmp_path / f"s{i}.npy", sphere(100, i))
+        np.save(tmp_path / f"s{i}.npy", noisy_sphere_array(100, i))
     write = io._WRITERS["npy"]
 
     def interrupted(path, cloud, points, normals):
@@ -195,7 +190,7 @@ def test_a_signal_stops_cleanly_with_the_report_of_what_was_done(tmp_path, monke
 def test_a_dead_reader_fails_only_its_file(tmp_path, monkeypatch):
     """C28: a reading process killed (as by the OOM killer) fails that file; the run goes on."""
     for i in range(5):
-        np.save(tmp_path / f"s{i}.npy", sphere(100, i))
+        np.save(tmp_path / f"s{i}.npy", noisy_sphere_array(100, i))
     monkeypatch.setattr(cli, "read_job", fatal_reader)
     report = tmp_path / "r.json"
     assert run(tmp_path, "-o", tmp_path / "out", "--workers", "2", "--report", report) == EXIT_FAILED
@@ -255,7 +250,7 @@ def test_never_writes_non_finite_coordinates(cloud_ply, tmp_path):
 
 def test_two_points_pass_through_bit_for_bit(tmp_path):
     """C24."""
-    ply(tmp_path / "two.ply", xyz_columns(sphere(2)))
+    ply(tmp_path / "two.ply", xyz_columns(noisy_sphere_array(2)))
     assert run(tmp_path / "two.ply", "-o", tmp_path / "out") == EXIT_OK
     a, b = (PlyData.read(str(p))["vertex"].data.tobytes() for p in (tmp_path / "two.ply", tmp_path / "out" / "two.ply"))
     assert a == b
@@ -263,7 +258,7 @@ def test_two_points_pass_through_bit_for_bit(tmp_path):
 
 def test_complex_coordinates_are_refused(tmp_path):
     """C27."""
-    np.save(tmp_path / "c.npy", sphere(50).astype(np.complex128) + 1j)
+    np.save(tmp_path / "c.npy", noisy_sphere_array(50).astype(np.complex128) + 1j)
     report = tmp_path / "r.json"
     assert run(tmp_path / "c.npy", "-o", tmp_path / "out", "--report", report) == EXIT_FAILED
     assert "real numbers" in report_lines(report)[0]["error"]
@@ -310,7 +305,7 @@ def test_missing_or_unsupported_explicit_inputs_are_failures(cloud_ply, tmp_path
 def test_one_bad_cloud_fails_only_itself_in_a_batch(tmp_path, monkeypatch):
     """C7: a batch that fails is retried cloud by cloud."""
     for i, n in enumerate((100, 101, 102)):
-        np.save(tmp_path / f"{i}.npy", sphere(n, i))
+        np.save(tmp_path / f"{i}.npy", noisy_sphere_array(n, i))
     denoise = cli.rpca_denoise
 
     def fragile(x, k, lengths, **kwargs):
@@ -365,7 +360,7 @@ def test_resume_into_an_output_folder_inside_a_recursive_input(cloud_ply, tmp_pa
 
 def test_text_layout_is_kept_byte_for_byte_except_coordinates(tmp_path):
     """C15, C17: CRLF, blank lines, aligned columns, quoted CSV fields, comments after the data, a BOM."""
-    p = sphere(100)
+    p = noisy_sphere_array(100)
     with open(tmp_path / "crlf.xyz", "w", newline="") as f:
         f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f}   {i:4d}\r\n" for i, r in enumerate(p))
         f.write("\r\n# end of scan\r\n")
@@ -398,7 +393,7 @@ def test_standard_pts_layout(tmp_path):
     """C16: the first line is the point count."""
     with open(tmp_path / "scan.pts", "w") as f:
         f.write("100\n")
-        f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {i} 10 20 30\n" for i, r in enumerate(sphere(100)))
+        f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {i} 10 20 30\n" for i, r in enumerate(noisy_sphere_array(100)))
     assert len(read_cloud(tmp_path / "scan.pts").points) == 100
     assert run(tmp_path / "scan.pts", "-o", tmp_path / "out") == EXIT_OK
     assert (tmp_path / "out" / "scan.pts").read_text().splitlines()[0] == "100"
@@ -413,7 +408,7 @@ def test_ply_obj_info_is_kept(cloud_ply, tmp_path):
 
 def test_ascii_ply_keeps_the_text_of_every_other_value(tmp_path):
     """C18: only the coordinates' text changes (each the shortest text of its float32 value)."""
-    p = sphere(100)
+    p = noisy_sphere_array(100)
     with open(tmp_path / "hand.ply", "w", newline="") as f:
         f.write("ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float y\r\n"
                 "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n")

@@ -3,16 +3,11 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import noisy_unit_sphere, reference_denoise, unit_sphere
+from helpers import noisy_sphere, noisy_unit_sphere, reference_denoise, unit_sphere
 
 from rpca_torch import FilterParams, RPCADenoiser, rpca_denoise
 from rpca_torch.functional import AUTO_MAX_ITERATIONS, rpca_pass
 from rpca_torch.batching import packed_to_padded
-
-
-def noisy_sphere(n, generator, sigma=0.01, dtype=torch.float64):
-    clean = unit_sphere(n, generator, dtype)
-    return clean + sigma * torch.randn(clean.shape, generator=generator, dtype=dtype)
 
 
 def random_cloud(n, dim, generator, dtype=torch.float64):

@@ -3,18 +3,13 @@
 import numpy as np
 import pytest
 import torch
-from helpers import data_path, require_module, unit_sphere
+from helpers import data_path, noisy_sphere, require_module
 
 from rpca_torch import RPCADenoiser, estimate_normals, rpca_denoise
 
 
-def noisy_sphere(n, generator, sigma=0.01):
-    x = unit_sphere(n, generator, torch.float32)
-    return x + sigma * torch.randn(x.shape, generator=generator)
-
-
 def test_are_the_first_pass_normals_of_the_filter(generator):
-    x = noisy_sphere(500, generator)
+    x = noisy_sphere(500, generator, dtype=torch.float32)
     np.testing.assert_array_equal(estimate_normals(x, 12), rpca_denoise(x, 12, bias_correction=False).normals)
     plain = rpca_denoise(x, 12, weighting="uniform", bias_correction=False).normals
     np.testing.assert_array_equal(estimate_normals(x, 12, robust=False), plain)
@@ -22,7 +17,7 @@ def test_are_the_first_pass_normals_of_the_filter(generator):
 
 @pytest.mark.parametrize("orient", [None, "viewpoint", "disambiguate", "mst"])
 def test_layouts_agree_with_each_cloud_alone(generator, orient):
-    clouds = [noisy_sphere(n, generator) for n in (300, 200)]
+    clouds = [noisy_sphere(n, generator, dtype=torch.float32) for n in (300, 200)]
     alone = [estimate_normals(c, 10, orient=orient) for c in clouds]
     padded = torch.zeros(2, 300, 3)
     padded[0], padded[1, :200] = clouds
@@ -35,7 +30,7 @@ def test_layouts_agree_with_each_cloud_alone(generator, orient):
 
 
 def test_viewpoint(generator):
-    x = noisy_sphere(1000, generator)
+    x = noisy_sphere(1000, generator, dtype=torch.float32)
     inward = estimate_normals(x, 16, orient="viewpoint")  # towards the origin, the default
     assert ((inward * -x).sum(-1) > 0).all()
     outward = estimate_normals(x, 16, orient="viewpoint", viewpoint=[0.0, 0.0, 100.0])
@@ -46,7 +41,7 @@ def test_viewpoint(generator):
 
 def test_disambiguate_follows_the_majority_of_neighbours(generator):
     """PyTorch3D's rule, against a loop: a normal points to the side with at least half its neighbours."""
-    x = noisy_sphere(400, generator, sigma=0.05)
+    x = noisy_sphere(400, generator, sigma=0.05, dtype=torch.float32)
     out = estimate_normals(x, 10, orient="disambiguate")
     from rpca_torch import knn
 
@@ -57,7 +52,7 @@ def test_disambiguate_follows_the_majority_of_neighbours(generator):
 
 
 def test_mst_orients_a_closed_surface_outward(generator):
-    x = noisy_sphere(3000, generator)
+    x = noisy_sphere(3000, generator, dtype=torch.float32)
     n = estimate_normals(x, 16, orient="mst")
     assert ((n * x).sum(-1) > 0).double().mean() >= 0.999
 
@@ -75,7 +70,7 @@ def test_mst_on_a_real_mesh():
 
 
 def test_normals_are_differentiable(generator):
-    x = noisy_sphere(200, generator).double().requires_grad_()
+    x = noisy_sphere(200, generator, dtype=torch.float32).double().requires_grad_()
     n = estimate_normals(x, 8, orient="mst")
     (grad,) = torch.autograd.grad((n[:, 2] ** 2).sum(), x)
     assert torch.isfinite(grad).all() and grad.abs().sum() > 0
@@ -87,7 +82,7 @@ def test_bad_orientation():
 
 
 def test_module_returns_normals(generator):
-    x = noisy_sphere(300, generator)
+    x = noisy_sphere(300, generator, dtype=torch.float32)
     result = RPCADenoiser(k=8, return_normals=True)(x)
     reference = rpca_denoise(x, 8)
     assert torch.equal(result.points, reference.points) and torch.equal(result.normals, reference.normals)

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from helpers import noisy_unit_sphere
+from helpers import noisy_unit_sphere, unit_sphere
 
 from rpca_torch import outlier_scores, remove_outliers
 from rpca_torch.data import uniform_outliers
@@ -56,8 +56,7 @@ class TestOutlierRobustness:
 
     @staticmethod
     def sphere(n=1000):
-        s = torch.randn(n, 3, generator=torch.Generator().manual_seed(0))
-        return s / s.norm(dim=1, keepdim=True)
+        return unit_sphere(n, torch.Generator().manual_seed(0), torch.float32)
 
     @pytest.mark.parametrize("zeros", [900, 1100, 3000])
     def test_a_majority_of_duplicates_keeps_the_surface(self, zeros, backend):
