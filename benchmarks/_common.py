@@ -1,8 +1,15 @@
-"""What the benchmark scripts share: where the repository and the test data are, and how a child
-process reports its peak memory."""
+"""What the benchmark scripts share: where the repository and the test data are, how a child
+process reports its peak memory, one timer, the noisy sphere most of them run on, and the method
+colours of every plot."""
 
 import os
+import statistics
+import time
 from pathlib import Path
+
+import torch
+
+from rpca_torch.data import gaussian_noise, sphere
 
 ROOT = Path(__file__).resolve().parents[1]
 # ../shared/data beside the checkout, or RPCA_TORCH_DATA.
@@ -14,6 +21,32 @@ PEAK_MB_SOURCE = '''
 def peak_mb():
     return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM")) / 1024
 '''
+
+def synchronize() -> None:
+    """Wait for the GPU's queued work, where there is a GPU."""
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
+def timed(fn, repeats: int = 1) -> float:
+    """Median seconds of ``repeats`` calls of fn() after one warm-up call, the GPU synchronised."""
+    fn()
+    synchronize()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        synchronize()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def noisy_sphere(n: int, seed: int = 0, sigma: float = 0.01) -> torch.Tensor:
+    """(n, 3) float32 points uniform on the unit sphere plus Gaussian noise of ``sigma`` (rpca_torch.data);
+    child processes draw the same points with ``gaussian_noise(sphere(n, generator=g).points, sigma, g)``."""
+    g = torch.Generator().manual_seed(seed)
+    return gaussian_noise(sphere(n, generator=g).points, sigma, g)
+
 
 # One colour per method in every plot of the docs (quality.py, edges.py, gallery.py): ours in
 # saturated colours, the peers in muted greys. A method is matched by a word of its row name.

@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import subprocess
-import time
 from pathlib import Path
 from tempfile import TemporaryDirectory
 from typing import Optional
@@ -131,10 +130,4 @@ class PCLWorker:
         self.tmp.cleanup()
 
 
-def timed(fn, *args):
-    start = time.perf_counter()
-    out = fn(*args)
-    return out, time.perf_counter() - start
-
-
-__all__ = ["PCLWorker", "bilateral_filter", "cgal_available", "cgal_bilateral_smooth", "cgal_jet_smooth", "timed"]
+__all__ = ["PCLWorker", "bilateral_filter", "cgal_available", "cgal_bilateral_smooth", "cgal_jet_smooth"]

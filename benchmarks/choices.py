@@ -23,7 +23,8 @@ import statistics
 from pathlib import Path
 
 import torch
-from speed import sphere, timed
+from _common import noisy_sphere as sphere
+from _common import timed
 
 from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser, knn, rpca_denoise

@@ -16,10 +16,11 @@ from _common import PEAK_MB_SOURCE
 RUN = """
 import sys, time, torch
 from rpca_torch import rpca_denoise
+from rpca_torch.data import gaussian_noise, sphere
 from rpca_torch.tiling import rpca_denoise_tiled
 n, tile = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
-x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+x = gaussian_noise(sphere(n, generator=g).points, 0.01, g)
 """ + PEAK_MB_SOURCE + """
 def peak_gb():
     return peak_mb() / 1024

@@ -16,15 +16,15 @@ import platform
 from pathlib import Path
 
 import torch
-from speed import timed
+from _common import timed
 
-from rpca_torch import knn
+from rpca_torch import data, knn
 from rpca_torch.neighbors import has_torch_cluster
 
 
 def sphere(batch, n, generator):
-    x = torch.randn(batch, n, 3, generator=generator)
-    return x / x.norm(dim=-1, keepdim=True)
+    """(batch, n, 3) clean unit spheres (rpca_torch.data)."""
+    return torch.stack([data.sphere(n, generator=generator).points for _ in range(batch)])
 
 
 def main() -> None:

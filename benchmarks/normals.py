@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from speed import timed
+from _common import timed
 
 from _common import DATA, ROOT
 from rpca_torch import estimate_normals

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from _common import DATA, ROOT
-from rpca_torch import remove_outliers, rpca_denoise
+from rpca_torch import data, remove_outliers, rpca_denoise
 from rpca_torch.data import uniform_outliers
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
@@ -107,8 +107,7 @@ def main() -> None:
 
 def hostile_cases() -> list:
     """The table of the hostile inputs (see the module docstring): what each filter keeps."""
-    sphere = torch.randn(1000, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    sphere = sphere / sphere.norm(dim=1, keepdim=True)
+    sphere = data.sphere(1000, generator=torch.Generator().manual_seed(0), dtype=torch.float64).points
     grid = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(-1, 2)
     grid = torch.cat([grid, torch.zeros(900, 1)], 1).double()
     far = torch.cat([sphere[:200], torch.tensor([[3.0, 3.0, 3.0]], dtype=torch.float64)])

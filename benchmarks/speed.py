@@ -36,33 +36,11 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from _common import DATA, PEAK_MB_SOURCE, ROOT
+from _common import DATA, PEAK_MB_SOURCE, ROOT, synchronize, timed
+from _common import noisy_sphere as sphere
 from rpca_torch import rpca_denoise
 
 STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")
-
-
-def synchronize() -> None:
-    if torch.cuda.is_available():
-        torch.cuda.synchronize()
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    synchronize()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        synchronize()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
-def sphere(n: int, seed: int = 0) -> torch.Tensor:
-    g = torch.Generator().manual_seed(seed)
-    x = torch.randn(n, 3, generator=g)
-    return x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
 
 
 def bunny(n: int, seed: int = 0):
@@ -91,10 +69,11 @@ def stage_times(x: torch.Tensor, **kwargs) -> dict:
 PEAK_MEMORY = """
 import sys, torch
 from rpca_torch import rpca_denoise
+from rpca_torch.data import gaussian_noise, sphere
 """ + PEAK_MB_SOURCE + """
 n, chunk = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
-x = torch.randn(n, 3, generator=g); x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(n, 3, generator=g)
+x = gaussian_noise(sphere(n, generator=g).points, 0.01, g)
 before = peak_mb()
 out = rpca_denoise(x, 16, chunk_size=chunk).points
 torch.save(out, sys.argv[3])
@@ -176,9 +155,7 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
 
 
 def batch_vs_loop(repeats: int, device: str) -> dict:
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(256, 2048, 3, generator=g)
-    x = (x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(x.shape, generator=g)).to(device)
+    x = sphere(256 * 2048).view(256, 2048, 3).to(device)
     batch = timed(lambda: rpca_denoise(x, 16), repeats)
     loop = timed(lambda: [rpca_denoise(cloud, 16) for cloud in x], repeats)
     return {"batch_s": batch, "loop_s": loop, "batch_clouds_per_s": 256 / batch, "loop_clouds_per_s": 256 / loop}
