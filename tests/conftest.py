@@ -21,5 +21,13 @@ def device(request):
 
 
 @pytest.fixture
+def backend_on_device(backend, device):
+    """(backend, device) for every backend that runs on the device (cKDTree is CPU only)."""
+    if backend == "kdtree" and device.type != "cpu":
+        pytest.skip("the kdtree backend is CPU only")
+    return backend, device
+
+
+@pytest.fixture
 def generator():
     return torch.Generator().manual_seed(0)

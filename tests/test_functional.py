@@ -15,16 +15,16 @@ def random_cloud(n, dim, generator, dtype=torch.float64):
 
 
 class TestSmoke:
-    def test_single_cloud(self, generator):
-        res = rpca_denoise(noisy_sphere(200, generator, dtype=torch.float32), k=8)
-        assert res.points.shape == (200, 3) and res.points.dtype == torch.float32
+    def test_single_cloud(self, generator, device):
+        res = rpca_denoise(noisy_sphere(200, generator, dtype=torch.float32).to(device), k=8)
+        assert res.points.shape == (200, 3) and res.points.dtype == torch.float32 and res.points.device.type == device.type
         assert torch.isfinite(res.points).all()
-        assert torch.allclose(res.normals.norm(dim=-1), torch.ones(200), atol=1e-5)
+        assert torch.allclose(res.normals.norm(dim=-1), torch.ones(200, device=device), atol=1e-5)
 
-    def test_2d_curve(self, generator):
+    def test_2d_curve(self, generator, device):
         t = torch.rand(300, generator=generator, dtype=torch.float64) * 2 * math.pi
         circle = torch.stack([t.cos(), t.sin()], -1)
-        noisy = circle + 0.01 * torch.randn(circle.shape, generator=generator, dtype=torch.float64)
+        noisy = (circle + 0.01 * torch.randn(circle.shape, generator=generator, dtype=torch.float64)).to(device)
         out = rpca_denoise(noisy, k=10).points
         before = (noisy.norm(dim=-1) - 1).abs().mean()
         after = (out.norm(dim=-1) - 1).abs().mean()
@@ -107,10 +107,10 @@ class TestShapes:
         res = rpca_denoise(x, k=8)
         assert res.points.shape == shape and res.normals.shape == shape
 
-    def test_batched_shape_dtype(self, generator):
-        x = torch.rand(4, 50, 3, generator=generator)
+    def test_batched_shape_dtype(self, generator, device):
+        x = torch.rand(4, 50, 3, generator=generator).to(device)
         res = rpca_denoise(x, k=8)
-        assert res.points.shape == x.shape and res.points.dtype == x.dtype
+        assert res.points.shape == x.shape and res.points.dtype == x.dtype and res.points.device == x.device
 
     def test_cloud_smaller_than_k_uses_all_points(self, generator):
         x = random_cloud(5, 3, generator)
@@ -180,17 +180,17 @@ class TestBatches:
 class TestInvariance:
     """Translation, rotation, uniform scaling and permutation commute with the filter."""
 
-    def test_translation_rotation_scaling(self, generator):
-        x = noisy_sphere(400, generator)
+    def test_translation_rotation_scaling(self, generator, device):
+        x = noisy_sphere(400, generator).to(device)
         rotation, _ = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=torch.float64))
-        shift = torch.tensor([3.0, -2.0, 10.0], dtype=torch.float64)
+        rotation, shift = rotation.to(device), torch.tensor([3.0, -2.0, 10.0], dtype=torch.float64, device=device)
         transformed = 2.5 * x @ rotation.T + shift
         expected = 2.5 * rpca_denoise(x, k=12).points @ rotation.T + shift
         torch.testing.assert_close(rpca_denoise(transformed, k=12).points, expected, rtol=0, atol=1e-10)
 
-    def test_permutation(self, generator):
-        x = noisy_sphere(300, generator)
-        perm = torch.randperm(300, generator=generator)
+    def test_permutation(self, generator, device):
+        x = noisy_sphere(300, generator).to(device)
+        perm = torch.randperm(300, generator=generator).to(device)
         torch.testing.assert_close(rpca_denoise(x[perm], k=12).points, rpca_denoise(x, k=12).points[perm])
 
     @pytest.mark.parametrize("scale", [1e-30, 1e-6, 1e6, 1e30])
@@ -219,8 +219,8 @@ class TestDtypes:
         expected = rpca_denoise(x.float(), k=10).points.to(dtype)
         torch.testing.assert_close(out, expected, rtol=0, atol=0)
 
-    def test_float32_close_to_float64(self, generator):
-        x = noisy_sphere(500, generator)
+    def test_float32_close_to_float64(self, generator, device):
+        x = noisy_sphere(500, generator).to(device)
         out32 = rpca_denoise(x.float(), k=12).points.double()
         torch.testing.assert_close(out32, rpca_denoise(x, k=12).points, rtol=0, atol=1e-5)
 
@@ -292,14 +292,14 @@ class TestPaperPathUnchanged:
 
 
 class TestIterations:
-    def test_two_iterations_are_two_passes(self, generator):
-        _, x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)
+    def test_two_iterations_are_two_passes(self, generator, device):
+        x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)[1].to(device)
         once = rpca_denoise(x, 10, bias_correction=False).points
         twice = rpca_denoise(once, 10, bias_correction=False).points
         torch.testing.assert_close(rpca_denoise(x, 10, iterations=2, bias_correction=False).points, twice, rtol=0, atol=1e-12)
 
-    def test_step_sizes(self, generator):
-        _, x = noisy_unit_sphere(200, 0.01, dtype=torch.float64)
+    def test_step_sizes(self, generator, device):
+        x = noisy_unit_sphere(200, 0.01, dtype=torch.float64)[1].to(device)
         f = rpca_denoise(x, 10, bias_correction=False).points
         half = rpca_denoise(x, 10, bias_correction=False, params=FilterParams(steps=[0.5])).points
         torch.testing.assert_close(half, x + 0.5 * (f - x))

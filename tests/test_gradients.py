@@ -73,13 +73,13 @@ class TestGradcheck:
         x = x.to(device)
         assert torch.autograd.gradcheck(_loss_fn(k=6, eigen_solver=solver, **switches), (x.requires_grad_(),))
 
-    def test_2d(self, generator):
-        x = torch.rand(12, 2, generator=generator, dtype=torch.float64)
+    def test_2d(self, generator, device):
+        x = torch.rand(12, 2, generator=generator, dtype=torch.float64).to(device)
         assert torch.autograd.gradcheck(_loss_fn(k=5), (x.requires_grad_(),))
 
-    def test_padded_batch(self, generator):
-        x = torch.rand(2, 12, 3, generator=generator, dtype=torch.float64)
-        lengths = torch.tensor([12, 9])
+    def test_padded_batch(self, generator, device):
+        x = torch.rand(2, 12, 3, generator=generator, dtype=torch.float64).to(device)
+        lengths = torch.tensor([12, 9], device=device)
         assert torch.autograd.gradcheck(_loss_fn(k=5, lengths=lengths), (x.requires_grad_(),))
 
 

@@ -23,12 +23,12 @@ def test_module_equals_function(cloud, switches, device):
     torch.testing.assert_close(den(cloud), rpca_denoise(cloud, 12, **switches).points, rtol=0, atol=0)
 
 
-def test_module_with_lengths_and_batch(cloud):
-    den = RPCADenoiser(k=8)
+def test_module_with_lengths_and_batch(cloud, device):
+    den, cloud = RPCADenoiser(k=8).to(device), cloud.to(device)
     padded = torch.stack([cloud, cloud.flip(0)])
-    lengths = torch.tensor([400, 150])
+    lengths = torch.tensor([400, 150], device=device)
     torch.testing.assert_close(den(padded, lengths=lengths), rpca_denoise(padded, 8, lengths).points)
-    batch = torch.repeat_interleave(torch.tensor([0, 1]), torch.tensor([250, 150]))
+    batch = torch.repeat_interleave(torch.tensor([0, 1]), torch.tensor([250, 150])).to(device)
     torch.testing.assert_close(den(cloud, batch=batch), rpca_denoise(cloud, 8, batch=batch).points)
 
 
@@ -127,23 +127,23 @@ class TestGraphCapture:
 
 
 class TestLearnable:
-    def test_parameters_start_at_the_paper_and_get_gradients(self):
-        _, x = noisy_unit_sphere(500, 0.01)
-        learned = RPCADenoiser(k=12, learnable=True, iterations=2)
+    def test_parameters_start_at_the_paper_and_get_gradients(self, device):
+        x = noisy_unit_sphere(500, 0.01)[1].to(device)
+        learned = RPCADenoiser(k=12, learnable=True, iterations=2).to(device)
         assert {n for n, _ in learned.named_parameters()} == {"weight_exponent", "shift_strength", "shrink_strength", "bias_strength", "step_sizes"}
         paper = RPCADenoiser(k=12, iterations=2)
         torch.testing.assert_close(learned(x), paper(x), rtol=0, atol=1e-5)
         learned(x).norm(dim=-1).sub(1).square().mean().backward()
         assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in learned.parameters())
 
-    def test_gradcheck_in_the_strengths(self, generator):
-        x = torch.rand(30, 3, generator=generator, dtype=torch.float64)
+    def test_gradcheck_in_the_strengths(self, generator, device):
+        x = torch.rand(30, 3, generator=generator, dtype=torch.float64).to(device)
         x[:, 2] *= 0.2
 
         def f(alpha, shift, shrink, bias, step):
             return rpca_denoise(x, 6, params=FilterParams(alpha, shift, shrink, bias, [step])).points
 
-        values = [torch.tensor(v, dtype=torch.float64, requires_grad=True) for v in (1.3, 0.8, 0.7, 0.5, 0.9)]
+        values = [torch.tensor(v, dtype=torch.float64, device=device, requires_grad=True) for v in (1.3, 0.8, 0.7, 0.5, 0.9)]
         assert torch.autograd.gradcheck(f, values)
 
     def test_a_few_steps_of_training_lower_the_loss(self):

@@ -62,31 +62,34 @@ class TestBatchedKdtree:
 
 
 class TestConventions:
-    def test_self_first_with_many_duplicates(self, backend):
-        x = torch.zeros(20, 3)
+    def test_self_first_with_many_duplicates(self, backend_on_device):
+        backend, device = backend_on_device
+        x = torch.zeros(20, 3, device=device)
         x[10:] = 1.0
-        idx = knn(x, 4, backend=backend)
+        idx = knn(x, 4, backend=backend).cpu()
         assert torch.equal(idx[:, 0], torch.arange(20))
         assert (idx[:10] < 10).all() and (idx[10:] >= 10).all()
         assert all(len(set(row.tolist())) == 4 for row in idx)
 
-    def test_small_cloud_fills_with_minus_one(self, backend):
-        x = torch.rand(3, 2)
-        idx = knn(x, 5, backend=backend)
+    def test_small_cloud_fills_with_minus_one(self, backend_on_device):
+        backend, device = backend_on_device
+        idx = knn(torch.rand(3, 2).to(device), 5, backend=backend).cpu()
         assert idx.shape == (3, 5)
         assert (idx[:, 3:] == -1).all()
         assert all(sorted(row[:3].tolist()) == [0, 1, 2] for row in idx)
 
-    def test_padding_rows_are_minus_one_and_indices_per_cloud(self, backend, generator):
-        x = torch.rand(2, 10, 3, generator=generator)
-        idx = knn(x, 3, lengths=torch.tensor([10, 6]), backend=backend)
+    def test_padding_rows_are_minus_one_and_indices_per_cloud(self, backend_on_device, generator):
+        backend, device = backend_on_device
+        x = torch.rand(2, 10, 3, generator=generator).to(device)
+        idx = knn(x, 3, lengths=torch.tensor([10, 6], device=device), backend=backend)
         assert (idx[1, 6:] == -1).all()
         assert idx[1, :6].max() < 6
         assert torch.equal(idx[1, :6], knn(x[1, :6], 3, backend=backend))
 
-    def test_packed_indices_are_global(self, backend, generator):
-        x = torch.rand(15, 3, generator=generator)
-        batch = torch.tensor([0] * 5 + [2] * 10)
+    def test_packed_indices_are_global(self, backend_on_device, generator):
+        backend, device = backend_on_device
+        x = torch.rand(15, 3, generator=generator).to(device)
+        batch = torch.tensor([0] * 5 + [2] * 10, device=device)
         idx = knn(x, 4, batch=batch, backend=backend)
         assert torch.equal(idx[:5], knn(x[:5], 4, backend=backend))
         assert torch.equal(idx[5:], knn(x[5:], 4, backend=backend) + 5)
