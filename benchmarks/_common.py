@@ -17,10 +17,11 @@ DATA = Path(os.environ.get("RPCA_TORCH_DATA", ROOT.parent / "shared" / "data"))
 
 # Source of a peak_mb() for the code strings that benchmarks run in child processes. VmHWM, not
 # ru_maxrss: Linux carries a parent's ru_maxrss into its children.
-PEAK_MB_SOURCE = '''
+PEAK_MB_SOURCE = """
 def peak_mb():
     return next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM")) / 1024
-'''
+"""
+
 
 def synchronize() -> None:
     """Wait for the GPU's queued work, where there is a GPU."""

@@ -30,7 +30,9 @@ CRITERIA = ("residual", "eigenentropy", "surface_variation")
 def chosen_sizes(points: torch.Tensor, criterion: str) -> torch.Tensor:
     idx = knn(points, max(DEFAULT_K_CANDIDATES))
     scores = candidate_scores(prefix_eigenvalues(points, idx, DEFAULT_K_CANDIDATES), criterion)
-    return choose_sizes(scores, DEFAULT_K_CANDIDATES, criterion, (idx >= 0).sum(1), torch.zeros(len(points), dtype=torch.long))
+    return choose_sizes(
+        scores, DEFAULT_K_CANDIDATES, criterion, (idx >= 0).sum(1), torch.zeros(len(points), dtype=torch.long)
+    )
 
 
 def main() -> None:
@@ -44,10 +46,14 @@ def main() -> None:
         mesh = normalise_mesh(load_mesh(path))
         clean, _ = sample_mesh(mesh, 10_000, method="poisson", seed=0)
         for sigma in (0.01, 0.02, 0.03):
-            noisy = (clean + sigma * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)).float()
+            noisy = (
+                clean + sigma * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
+            ).float()
             for name, kwargs in methods.items():
                 out = rpca_denoise(noisy, **kwargs).points
-                results[(name, sigma)].append(1e4 * float(point_to_mesh_distance(out.double(), mesh.vertices, mesh.faces).total))
+                results[(name, sigma)].append(
+                    1e4 * float(point_to_mesh_distance(out.double(), mesh.vertices, mesh.faces).total)
+                )
             for c in CRITERIA:
                 mean_k[(c, sigma)].append(chosen_sizes(noisy, c).float().mean().item())
         print(path.name, flush=True)
@@ -80,7 +86,9 @@ def plot(path: Path) -> None:
 
     mesh = normalise_mesh(load_mesh(DATA / "meshes" / "fandisk.obj"))
     clean, _ = sample_mesh(mesh, 30_000, method="poisson", seed=0)
-    noisy = (clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)).float()
+    noisy = (
+        clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
+    ).float()
     sizes = chosen_sizes(noisy, "residual").numpy()
     fig = plt.figure(figsize=(12, 6))
     p = noisy.numpy()

@@ -36,7 +36,7 @@ def bilateral_filter(points: np.ndarray, k: int) -> np.ndarray:
     dist = offsets.norm(dim=-1)
     sigma_d = dist[:, -1:].clamp_min(1e-12) / 2
     sigma_n = height.std(dim=1, keepdim=True).clamp_min(1e-12)
-    w = torch.exp(-(dist / sigma_d) ** 2 / 2 - (height / sigma_n) ** 2 / 2)
+    w = torch.exp(-((dist / sigma_d) ** 2) / 2 - (height / sigma_n) ** 2 / 2)
     delta = (w * height).sum(1) / w.sum(1)
     return (x + delta[:, None] * normal).numpy()
 
@@ -103,8 +103,13 @@ class PCLWorker:
     def __init__(self) -> None:
         self.tmp = TemporaryDirectory()
         self.proc: Optional[subprocess.Popen] = None
-        if Path("/usr/bin/python3").exists() and subprocess.run(["/usr/bin/python3", "-c", "import pcl"], capture_output=True).returncode == 0:
-            self.proc = subprocess.Popen(["/usr/bin/python3", "-c", _PCL_WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        if (
+            Path("/usr/bin/python3").exists()
+            and subprocess.run(["/usr/bin/python3", "-c", "import pcl"], capture_output=True).returncode == 0
+        ):
+            self.proc = subprocess.Popen(
+                ["/usr/bin/python3", "-c", _PCL_WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+            )
 
     @property
     def available(self) -> bool:

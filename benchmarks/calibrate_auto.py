@@ -45,14 +45,23 @@ def main() -> None:
                     passes.append(rpca_denoise(passes[-1], 16, bias_correction=False).points)
                     rhos.append(noise_ratio(passes[-1]))
                 base = distance(noisy).mean().item()
-                error = {(T, b): distance(passes[T] + b * (passes[T] - passes[T + 1])).mean().item() / base
-                         for T in range(1, AUTO_MAX_ITERATIONS + 1) for b in (0.0, 0.5, 1.0)}
+                error = {
+                    (T, b): distance(passes[T] + b * (passes[T] - passes[T + 1])).mean().item() / base
+                    for T in range(1, AUTO_MAX_ITERATIONS + 1)
+                    for b in (0.0, 0.5, 1.0)
+                }
                 best = min(error, key=error.get)
-                auto = distance(rpca_denoise(noisy, 16, iterations="auto", bias_correction="auto").points).mean().item() / base
+                auto = (
+                    distance(rpca_denoise(noisy, 16, iterations="auto", bias_correction="auto").points).mean().item()
+                    / base
+                )
                 for key, value in (("paper", error[(1, 1.0)]), ("no correction", error[(1, 0.0)]), ("auto", auto)):
                     regrets[key].append(value / error[best] - 1)
-                print(f"{name:<6} {n:>6} sigma {sigma:.4f}  rho {[round(r, 3) for r in rhos]}  best {best} {error[best]:.3f}  "
-                      f"paper {error[(1, 1.0)]:.3f}  auto {auto:.3f}", flush=True)
+                print(
+                    f"{name:<6} {n:>6} sigma {sigma:.4f}  rho {[round(r, 3) for r in rhos]}  best {best} {error[best]:.3f}  "
+                    f"paper {error[(1, 1.0)]:.3f}  auto {auto:.3f}",
+                    flush=True,
+                )
     print("mean excess error over the best choice: " + ", ".join(f"{k} {np.mean(v):.0%}" for k, v in regrets.items()))
 
 

@@ -34,7 +34,13 @@ import torch
 from _common import DATA
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import (
-    AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_QUANTILE, AUTO_K_REFERENCE, AUTO_K_SAMPLE, AUTO_K_SLACK_NOISY,
+    AUTO_K_CANDIDATES,
+    AUTO_K_ISOTROPY_SIZE,
+    AUTO_K_KEEP_GOING,
+    AUTO_K_QUANTILE,
+    AUTO_K_REFERENCE,
+    AUTO_K_SAMPLE,
+    AUTO_K_SLACK_NOISY,
     prefix_eigenvalues,
 )
 from rpca_torch.data import cube, sphere, torus
@@ -67,9 +73,14 @@ def training_meshes(quick: bool):
         for n in (10000,) if quick else (10000, 50000):
             clean, _ = sample_mesh(mesh, n, method="poisson", seed=5)
             for sigma in (0.01, 0.02, 0.03):
-                noisy = (clean + sigma * torch.as_tensor(np.random.default_rng(11).standard_normal(clean.shape))).float()
-                yield (f"{name} {n // 1000}K {sigma:.0%}", noisy,
-                       lambda p, m=mesh: float(point_to_mesh_distance(p.double(), m.vertices, m.faces).total) * 1e4)
+                noisy = (
+                    clean + sigma * torch.as_tensor(np.random.default_rng(11).standard_normal(clean.shape))
+                ).float()
+                yield (
+                    f"{name} {n // 1000}K {sigma:.0%}",
+                    noisy,
+                    lambda p, m=mesh: float(point_to_mesh_distance(p.double(), m.vertices, m.faces).total) * 1e4,
+                )
 
 
 def residual_table(x: torch.Tensor):
@@ -79,7 +90,11 @@ def residual_table(x: torch.Tensor):
     lam = prefix_eigenvalues(x, sample, SIZES).clamp(min=0)
     wide = lam[:, SIZES.index(AUTO_K_ISOTROPY_SIZE)]
     isotropy = float((wide[:, 0] / wide[:, 1].clamp(min=1e-30)).median())
-    return float(lam[:, SIZES.index(AUTO_K_REFERENCE), 0].median()), isotropy, torch.quantile(lam[..., 0], AUTO_K_QUANTILE, dim=0).tolist()
+    return (
+        float(lam[:, SIZES.index(AUTO_K_REFERENCE), 0].median()),
+        isotropy,
+        torch.quantile(lam[..., 0], AUTO_K_QUANTILE, dim=0).tolist(),
+    )
 
 
 def pick(table, slack: float) -> int:
@@ -133,15 +148,27 @@ def main() -> None:
     for label, source in (("training meshes", training_meshes), ("synthetic shapes", synthetic)):
         for name, noisy, score in source(args.quick):
             results[label].append(errors(noisy, score))
-            print(f"{name:<28} oracle {results[label][-1]['oracle']:8.4f}  paper {results[label][-1]['paper']:8.4f}", flush=True)
+            print(
+                f"{name:<28} oracle {results[label][-1]['oracle']:8.4f}  paper {results[label][-1]['paper']:8.4f}",
+                flush=True,
+            )
     for label, rows in results.items():
-        print(f"\n{label}, {len(rows)} cases; rule (ordinary slack, isotropy threshold): geometric-mean error over the oracle, "
-              "worst over the paper's defaults, cases > 1.05 x the paper")
+        print(
+            f"\n{label}, {len(rows)} cases; rule (ordinary slack, isotropy threshold): geometric-mean error over the oracle, "
+            "worst over the paper's defaults, cases > 1.05 x the paper"
+        )
         ranked = []
         for rule in [key for key in rows[0] if isinstance(key, tuple)]:
             regret = np.array([r[rule] / r["oracle"] for r in rows])
             versus_paper = np.array([r[rule] / r["paper"] for r in rows])
-            ranked.append((float(np.exp(np.log(regret).mean())), float(versus_paper.max()), int((versus_paper > 1.05).sum()), rule))
+            ranked.append(
+                (
+                    float(np.exp(np.log(regret).mean())),
+                    float(versus_paper.max()),
+                    int((versus_paper > 1.05).sum()),
+                    rule,
+                )
+            )
         for regret, worst, over, rule in sorted(ranked):
             print(f"  {str(rule):<14} {regret:6.3f}  {worst:6.2f}  {over}")
     cost(args.quick)

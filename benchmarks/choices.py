@@ -56,12 +56,21 @@ def main() -> None:
 
     cov = covariances(sphere(1_000_000))
     solve = {s: timed(lambda s=s: smallest_eigenpair(cov, s), 3) for s in ("eigh", "closed_form")}
-    lines += ["## Eigen solver (float32, k = 16)", "", "| what | eigh | closed_form | eigh / closed_form |", "|---|---:|---:|---:|"]
-    lines.append(f"| solve alone, 10^6 covariances | {solve['eigh']:.3f} s | {solve['closed_form']:.3f} s | {solve['eigh'] / solve['closed_form']:.1f} |")
+    lines += [
+        "## Eigen solver (float32, k = 16)",
+        "",
+        "| what | eigh | closed_form | eigh / closed_form |",
+        "|---|---:|---:|---:|",
+    ]
+    lines.append(
+        f"| solve alone, 10^6 covariances | {solve['eigh']:.3f} s | {solve['closed_form']:.3f} s | {solve['eigh'] / solve['closed_form']:.1f} |"
+    )
     for n in (100_000, 1_000_000):
         x = sphere(n)
         full = {s: timed(lambda s=s: rpca_denoise(x, 16, eigen_solver=s), 3) for s in ("eigh", "closed_form")}
-        lines.append(f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | {full['eigh'] / full['closed_form']:.2f} |")
+        lines.append(
+            f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | {full['eigh'] / full['closed_form']:.2f} |"
+        )
         print(lines[-1], flush=True)
     errors = {"eigh": ([], []), "closed_form": ([], [])}  # (well defined, all)
     reuse_rows = []
@@ -82,22 +91,40 @@ def main() -> None:
                         every.append(error)
                 p2m = lambda p: 1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).total)  # noqa: E731
                 with torch.no_grad():
-                    outputs = [rpca_denoise(noisy, 16).points, rpca_denoise(noisy, 16, recompute_knn=False).points,
-                               RPCADenoiser.preset("auto")(noisy), RPCADenoiser.preset("auto", recompute_knn=False)(noisy)]
+                    outputs = [
+                        rpca_denoise(noisy, 16).points,
+                        rpca_denoise(noisy, 16, recompute_knn=False).points,
+                        RPCADenoiser.preset("auto")(noisy),
+                        RPCADenoiser.preset("auto", recompute_knn=False)(noisy),
+                    ]
                 reuse_rows.append((name, n, sigma, *map(p2m, outputs)))
                 print(reuse_rows[-1], flush=True)
-    lines += ["", "Normals against float64 eigh (5 meshes, 50K points, 2 % noise, first pass), radians:", "",
-              "| float32 solver | largest, well-defined normals | 99.9th percentile, all |", "|---|---:|---:|"]
+    lines += [
+        "",
+        "Normals against float64 eigh (5 meshes, 50K points, 2 % noise, first pass), radians:",
+        "",
+        "| float32 solver | largest, well-defined normals | 99.9th percentile, all |",
+        "|---|---:|---:|",
+    ]
     for solver, (well, every) in errors.items():
-        lines.append(f"| {solver} | {torch.cat(well).max():.1e} | {torch.quantile(torch.cat(every)[:1_000_000], 0.999):.1e} |")
+        lines.append(
+            f"| {solver} | {torch.cat(well).max():.1e} | {torch.quantile(torch.cat(every)[:1_000_000], 0.999):.1e} |"
+        )
     lines.append("")
-    lines += ["## recompute_knn (k = 16): point-to-mesh x 1e4, mean over the 5 meshes", "",
-              "| points | noise | paper defaults | recompute_knn=False | preset('auto') | preset('auto', recompute_knn=False) |",
-              "|---:|---:|---:|---:|---:|---:|"]
+    lines += [
+        "## recompute_knn (k = 16): point-to-mesh x 1e4, mean over the 5 meshes",
+        "",
+        "| points | noise | paper defaults | recompute_knn=False | preset('auto') | preset('auto', recompute_knn=False) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
     for n in (10_000, 50_000):
         for sigma in (0.01, 0.02, 0.03):
             here = [r for r in reuse_rows if r[1] == n and r[2] == sigma]
-            lines.append(f"| {n:,} | {sigma:.0%} | " + " | ".join(f"{statistics.mean(r[c] for r in here):.2f}" for c in range(3, 7)) + " |")
+            lines.append(
+                f"| {n:,} | {sigma:.0%} | "
+                + " | ".join(f"{statistics.mean(r[c] for r in here):.2f}" for c in range(3, 7))
+                + " |"
+            )
     args.output.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

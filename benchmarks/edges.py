@@ -53,22 +53,35 @@ BAND_SPACINGS = 3
 EDGE_ANGLE = 30.0
 K_GRID = (12, 16, 24, 32, 48, 64, 96)
 BILATERAL_K_GRID = (24, 48, 120)
-PAPER, PCA, AUTO, SHARP = "rpca_torch, paper defaults", "plain PCA projection", "rpca_torch, preset('auto')", "rpca_torch, preset('sharp')"
-JET, BILATERAL, MLS = "CGAL jet_smooth_point_set", "CGAL bilateral_smooth_point_set", "PCL MovingLeastSquares (tutorial radius)"
+PAPER, PCA, AUTO, SHARP = (
+    "rpca_torch, paper defaults",
+    "plain PCA projection",
+    "rpca_torch, preset('auto')",
+    "rpca_torch, preset('sharp')",
+)
+JET, BILATERAL, MLS = (
+    "CGAL jet_smooth_point_set",
+    "CGAL bilateral_smooth_point_set",
+    "PCL MovingLeastSquares (tutorial radius)",
+)
 # docs/edges.png: per shape, the axis its slab is cut across and the direction, in the other two
 # axes, of the corner of the slab's outline that the picture zooms on.
 SLICES = {"cube": (0, (1, 1)), "fandisk": (0, (-1, 1))}
 
 
 def cube_mesh() -> Mesh:
-    corners = torch.tensor([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)], dtype=torch.float64)
+    corners = torch.tensor(
+        [[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)], dtype=torch.float64
+    )
     quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     faces = torch.tensor([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))], dtype=torch.long)
     return Mesh(corners, faces)
 
 
 def octahedron_mesh() -> Mesh:
-    vertices = torch.tensor([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]], dtype=torch.float64)
+    vertices = torch.tensor(
+        [[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]], dtype=torch.float64
+    )
     faces = torch.tensor([[a, b, c] for a in (0, 1) for b in (2, 3) for c in (4, 5)], dtype=torch.long)
     return Mesh(vertices, faces)
 
@@ -77,8 +90,18 @@ class Case:
     """One noisy cloud with its truth: clean (N, 3), noisy and validation draws, near (N,) bool,
     the surface distance and the true normals (at the clean points, and nearest any points)."""
 
-    def __init__(self, shape: str, sigma: float, clean: np.ndarray, noisy: np.ndarray, validation: np.ndarray, normals: np.ndarray,
-                 near: np.ndarray, spacing: float, surface) -> None:
+    def __init__(
+        self,
+        shape: str,
+        sigma: float,
+        clean: np.ndarray,
+        noisy: np.ndarray,
+        validation: np.ndarray,
+        normals: np.ndarray,
+        near: np.ndarray,
+        spacing: float,
+        surface,
+    ) -> None:
         self.shape, self.sigma, self.clean, self.noisy, self.validation = shape, sigma, clean, noisy, validation
         self.normals, self.near, self.spacing, self.surface = normals, near, spacing, surface
 
@@ -88,7 +111,9 @@ def mesh_surface(mesh: Mesh):
     import point_cloud_utils as pcu
 
     vertices, faces = mesh.vertices.numpy(), mesh.faces.numpy().astype(np.int32)
-    face_normals = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    face_normals = np.cross(
+        vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    )
     face_normals /= np.linalg.norm(face_normals, axis=1, keepdims=True)
 
     def surface(points: np.ndarray):
@@ -114,15 +139,27 @@ def spacing_of(clean: np.ndarray) -> float:
 
 
 def mesh_cases(quick: bool):
-    meshes = {"cube": cube_mesh()} if quick else {"cube": cube_mesh(), "octahedron": octahedron_mesh(),
-                                                   **{name.split(".")[0]: load_mesh(DATA / "meshes" / name) for name in ("fandisk.obj", "Icosahedron.off")}}
+    meshes = (
+        {"cube": cube_mesh()}
+        if quick
+        else {
+            "cube": cube_mesh(),
+            "octahedron": octahedron_mesh(),
+            **{name.split(".")[0]: load_mesh(DATA / "meshes" / name) for name in ("fandisk.obj", "Icosahedron.off")},
+        }
+    )
     for shape, mesh in meshes.items():
         mesh = normalise_mesh(mesh)
         clean, normals = (t.numpy() for t in sample_mesh(mesh, 20_000, method="poisson", seed=0))
         spacing = spacing_of(clean)
-        near = distance_to_segments(torch.as_tensor(clean), sharp_edges(mesh.vertices, mesh.faces, EDGE_ANGLE)).numpy() < BAND_SPACINGS * spacing
+        near = (
+            distance_to_segments(torch.as_tensor(clean), sharp_edges(mesh.vertices, mesh.faces, EDGE_ANGLE)).numpy()
+            < BAND_SPACINGS * spacing
+        )
         for sigma in (0.01,) if quick else (0.01, 0.02):
-            noisy, validation = (clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2))
+            noisy, validation = (
+                clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2)
+            )
             yield Case(shape, sigma, clean, noisy, validation, normals, near, spacing, mesh_surface(mesh))
 
 
@@ -135,7 +172,17 @@ def pointfilter_cases():
         for i, nb in enumerate(tree.query_ball_point(clean, BAND_SPACINGS * spacing, workers=-1)):
             near[i] = np.abs(normals[nb] @ normals[i]).min() < np.cos(np.radians(EDGE_ANGLE))
         validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
-        yield Case(f"Pointfilter {name}", sigma, clean, noisy, validation, normals, near, spacing, cloud_surface(clean, normals))
+        yield Case(
+            f"Pointfilter {name}",
+            sigma,
+            clean,
+            noisy,
+            validation,
+            normals,
+            near,
+            spacing,
+            cloud_surface(clean, normals),
+        )
 
 
 def ours(make):
@@ -173,7 +220,9 @@ def methods(pcl: PCLWorker) -> dict:
 
 
 def angle_error(estimated: np.ndarray, true: np.ndarray) -> np.ndarray:
-    cos = np.abs((estimated * true).sum(1)) / np.maximum(np.linalg.norm(estimated, axis=1) * np.linalg.norm(true, axis=1), 1e-30)
+    cos = np.abs((estimated * true).sum(1)) / np.maximum(
+        np.linalg.norm(estimated, axis=1) * np.linalg.norm(true, axis=1), 1e-30
+    )
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
@@ -185,8 +234,11 @@ def score(case: Case, out: np.ndarray, estimated) -> dict:
         row.update(edge=float(np.mean(distance[near] ** 2)) * 1e4, within=float(np.mean(distance[near] <= case.sigma)))
         if estimated is not None:
             at_clean = angle_error(estimated, case.normals)
-            row.update(normal_edge=float(at_clean[near].mean()), normal_face=float(at_clean[~near].mean()),
-                       normal_edge_nearest=float(angle_error(estimated, nearest_normals)[near].mean()))
+            row.update(
+                normal_edge=float(at_clean[near].mean()),
+                normal_face=float(at_clean[~near].mean()),
+                normal_edge_nearest=float(angle_error(estimated, nearest_normals)[near].mean()),
+            )
     return row
 
 
@@ -199,7 +251,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the cube only, 1 %% noise, no oracle table")
     parser.add_argument("--figure-only", action="store_true", help="redraw docs/edges.png only (a minute)")
-    parser.add_argument("--render-only", action="store_true", help="rewrite docs/edges.md from the rows of its .json, running nothing")
+    parser.add_argument(
+        "--render-only", action="store_true", help="rewrite docs/edges.md from the rows of its .json, running nothing"
+    )
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "edges.md")
     args = parser.parse_args()
     pcl = PCLWorker()
@@ -225,15 +279,34 @@ def case_rows(case: Case, table: dict, oracle: bool, started: float) -> list:
     """The rows of every method on ``case``: at its no-ground-truth setting and, with ``oracle``, at its oracle k."""
     rows = []
     for name, (run, default_k, grid) in table.items():
-        rows.append(dict(shape=case.shape, sigma=case.sigma, method=name, table="defaults", k=default_k, **score(case, *run(case.noisy, default_k))))
+        rows.append(
+            dict(
+                shape=case.shape,
+                sigma=case.sigma,
+                method=name,
+                table="defaults",
+                k=default_k,
+                **score(case, *run(case.noisy, default_k)),
+            )
+        )
         if oracle and grid:
             k = oracle_k(case, run, grid)
-            rows.append(dict(shape=case.shape, sigma=case.sigma, method=name, table="oracle", k=k, **score(case, *run(case.noisy, k))))
+            rows.append(
+                dict(
+                    shape=case.shape,
+                    sigma=case.sigma,
+                    method=name,
+                    table="oracle",
+                    k=k,
+                    **score(case, *run(case.noisy, k)),
+                )
+            )
     print(f"{case.shape} {case.sigma:.2%} done at {time.perf_counter() - started:.0f} s", flush=True)
     return rows
 
 
-DESIGN = """## preset("sharp"): what it does and where its ideas come from
+DESIGN = (
+    """## preset("sharp"): what it does and where its ideas come from
 
 `RPCADenoiser.preset("sharp")` is `k="auto"` (the residual rule of docs/auto_k.md), `iterations=2` and
 `sharpness_angle=20`. Each pass keeps the paper's robust fit (steps 1-3: the 1/d weights, the weighted
@@ -268,27 +341,39 @@ sigmas over 3 rings, 2 passes) were set on 20K samples of the cube, the octahedr
 Icosahedron at 1 %); the 3 rings and 20 sigmas replaced p's own fit and 10 sigmas to make the noiseless
 cube and octahedron fixed points, for 1 % more error overall and 3 % less near edges on that set. The
 Pointfilter and PU-Net clouds were not looked at for any of them.
-""".splitlines() + [""]
+""".splitlines()
+    + [""]
+)
 
-COLUMNS = ("| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near edges, at the nearest surface point "
-           "| on faces |")
+COLUMNS = (
+    "| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near edges, at the nearest surface point "
+    "| on faces |"
+)
 
 
 def render(rows, cases, args, seconds) -> str:
     cmd = "python benchmarks/edges.py" + (" --quick" if args.quick else "")
     took = f"{seconds / 60:.0f} min" if seconds is not None else "the rows of its last run (--render-only)"
-    lines = [f"# Sharp edges (`{cmd}`, {took} on {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__})", "",
-             "P2S: mean squared distance to the true surface x 1e4, over all points and over those whose clean position is within "
-             f"{BAND_SPACINGS} point spacings of a sharp edge (faces meeting at more than {EDGE_ANGLE:.0f} degrees); within sigma: the "
-             "share of those near-edge points that end within one noise sigma of the surface; normal error: mean unoriented angle "
-             "(degrees) against the true normal at the clean position (near edges, on faces) and at the surface point nearest the "
-             "output (near edges). Each method first at the settings that need no ground truth (k: '-' where the method sets its "
-             "own), then, marked oracle, at the k that minimises its near-edge error on a second noise draw, scored against the "
-             "truth. See the docstring of benchmarks/edges.py.", ""]
+    lines = [
+        f"# Sharp edges (`{cmd}`, {took} on {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__})",
+        "",
+        "P2S: mean squared distance to the true surface x 1e4, over all points and over those whose clean position is within "
+        f"{BAND_SPACINGS} point spacings of a sharp edge (faces meeting at more than {EDGE_ANGLE:.0f} degrees); within sigma: the "
+        "share of those near-edge points that end within one noise sigma of the surface; normal error: mean unoriented angle "
+        "(degrees) against the true normal at the clean position (near edges, on faces) and at the surface point nearest the "
+        "output (near edges). Each method first at the settings that need no ground truth (k: '-' where the method sets its "
+        "own), then, marked oracle, at the k that minimises its near-edge error on a second noise draw, scored against the "
+        "truth. See the docstring of benchmarks/edges.py.",
+        "",
+    ]
     lines += targets(rows) + DESIGN
     for case in dict((c.shape, c) for c in cases).values():
-        lines += [f"## {case.shape} ({int(case.near.sum())} of {len(case.clean)} points near an edge; spacing {case.spacing:.4f})", "",
-                  COLUMNS, "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            f"## {case.shape} ({int(case.near.sum())} of {len(case.clean)} points near an edge; spacing {case.spacing:.4f})",
+            "",
+            COLUMNS,
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         for r in (r for r in rows if r["shape"] == case.shape):
             lines.append(table_row(r))
         lines.append("")
@@ -300,8 +385,10 @@ def table_row(r: dict) -> str:
         return f"{r[key]:.{digits}f}" if key in r else "-"
 
     name = r["method"] + (" (oracle)" if r["table"] == "oracle" else "")
-    return (f"| {name} | {r['sigma']:.2%} | {r['k'] if r['k'] is not None else '-'} | {number('all')} | {number('edge')} | {number('within', 2)} | "
-            f"{number('normal_edge', 1)} | {number('normal_edge_nearest', 1)} | {number('normal_face', 1)} |")
+    return (
+        f"| {name} | {r['sigma']:.2%} | {r['k'] if r['k'] is not None else '-'} | {number('all')} | {number('edge')} | {number('within', 2)} | "
+        f"{number('normal_edge', 1)} | {number('normal_edge_nearest', 1)} | {number('normal_face', 1)} |"
+    )
 
 
 def targets(rows) -> list:
@@ -310,19 +397,38 @@ def targets(rows) -> list:
         return []
 
     def get(case, method, table="defaults"):
-        return next((r for r in rows if (r["shape"], r["sigma"]) == case and r["method"] == method and r["table"] == table), None)
+        return next(
+            (r for r in rows if (r["shape"], r["sigma"]) == case and r["method"] == method and r["table"] == table),
+            None,
+        )
 
     cases = list(dict.fromkeys((r["shape"], r["sigma"]) for r in rows))
     lines = ["## Targets (issue 12)", "", "| target | met in | worst case |", "|---|---:|---|"]
     checks = [
-        ("near-edge P2S of preset('sharp') <= 0.6 x CGAL bilateral's (its example's settings)", "edge", BILATERAL, "defaults", 0.6),
+        (
+            "near-edge P2S of preset('sharp') <= 0.6 x CGAL bilateral's (its example's settings)",
+            "edge",
+            BILATERAL,
+            "defaults",
+            0.6,
+        ),
         ("near-edge P2S of preset('sharp') <= 0.6 x CGAL jet's at its oracle k", "edge", JET, "oracle", 0.6),
         ("P2S over all points of preset('sharp') <= 1.05 x preset('auto')'s", "all", AUTO, "defaults", 1.05),
-        ("near-edge normal error of preset('sharp') <= 0.5 x plain PCA's (at the clean position)", "normal_edge", PCA, "defaults", 0.5),
+        (
+            "near-edge normal error of preset('sharp') <= 0.5 x plain PCA's (at the clean position)",
+            "normal_edge",
+            PCA,
+            "defaults",
+            0.5,
+        ),
         ("the same at the surface point nearest the output", "normal_edge_nearest", PCA, "defaults", 0.5),
     ]
     for text, key, other, table, bound in checks:
-        ratios = [(get(c, SHARP)[key] / get(c, other, table)[key], c) for c in cases if get(c, other, table) is not None and key in get(c, other, table)]
+        ratios = [
+            (get(c, SHARP)[key] / get(c, other, table)[key], c)
+            for c in cases
+            if get(c, other, table) is not None and key in get(c, other, table)
+        ]
         if ratios:
             worst, (shape, sigma) = max(ratios)
             met = sum(ratio <= bound for ratio, _ in ratios)
@@ -347,12 +453,19 @@ def plot(cases: list, table: dict, path: Path) -> None:
             ax.scatter(case.clean[rows_in, u], case.clean[rows_in, v], s=3, c="#9ecae1", linewidths=0)
             if name == "noisy input" or name in table:
                 out = case.noisy if name == "noisy input" else table[name][0](case.noisy, table[name][1])[0]
-                colour = "#909090" if name == "noisy input" else method_style(name)["color"]  # the noise a shade darker than its plot line
+                colour = (
+                    "#909090" if name == "noisy input" else method_style(name)["color"]
+                )  # the noise a shade darker than its plot line
                 ax.scatter(out[rows_in, u], out[rows_in, v], s=6, c=colour, linewidths=0)
             ax.set_xlim(window[0]), ax.set_ylim(window[1])
             ax.set_aspect("equal"), ax.set_xticks([]), ax.set_yticks([])
-            ax.set_title(f"{case.shape}: {name.replace('rpca_torch, ', '').replace('_smooth_point_set', '')}", fontsize=8)
-    fig.suptitle("1 % noise: a slab 2 spacings thick across an edge; light blue: the clean positions of the same points", fontsize=9)
+            ax.set_title(
+                f"{case.shape}: {name.replace('rpca_torch, ', '').replace('_smooth_point_set', '')}", fontsize=8
+            )
+    fig.suptitle(
+        "1 % noise: a slab 2 spacings thick across an edge; light blue: the clean positions of the same points",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

@@ -38,7 +38,12 @@ from rpca_torch.render import draw_cloud, point_size, view_matrix
 SIGMA = 0.02
 SCALE = (0.0, 2.5 * SIGMA)  # the colour scale of every picture: distance to the surface
 # name -> the camera: elevation and azimuth in degrees, and which axis of the file points up.
-VIEWS = {"bunny": (15.0, 20.0, "y"), "fandisk": (25.0, 150.0, "z"), "chair": (20.0, 210.0, "y"), "Pointfilter fandisk_100K": (25.0, 150.0, "z")}
+VIEWS = {
+    "bunny": (15.0, 20.0, "y"),
+    "fandisk": (25.0, 150.0, "z"),
+    "chair": (20.0, 210.0, "y"),
+    "Pointfilter fandisk_100K": (25.0, 150.0, "z"),
+}
 UP = {"z": [0, 1, 2], "y": [2, 0, 1]}  # column order that puts the up axis last (a rotation: no mirror)
 # fandisk's close-up: a slab this thick across the middle of its longest sharp edge, out to this
 # distance from the edge.
@@ -60,7 +65,12 @@ def shapes():
     for cloud, clean, _, _ in pointfilter_clouds():
         if cloud == "fandisk_100K":
             clean = clean[::4]
-            yield f"Pointfilter {cloud}", views[f"Pointfilter {cloud}"], clean, _distances(cloud_surface(clean, pca_normals(clean)))
+            yield (
+                f"Pointfilter {cloud}",
+                views[f"Pointfilter {cloud}"],
+                clean,
+                _distances(cloud_surface(clean, pca_normals(clean))),
+            )
 
 
 def _distances(surface):
@@ -74,9 +84,14 @@ def methods() -> dict:
         def run(points):
             with torch.no_grad():
                 return module(torch.as_tensor(points, dtype=torch.float32)).double().numpy()
+
         return run
 
-    table = {"noisy input": None, "paper defaults (k = 16)": ours(RPCADenoiser()), "preset('auto')": ours(RPCADenoiser.preset("auto"))}
+    table = {
+        "noisy input": None,
+        "paper defaults (k = 16)": ours(RPCADenoiser()),
+        "preset('auto')": ours(RPCADenoiser.preset("auto")),
+    }
     if cgal_available():
         table[f"CGAL jet (k = {CGAL_JET_K})"] = lambda points: cgal_jet_smooth(points, CGAL_JET_K)
     return table
@@ -95,10 +110,12 @@ def figure(panels, view, path: Path, title: str, size: float) -> None:
     every = np.concatenate([p for _, p, _ in panels])
     centre = (every.max(0) + every.min(0)) / 2
     extent = float(np.abs((every - centre) @ view_matrix(elevation, azimuth).T)[:, :2].max()) * 1.02
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels) + 0.8, 3.6), layout="constrained", squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(3.3 * len(panels) + 0.8, 3.6), layout="constrained", squeeze=False
+    )
     for ax, (name, points, distances) in zip(axes[0], panels):
         drawn = draw_cloud(ax, points, distances, SCALE, (elevation, azimuth), size=size, centre=centre, extent=extent)
-        ax.set_title(f"{name}\nmean squared distance {1e4 * np.mean(distances ** 2):.2f} x 1e-4", fontsize=9)
+        ax.set_title(f"{name}\nmean squared distance {1e4 * np.mean(distances**2):.2f} x 1e-4", fontsize=9)
     bar = fig.colorbar(drawn, ax=axes[0].tolist(), shrink=0.85, pad=0.01)
     bar.set_label("distance to the true surface (unit-sphere radius = 1)", fontsize=8)
     fig.suptitle(title, fontsize=10)
@@ -119,9 +136,19 @@ def close_up(clean: np.ndarray, outputs: dict, surface, path: Path) -> None:
     offset = clean - (start + end) / 2
     across = offset - np.outer(offset @ along, along)
     inside = (np.abs(offset @ along) < CLOSE_UP_SLAB / 2) & (np.linalg.norm(across, axis=1) < CLOSE_UP_RADIUS)
-    view = (float(np.degrees(np.arcsin(along[2]))), float(np.degrees(np.arctan2(along[1], along[0]))), "z")  # looking along the edge
+    view = (
+        float(np.degrees(np.arcsin(along[2]))),
+        float(np.degrees(np.arctan2(along[1], along[0]))),
+        "z",
+    )  # looking along the edge
     panels = [(name, points[inside], surface(points[inside])) for name, points in outputs.items()]
-    figure(panels, view, path, f"fandisk, 2 % noise, seen along its longest sharp edge: a slab {CLOSE_UP_SLAB} thick across its middle", 9.0)
+    figure(
+        panels,
+        view,
+        path,
+        f"fandisk, 2 % noise, seen along its longest sharp edge: a slab {CLOSE_UP_SLAB} thick across its middle",
+        9.0,
+    )
 
 
 def main() -> None:
@@ -135,8 +162,14 @@ def main() -> None:
         outputs = {method: noisy if run is None else run(noisy) for method, run in table.items()}
         file = f"gallery_{name.split()[-1].replace('_100K', '_pointfilter').lower()}.png"
         panels = [(method, points, surface(points)) for method, points in outputs.items()]
-        scores.append((name, {method: 1e4 * float(np.mean(d ** 2)) for method, _, d in panels}))
-        figure(panels, view, args.output_dir / file, f"{name}, {len(clean):,} points, noise sigma = 2 % of the radius", point_size(len(clean)) * 2.5)
+        scores.append((name, {method: 1e4 * float(np.mean(d**2)) for method, _, d in panels}))
+        figure(
+            panels,
+            view,
+            args.output_dir / file,
+            f"{name}, {len(clean):,} points, noise sigma = 2 % of the radius",
+            point_size(len(clean)) * 2.5,
+        )
         sections.append((name, file))
         if name == "fandisk":
             sharp = RPCADenoiser.preset("sharp")
@@ -147,10 +180,22 @@ def main() -> None:
         print(f"{name}: done at {time.perf_counter() - start:.0f} s", flush=True)
     pictures = [f"## {title}\n\n![{title}]({file})\n" for title, file in sections]
     names = list(table)
-    summary = [f"| shape | {' | '.join(names)} |", "|---|" + "---:|" * len(names),
-               *(f"| {shape} | " + " | ".join(f"{row[m]:.2f}" for m in names) + " |" for shape, row in scores)]
-    doc = [f"# Gallery (`python benchmarks/gallery.py`, {time.perf_counter() - start:.0f} s)", "", __doc__.split("\n\n")[2], "",
-           "Mean squared distance to the true surface x 1e4 (the panels' titles):", "", *summary, "", *pictures]
+    summary = [
+        f"| shape | {' | '.join(names)} |",
+        "|---|" + "---:|" * len(names),
+        *(f"| {shape} | " + " | ".join(f"{row[m]:.2f}" for m in names) + " |" for shape, row in scores),
+    ]
+    doc = [
+        f"# Gallery (`python benchmarks/gallery.py`, {time.perf_counter() - start:.0f} s)",
+        "",
+        __doc__.split("\n\n")[2],
+        "",
+        "Mean squared distance to the true surface x 1e4 (the panels' titles):",
+        "",
+        *summary,
+        "",
+        *pictures,
+    ]
     (args.output_dir / "gallery.md").write_text("\n".join(doc))
 
 

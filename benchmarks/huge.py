@@ -13,7 +13,8 @@ import sys
 
 from _common import PEAK_MB_SOURCE
 
-RUN = """
+RUN = (
+    """
 import sys, time, torch
 from rpca_torch import rpca_denoise
 from rpca_torch.data import gaussian_noise, sphere
@@ -21,7 +22,9 @@ from rpca_torch.tiling import rpca_denoise_tiled
 n, tile = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = gaussian_noise(sphere(n, generator=g).points, 0.01, g)
-""" + PEAK_MB_SOURCE + """
+"""
+    + PEAK_MB_SOURCE
+    + """
 def peak_gb():
     return peak_mb() / 1024
 before = peak_gb()
@@ -31,6 +34,7 @@ seconds = time.perf_counter() - start
 torch.save(out.points, sys.argv[3])
 print(f"{before:.2f} {peak_gb():.2f} {seconds:.1f}")
 """
+)
 
 
 def main() -> None:
@@ -45,7 +49,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         results = {}
         for name, tile in (("tiled", args.tile), ("untiled", 0)):
-            out = subprocess.run([sys.executable, "-c", RUN, str(args.points), str(tile), f"{tmp}/{name}.pt"], capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", RUN, str(args.points), str(tile), f"{tmp}/{name}.pt"],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             before, peak, seconds = map(float, out.stdout.split())
             results[name] = (before, peak, seconds)
             print(f"{name:>8}: {seconds:.1f} s, peak RSS {before:.2f} GB before the call -> {peak:.2f} GB", flush=True)

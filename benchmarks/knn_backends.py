@@ -68,7 +68,7 @@ def main() -> None:
         lines.append(f"| {batch} | {n} | {cells} | {best} |")
     lines += [
         "",
-        "`knn_backend=\"auto\"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to",
+        '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to',
         "1024 points (it wins on batches of many small clouds; on single clouds of 512-1024 points it ties with",
         "cKDTree); without it brute force up to 256 points; cKDTree for everything larger, where it is about 2x",
         "faster than torch-cluster. Brute force grows quadratically and is only a fallback beyond a few hundred points.",

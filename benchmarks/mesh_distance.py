@@ -11,12 +11,15 @@ import sys
 
 from _common import DATA, PEAK_MB_SOURCE
 
-RUN = """
+RUN = (
+    """
 import sys, time, torch, trimesh
 from rpca_torch.data import gaussian_noise
 from rpca_torch.data.mesh import Mesh, load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
-""" + PEAK_MB_SOURCE + """
+"""
+    + PEAK_MB_SOURCE
+    + """
 mesh = normalise_mesh(load_mesh(sys.argv[1]))
 if sys.argv[2] == "1":
     tm = trimesh.Trimesh(mesh.vertices.numpy(), mesh.faces.numpy(), process=False).subdivide()
@@ -28,8 +31,14 @@ start = time.perf_counter()
 d = point_to_mesh_distance(points, mesh.vertices, mesh.faces)
 print(f"{len(mesh.faces):,} faces: {time.perf_counter() - start:.2f} s, peak memory +{peak_mb() - before:.0f} MB")
 """
+)
 
 if __name__ == "__main__":
     for subdivide in ("0", "1"):
-        out = subprocess.run([sys.executable, "-c", RUN, str(DATA / "meshes" / "stanford-bunny.obj"), subdivide], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", RUN, str(DATA / "meshes" / "stanford-bunny.obj"), subdivide],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         print(out.stdout.strip())

@@ -62,36 +62,61 @@ def main() -> None:
         "rpca_torch robust": lambda p: estimate_normals(p, 16),
         "rpca_torch plain PCA (as PyTorch3D)": lambda p: estimate_normals(p, 16, robust=False),
     }
-    orienters = {"Open3D orient_normals_consistent_tangent_plane": lambda p: open3d_normals(p, True),
-                 "rpca_torch orient='mst'": lambda p: estimate_normals(p, 16, orient="mst")}
+    orienters = {
+        "Open3D orient_normals_consistent_tangent_plane": lambda p: open3d_normals(p, True),
+        "rpca_torch orient='mst'": lambda p: estimate_normals(p, 16, orient="mst"),
+    }
     rows = []
     for name in MESHES:
         mesh = normalise_mesh(load_mesh(DATA / "meshes" / name))
         for n in (10_000, 50_000):
             clean, true = sample_mesh(mesh, n, method="poisson", seed=0)
-            noisy = (clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)).float()
+            noisy = (
+                clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
+            ).float()
             row = {"mesh": name, "points": n}
             for method, fn in {**methods, **orienters}.items():
                 seconds = timed(lambda fn=fn: fn(noisy), 3)
                 normals = fn(noisy)
                 error = angles(normals, true)
-                row[method] = (float(error.mean()), float(torch.quantile(error, 0.95)), seconds,
-                               float(((normals.double() * true).sum(-1) > 0).double().mean()))
+                row[method] = (
+                    float(error.mean()),
+                    float(torch.quantile(error, 0.95)),
+                    seconds,
+                    float(((normals.double() * true).sum(-1) > 0).double().mean()),
+                )
             rows.append(row)
             print(row, flush=True)
-    lines = ["# Normals (`python benchmarks/normals.py`)", "", "Protocol: the docstring of benchmarks/normals.py. "
-             "Mean over the 5 meshes of the mean / 95th-percentile unoriented angle to the true normal, and time.", "",
-             "| points | " + " | ".join(methods) + " |", "|---:|" + "---:|" * len(methods)]
+    lines = [
+        "# Normals (`python benchmarks/normals.py`)",
+        "",
+        "Protocol: the docstring of benchmarks/normals.py. "
+        "Mean over the 5 meshes of the mean / 95th-percentile unoriented angle to the true normal, and time.",
+        "",
+        "| points | " + " | ".join(methods) + " |",
+        "|---:|" + "---:|" * len(methods),
+    ]
     for n in (10_000, 50_000):
         here = [r for r in rows if r["points"] == n]
-        cells = [f"{statistics.mean(r[m][0] for r in here):.2f}° / {statistics.mean(r[m][1] for r in here):.2f}°, "
-                 f"{statistics.mean(r[m][2] for r in here) * 1e3:.0f} ms" for m in methods]
+        cells = [
+            f"{statistics.mean(r[m][0] for r in here):.2f}° / {statistics.mean(r[m][1] for r in here):.2f}°, "
+            f"{statistics.mean(r[m][2] for r in here) * 1e3:.0f} ms"
+            for m in methods
+        ]
         lines.append(f"| {n:,} | " + " | ".join(cells) + " |")
-    lines += ["", "Orientation: consistent fraction (outward fraction), and time (normals included):", "",
-              "| mesh | points | " + " | ".join(orienters) + " |", "|---|---:|" + "---:|" * len(orienters)]
+    lines += [
+        "",
+        "Orientation: consistent fraction (outward fraction), and time (normals included):",
+        "",
+        "| mesh | points | " + " | ".join(orienters) + " |",
+        "|---|---:|" + "---:|" * len(orienters),
+    ]
     for r in rows:
-        lines.append(f"| {r['mesh']} | {r['points']:,} | "
-                     + " | ".join(f"{max(r[m][3], 1 - r[m][3]):.4f} ({r[m][3]:.4f}), {r[m][2]:.2f} s" for m in orienters) + " |")
+        lines.append(
+            f"| {r['mesh']} | {r['points']:,} | "
+            + " | ".join(f"{max(r[m][3], 1 - r[m][3]):.4f} ({r[m][3]:.4f}), {r[m][2]:.2f} s" for m in orienters)
+            + " |"
+        )
     args.output.write_text("\n".join(lines) + "\n")
     print(args.output.read_text())
 

@@ -33,7 +33,6 @@ from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import point_to_mesh_distance
 
 
-
 def open3d_keep(points: torch.Tensor, radius: float = None) -> torch.Tensor:
     """Open3D's statistical filter (20, 2.0), or with ``radius`` its radius filter (16 points)."""
     import open3d as o3d
@@ -65,7 +64,10 @@ def main() -> None:
                 return 1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).point_to_face)
 
             result = {}
-            for name, keep in (("Open3D remove_statistical_outlier", open3d_keep(points)), ("rpca_torch.remove_outliers", remove_outliers(points)[1])):
+            for name, keep in (
+                ("Open3D remove_statistical_outlier", open3d_keep(points)),
+                ("rpca_torch.remove_outliers", remove_outliers(points)[1]),
+            ):
                 removed = ~keep
                 tp = int((removed & is_outlier).sum())
                 precision = tp / max(int(removed.sum()), 1)
@@ -74,13 +76,20 @@ def main() -> None:
                 inliers = denoised[~is_outlier[keep]]
                 result[name] = (precision, recall, p2m(inliers))
             no_removal = {
-                "plain PCA, no removal": rpca_denoise(points, 16, weighting="uniform", shift=False, bias_correction=False).points,
+                "plain PCA, no removal": rpca_denoise(
+                    points, 16, weighting="uniform", shift=False, bias_correction=False
+                ).points,
                 "rpca_torch, no removal": rpca_denoise(points, 16).points,
             }
             for name, out in no_removal.items():
                 result[name] = (None, None, p2m(out[~is_outlier]))
             rows[(path.name, fraction)] = result
-            print(path.name, fraction, {k: tuple(None if v is None else round(v, 3) for v in t) for k, t in result.items()}, flush=True)
+            print(
+                path.name,
+                fraction,
+                {k: tuple(None if v is None else round(v, 3) for v in t) for k, t in result.items()},
+                flush=True,
+            )
     methods = list(next(iter(rows.values())))
     lines = [
         "# Outlier removal (`python benchmarks/outliers.py`)",
@@ -99,7 +108,9 @@ def main() -> None:
             if vals[0][0] is None:
                 cells.append(f"P2M {p2m:.2f}")
             else:
-                cells.append(f"P {np.mean([v[0] for v in vals]):.2f}, R {np.mean([v[1] for v in vals]):.2f}, P2M {p2m:.2f}")
+                cells.append(
+                    f"P {np.mean([v[0] for v in vals]):.2f}, R {np.mean([v[1] for v in vals]):.2f}, P2M {p2m:.2f}"
+                )
         lines.append(f"| {fraction:.0%} | " + " | ".join(cells) + " |")
     args.output.write_text("\n".join(lines + [""] + hostile_cases()) + "\n")
     print(args.output.read_text())
@@ -108,12 +119,22 @@ def main() -> None:
 def hostile_cases() -> list:
     """The table of the hostile inputs (see the module docstring): what each filter keeps."""
     sphere = data.sphere(1000, generator=torch.Generator().manual_seed(0), dtype=torch.float64).points
-    grid = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(-1, 2)
+    grid = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(
+        -1, 2
+    )
     grid = torch.cat([grid, torch.zeros(900, 1)], 1).double()
     far = torch.cat([sphere[:200], torch.tensor([[3.0, 3.0, 3.0]], dtype=torch.float64)])
-    filters = {"rpca_torch.remove_outliers": lambda p, r: remove_outliers(p)[1], "Open3D statistical (20, 2.0)": lambda p, r: open3d_keep(p),
-               "Open3D radius (16 points)": lambda p, r: open3d_keep(p, r)}
-    lines = ["## Hostile inputs: what each filter keeps", "", "| input | " + " | ".join(filters) + " |", "|---|" + "---|" * len(filters)]
+    filters = {
+        "rpca_torch.remove_outliers": lambda p, r: remove_outliers(p)[1],
+        "Open3D statistical (20, 2.0)": lambda p, r: open3d_keep(p),
+        "Open3D radius (16 points)": lambda p, r: open3d_keep(p, r),
+    }
+    lines = [
+        "## Hostile inputs: what each filter keeps",
+        "",
+        "| input | " + " | ".join(filters) + " |",
+        "|---|" + "---|" * len(filters),
+    ]
     for zeros in (900, 1100):
         x = torch.cat([sphere, torch.zeros(zeros, 3, dtype=torch.float64)])
         kept = [f(x, 0.2) for f in filters.values()]

@@ -123,6 +123,7 @@ def methods(pcl: PCLWorker) -> dict:
 
 def fixed(fn, k: int):
     """fn(points, k) with the k fixed in advance: nothing is searched."""
+
     def run(points: np.ndarray, _k) -> np.ndarray:
         return fn(points, k)
 
@@ -133,6 +134,7 @@ def fixed(fn, k: int):
 
 def pcl_tutorial(pcl: PCLWorker):
     """PCL MovingLeastSquares at the tutorial's radius, as a share of the cloud's bounding-box diagonal."""
+
     def run(points: np.ndarray, _k) -> np.ndarray:
         diagonal = float(np.linalg.norm(points.max(0) - points.min(0)))
         return pcl.with_radius(points, PCL_TUTORIAL_RADIUS_SHARE * diagonal)
@@ -151,7 +153,9 @@ def default_methods(pcl: PCLWorker) -> dict:
     }
     if cgal_available():
         table[f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})"] = fixed(cgal_jet_smooth, CGAL_JET_K)
-        table[f"CGAL bilateral_smooth_point_set (k = {CGAL_BILATERAL_K})"] = fixed(cgal_bilateral_smooth, CGAL_BILATERAL_K)
+        table[f"CGAL bilateral_smooth_point_set (k = {CGAL_BILATERAL_K})"] = fixed(
+            cgal_bilateral_smooth, CGAL_BILATERAL_K
+        )
     if pcl.available:
         table["PCL MovingLeastSquares (tutorial radius)"] = pcl_tutorial(pcl)
     return table
@@ -187,24 +191,49 @@ def cases(quick: bool):
             for sigma in noises:
                 draws = [clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2)]
                 p2m = lambda p, v=vertices, f=faces: float(point_to_mesh_distance(torch.as_tensor(p), v, f).total)  # noqa: E731
-                yield dict(group=f"meshes, {n // 1000}K Poisson-disk", name=mesh_name, noise=sigma, clean=clean,
-                           noisy=draws[0], validation=draws[1], second=("P2M", p2m))
+                yield dict(
+                    group=f"meshes, {n // 1000}K Poisson-disk",
+                    name=mesh_name,
+                    noise=sigma,
+                    clean=clean,
+                    noisy=draws[0],
+                    validation=draws[1],
+                    second=("P2M", p2m),
+                )
     if quick:
         return
     for path in sorted((DATA / "punet_mc5k").glob("*.xyz")):
         points, normals = load_points(path)
         centre, scale = unit_frame(points.numpy())
-        clean, normals = (points.numpy() - centre) / scale, normals.numpy() / np.linalg.norm(normals.numpy(), axis=1, keepdims=True)
+        clean, normals = (
+            (points.numpy() - centre) / scale,
+            normals.numpy() / np.linalg.norm(normals.numpy(), axis=1, keepdims=True),
+        )
         for sigma in noises:
             draws = [clean + sigma * np.random.default_rng(seed).standard_normal(clean.shape) for seed in (1, 2)]
             p2s = lambda p, c=clean, nn=normals: tangent_plane_distance(c, nn, p)  # noqa: E731
-            yield dict(group="PU-Net clouds, 5K", name=path.stem, noise=sigma, clean=clean, noisy=draws[0], validation=draws[1], second=("P2S", p2s))
+            yield dict(
+                group="PU-Net clouds, 5K",
+                name=path.stem,
+                noise=sigma,
+                clean=clean,
+                noisy=draws[0],
+                validation=draws[1],
+                second=("P2S", p2s),
+            )
     for name, clean, noisy, sigma in pointfilter_clouds():
         validation = clean + sigma * np.random.default_rng(2).standard_normal(clean.shape)
         normals = pca_normals(clean)
         p2s = lambda p, c=clean, nn=normals: tangent_plane_distance(c, nn, p)  # noqa: E731
-        yield dict(group="Pointfilter clouds, 100K (given noise)", name=name, noise=0.005, clean=clean, noisy=noisy,
-                   validation=validation, second=("P2S", p2s))
+        yield dict(
+            group="Pointfilter clouds, 100K (given noise)",
+            name=name,
+            noise=0.005,
+            clean=clean,
+            noisy=noisy,
+            validation=validation,
+            second=("P2S", p2s),
+        )
 
 
 def pointfilter_clouds():
@@ -228,30 +257,50 @@ def run_method(case: dict, fn, k_grid) -> dict:
         out, seconds, k = case["noisy"], 0.0, None
     else:
         searches = getattr(fn, "searches_k", True)
-        k = min(k_grid, key=lambda kk: chamfer(fn(case["validation"], kk), case["clean"])) if searches else getattr(fn, "fixed_k", None)
+        k = (
+            min(k_grid, key=lambda kk: chamfer(fn(case["validation"], kk), case["clean"]))
+            if searches
+            else getattr(fn, "fixed_k", None)
+        )
         start = time.perf_counter()
         out = fn(case["noisy"], k)
         worker = fn if isinstance(fn, PCLWorker) else getattr(fn, "worker", None)
         seconds = worker.seconds if worker is not None else time.perf_counter() - start  # PCL: its own process's time
     second_name, second = case["second"]
-    return dict(group=case["group"], shape=case["name"], noise=case["noise"], k=k, seconds=seconds,
-                chamfer=chamfer(out, case["clean"]) * 1e4, second_name=second_name, second=second(out) * 1e4)
+    return dict(
+        group=case["group"],
+        shape=case["name"],
+        noise=case["noise"],
+        k=k,
+        seconds=seconds,
+        chamfer=chamfer(out, case["clean"]) * 1e4,
+        second_name=second_name,
+        second=second(out) * 1e4,
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 meshes, 10K points, 2 %% noise, k in {8, 16, 32}")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "quality.md")
-    parser.add_argument("--reuse", action="store_true",
-                        help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) instead of running them again")
-    parser.add_argument("--plots-only", action="store_true", help="redraw the pictures from OUTPUT's .json and stop (seconds)")
+    parser.add_argument(
+        "--reuse",
+        action="store_true",
+        help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) instead of running them again",
+    )
+    parser.add_argument(
+        "--plots-only", action="store_true", help="redraw the pictures from OUTPUT's .json and stop (seconds)"
+    )
     args = parser.parse_args()
     if args.plots_only:
         plots(json.loads(args.output.with_suffix(".json").read_text()), args.output)
         return
     previous = {}
     if args.reuse and args.output.with_suffix(".json").exists():
-        previous = {(r["group"], r["shape"], r["noise"], r["method"]): r for r in json.loads(args.output.with_suffix(".json").read_text())}
+        previous = {
+            (r["group"], r["shape"], r["noise"], r["method"]): r
+            for r in json.loads(args.output.with_suffix(".json").read_text())
+        }
     k_grid = K_GRID[:3] if args.quick else K_GRID
     start_all = time.perf_counter()
     pcl = PCLWorker()
@@ -263,7 +312,10 @@ def main() -> None:
                 key = (case["group"], case["name"], case["noise"], name)
                 row = previous[key] if key in previous else run_method(case, fn, k_grid)
                 rows.append({**row, "method": name, "setting": setting})
-        print(f"{case['group']:<40} {case['name']:<22} {case['noise']:.3f}  done at {time.perf_counter() - start_all:7.1f} s", flush=True)
+        print(
+            f"{case['group']:<40} {case['name']:<22} {case['noise']:.3f}  done at {time.perf_counter() - start_all:7.1f} s",
+            flush=True,
+        )
     pcl.close()
     total = time.perf_counter() - start_all
     args.output.parent.mkdir(parents=True, exist_ok=True)
@@ -279,13 +331,26 @@ def render(rows, names: dict, args, total, reused) -> str:
     """docs/quality.md: the no-ground-truth table, the targets, the Score-Denoise table, the oracle table, the groups."""
     cmd = "python benchmarks/quality.py" + (" --quick" if args.quick else "")
     if reused == len(rows):  # a re-rendering: its minute says nothing of the benchmark's cost
-        when = [f"# Denoising quality (`{cmd}`, on {platform.machine()}, {os.cpu_count()} cores)", "",
-                f"This page was rewritten from the rows of earlier runs (`--reuse`, all {len(rows)} reused); "
-                f"from scratch the benchmark took about {FROM_SCRATCH_MINUTES} min on this machine.", ""]
+        when = [
+            f"# Denoising quality (`{cmd}`, on {platform.machine()}, {os.cpu_count()} cores)",
+            "",
+            f"This page was rewritten from the rows of earlier runs (`--reuse`, all {len(rows)} reused); "
+            f"from scratch the benchmark took about {FROM_SCRATCH_MINUTES} min on this machine.",
+            "",
+        ]
     else:
-        when = [f"# Denoising quality (`{cmd}`, {total / 60:.0f} min on {platform.machine()}, {os.cpu_count()} cores)", "",
-                *([f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.", ""]
-                  if reused else [])]
+        when = [
+            f"# Denoising quality (`{cmd}`, {total / 60:.0f} min on {platform.machine()}, {os.cpu_count()} cores)",
+            "",
+            *(
+                [
+                    f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.",
+                    "",
+                ]
+                if reused
+                else []
+            ),
+        ]
     lines = [
         *when,
         "Mean over the shapes of each group; Chamfer and P2M/P2S x 1e4 in the unit-sphere frame (lower is better).",
@@ -294,23 +359,47 @@ def render(rows, names: dict, args, total, reused) -> str:
     by_group = defaultdict(list)
     for row in rows:
         by_group[row["group"]].append(row)
-    lines += ["", "## What a user gets: no parameter chosen against the truth", "", "P2M (meshes) or P2S (clouds) x 1e4.", "",
-              *summary(by_group, names[DEFAULTS])]
-    lines += ["", "![P2M and P2S against the noise level: ours and the peers at their documented settings](quality.png)", "",
-              "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level (table above)."]
+    lines += [
+        "",
+        "## What a user gets: no parameter chosen against the truth",
+        "",
+        "P2M (meshes) or P2S (clouds) x 1e4.",
+        "",
+        *summary(by_group, names[DEFAULTS]),
+    ]
+    lines += [
+        "",
+        "![P2M and P2S against the noise level: ours and the peers at their documented settings](quality.png)",
+        "",
+        "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level (table above).",
+    ]
     lines += ["", "## Targets (issue 11)", "", *targets(rows)]
     mesh_groups = [g for g in by_group if g.startswith("meshes")]
     if mesh_groups:
         lines += ["", *score_denoise(rows, mesh_groups, names)]
-    lines += ["", f"## With an oracle k (k in {{{', '.join(map(str, K_GRID))}}} chosen against the truth on a validation draw)", "",
-              *summary(by_group, ["noisy input", *names[ORACLE]])]
-    lines += ["", "![each stage of the paper switched off in turn, its error over the paper's defaults](quality_stages.png)"]
+    lines += [
+        "",
+        f"## With an oracle k (k in {{{', '.join(map(str, K_GRID))}}} chosen against the truth on a validation draw)",
+        "",
+        *summary(by_group, ["noisy input", *names[ORACLE]]),
+    ]
+    lines += [
+        "",
+        "![each stage of the paper switched off in turn, its error over the paper's defaults](quality_stages.png)",
+    ]
     for group, group_rows in by_group.items():
         noises = sorted({r["noise"] for r in group_rows})
         second = group_rows[0]["second_name"]
         header = " | ".join(f"CD {n:.1%} | {second} {n:.1%}" for n in noises)
-        lines += ["", f"## {group}", "", "k: the fixed k, or the most frequent choice of the oracle search; time: mean seconds per cloud.", "",
-                  f"| method | {header} | k | time (s) |", "|---|" + "---:|" * (2 * len(noises) + 2)]
+        lines += [
+            "",
+            f"## {group}",
+            "",
+            "k: the fixed k, or the most frequent choice of the oracle search; time: mean seconds per cloud.",
+            "",
+            f"| method | {header} | k | time (s) |",
+            "|---|" + "---:|" * (2 * len(noises) + 2),
+        ]
         for method in dict.fromkeys(names[DEFAULTS] + names[ORACLE]):
             lines.append(group_line(method, [r for r in group_rows if r["method"] == method], noises))
     return "\n".join(lines) + "\n"
@@ -328,7 +417,11 @@ def group_line(method: str, mrows: list, noises) -> str:
     return f"| {label} | " + " | ".join(cells) + f" | {k} | {seconds:.2f} |"
 
 
-PRESET, PAPER, JET_ORACLE = "rpca_torch, preset('auto')", "rpca_torch, paper defaults (k = 16)", "CGAL jet_smooth_point_set"
+PRESET, PAPER, JET_ORACLE = (
+    "rpca_torch, preset('auto')",
+    "rpca_torch, paper defaults (k = 16)",
+    "CGAL jet_smooth_point_set",
+)
 PRESET_ORACLE = "preset('auto'), k searched"
 SHARP, SHARP_ORACLE = "rpca_torch, preset('sharp')", "preset('sharp'), k searched"
 # benchmarks/train.py and benchmarks/calibrate_auto_k.py fit to other samples of these (in-sample shapes).
@@ -344,18 +437,28 @@ def targets(rows) -> list:
     if mesh:
         wins = [value[(*c, PRESET)]["second"] <= value[(*c, JET_ORACLE)]["second"] for c in mesh]
         unseen = [w for c, w in zip(mesh, wins) if c[1] not in TRAINING_MESHES]
-        ratio = [value[(*c, PRESET)]["second"] / value[(*c, PRESET_ORACLE)]["second"] for c in mesh if (*c, PRESET_ORACLE) in value]
-        lines += [f"- preset('auto'), no k given, at or below CGAL jet's oracle-k P2M: {sum(wins)} of {len(mesh)} mesh cases "
-                  f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes its calibration never saw (not {', '.join(TRAINING_MESHES)}): "
-                  f"{sum(unseen)} of {len(unseen)}.",
-                  f"- preset('auto') over our own oracle-k preset, P2M, mean ratio over the mesh cases: {np.mean(ratio):.3f} (target <= 1.10)."]
+        ratio = [
+            value[(*c, PRESET)]["second"] / value[(*c, PRESET_ORACLE)]["second"]
+            for c in mesh
+            if (*c, PRESET_ORACLE) in value
+        ]
+        lines += [
+            f"- preset('auto'), no k given, at or below CGAL jet's oracle-k P2M: {sum(wins)} of {len(mesh)} mesh cases "
+            f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes its calibration never saw (not {', '.join(TRAINING_MESHES)}): "
+            f"{sum(unseen)} of {len(unseen)}.",
+            f"- preset('auto') over our own oracle-k preset, P2M, mean ratio over the mesh cases: {np.mean(ratio):.3f} (target <= 1.10).",
+        ]
     every = [c for c in cases if (*c, PRESET) in value and (*c, PAPER) in value]
     worse = sorted(((value[(*c, PRESET)]["second"] / value[(*c, PAPER)]["second"], c) for c in every), reverse=True)
     over = [f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {w:.2f}" for w, c in worse if w > 1.05]
-    lines.append(f"- preset('auto') over the paper's defaults, worst cloud: {worse[0][0]:.2f}; clouds more than 5 % worse: "
-                 f"{len(over)} of {len(every)}" + (f" ({'; '.join(over)})" if over else "") + ".")
+    lines.append(
+        f"- preset('auto') over the paper's defaults, worst cloud: {worse[0][0]:.2f}; clouds more than 5 % worse: "
+        f"{len(over)} of {len(every)}" + (f" ({'; '.join(over)})" if over else "") + "."
+    )
     cost = [value[(*c, PRESET)]["seconds"] / max(value[(*c, PAPER)]["seconds"], 1e-9) for c in every]
-    lines.append(f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest {max(cost):.1f}x (target <= 2x).")
+    lines.append(
+        f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest {max(cost):.1f}x (target <= 2x)."
+    )
     return lines + sharp_against_auto(value, cases)
 
 
@@ -370,12 +473,14 @@ def sharp_against_auto(value, cases) -> list:
     mesh = [c for c in both if c[0].startswith("meshes") and (*c, JET_ORACLE) in value]
     wins = [c for c in mesh if value[(*c, SHARP)]["second"] <= value[(*c, JET_ORACLE)]["second"]]
     unseen = [c for c in mesh if c[1] not in TRAINING_MESHES]
-    return [f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; on the "
-            f"meshes preset('auto')'s calibration never saw: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
-            f"- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean {np.exp(np.log(ratio).mean()):.2f}, "
-            f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; worst: "
-            + "; ".join(f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {r:.2f}" for r, c in worst)
-            + f". Time: median {np.median(cost):.1f}x preset('auto')'s."]
+    return [
+        f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; on the "
+        f"meshes preset('auto')'s calibration never saw: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
+        f"- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean {np.exp(np.log(ratio).mean()):.2f}, "
+        f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; worst: "
+        + "; ".join(f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {r:.2f}" for r, c in worst)
+        + f". Time: median {np.median(cost):.1f}x preset('auto')'s.",
+    ]
 
 
 # P2M x 1e4 from the P2P-Bridge paper's table (Vogel et al., ECCV 2024), PU-Net's 20 test meshes:
@@ -394,18 +499,40 @@ def score_denoise(rows, mesh_groups, names) -> list:
     """P2M on the Score-Denoise protocol beside the published numbers (a different set of 20 meshes)."""
     columns = [(g, n) for g in mesh_groups for n in sorted({r["noise"] for r in rows if r["group"] == g})]
     head = " | ".join(f"{g.split(',')[1].split()[0]} {n:.0%}" for g, n in columns)
-    lines = ["## The Score-Denoise protocol (P2M x 1e4)", "",
-             "Poisson-disk samples of 10K and 50K points, unit sphere, Gaussian noise of 1, 2, 3 % of the radius, "
-             "P2M as PyTorch3D's point_mesh_face_distance. The published rows are PU-Net's 20 test meshes, not ours: "
-             f"ours are {', '.join(SCORE_DENOISE_MESHES)} (both in that test set) and, below them, all 5 meshes here. "
-             "The learned methods were trained on PU-Net's training meshes; nothing of ours saw Icosahedron or fandisk "
-             f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto').", "",
-             f"| method | meshes | {head} |", "|---|---|" + "---:|" * len(columns)]
-    chosen = [PRESET, SHARP, PAPER, f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})", PRESET_ORACLE, SHARP_ORACLE, JET_ORACLE]
+    lines = [
+        "## The Score-Denoise protocol (P2M x 1e4)",
+        "",
+        "Poisson-disk samples of 10K and 50K points, unit sphere, Gaussian noise of 1, 2, 3 % of the radius, "
+        "P2M as PyTorch3D's point_mesh_face_distance. The published rows are PU-Net's 20 test meshes, not ours: "
+        f"ours are {', '.join(SCORE_DENOISE_MESHES)} (both in that test set) and, below them, all 5 meshes here. "
+        "The learned methods were trained on PU-Net's training meshes; nothing of ours saw Icosahedron or fandisk "
+        f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto').",
+        "",
+        f"| method | meshes | {head} |",
+        "|---|---|" + "---:|" * len(columns),
+    ]
+    chosen = [
+        PRESET,
+        SHARP,
+        PAPER,
+        f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})",
+        PRESET_ORACLE,
+        SHARP_ORACLE,
+        JET_ORACLE,
+    ]
     for subset, label in ((SCORE_DENOISE_MESHES, "Icosahedron, fandisk"), (None, "all 5")):
         for method in chosen:
-            values = [[r["second"] for r in rows if r["group"] == g and r["noise"] == n and r["method"] == method
-                       and (subset is None or r["shape"] in subset)] for g, n in columns]
+            values = [
+                [
+                    r["second"]
+                    for r in rows
+                    if r["group"] == g
+                    and r["noise"] == n
+                    and r["method"] == method
+                    and (subset is None or r["shape"] in subset)
+                ]
+                for g, n in columns
+            ]
             if all(values):
                 lines.append(f"| {method} | {label} | " + " | ".join(f"{np.mean(v):.2f}" for v in values) + " |")
     if len(columns) == len(next(iter(PUBLISHED_P2M.values()))):
@@ -417,21 +544,46 @@ def score_denoise(rows, mesh_groups, names) -> list:
 def summary(by_group, method_names) -> list:
     """One row per method, one column per group and noise level: the second metric."""
     columns = [(group, n) for group, group_rows in by_group.items() for n in sorted({r["noise"] for r in group_rows})]
-    short = {group: group.split(",")[0].replace("meshes", "mesh").replace(" clouds", "") + " " + group.split(",")[1].split()[0] for group in by_group}
-    lines = ["| method | " + " | ".join(f"{short[g]} {n:.1%}" for g, n in columns) + " |", "|---|" + "---:|" * len(columns)]
+    short = {
+        group: group.split(",")[0].replace("meshes", "mesh").replace(" clouds", "")
+        + " "
+        + group.split(",")[1].split()[0]
+        for group in by_group
+    }
+    lines = [
+        "| method | " + " | ".join(f"{short[g]} {n:.1%}" for g, n in columns) + " |",
+        "|---|" + "---:|" * len(columns),
+    ]
     for method in method_names:
-        values = [np.mean([r["second"] for r in by_group[g] if r["method"] == method and r["noise"] == n]) for g, n in columns]
+        values = [
+            np.mean([r["second"] for r in by_group[g] if r["method"] == method and r["noise"] == n]) for g, n in columns
+        ]
         lines.append(f"| {method.strip()} | " + " | ".join(f"{v:.2f}" for v in values) + " |")
     return lines
 
 
 # The plots' panels: (title, group) and their series, at most 6 a panel.
-PLOT_GROUPS = (("meshes, 10K points", "meshes, 10K Poisson-disk"), ("meshes, 50K points", "meshes, 50K Poisson-disk"),
-               ("PU-Net clouds, 5K points", "PU-Net clouds, 5K"))
-PEER_SERIES = ("noisy input", "rpca_torch, paper defaults (k = 16)", "rpca_torch, preset('auto')", SHARP,
-               f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})", f"CGAL bilateral_smooth_point_set (k = {CGAL_BILATERAL_K})")
-STAGE_SERIES = ("rpca_torch (paper defaults)", "  weighting='uniform'", "  shift=False", "  shrink=False", "  bias_correction=False",
-                "plain PCA projection")
+PLOT_GROUPS = (
+    ("meshes, 10K points", "meshes, 10K Poisson-disk"),
+    ("meshes, 50K points", "meshes, 50K Poisson-disk"),
+    ("PU-Net clouds, 5K points", "PU-Net clouds, 5K"),
+)
+PEER_SERIES = (
+    "noisy input",
+    "rpca_torch, paper defaults (k = 16)",
+    "rpca_torch, preset('auto')",
+    SHARP,
+    f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})",
+    f"CGAL bilateral_smooth_point_set (k = {CGAL_BILATERAL_K})",
+)
+STAGE_SERIES = (
+    "rpca_torch (paper defaults)",
+    "  weighting='uniform'",
+    "  shift=False",
+    "  shrink=False",
+    "  bias_correction=False",
+    "plain PCA projection",
+)
 
 
 def plot(rows, setting: str, series, title: str, path: Path, relative_to: Optional[str] = None) -> None:
@@ -450,7 +602,12 @@ def plot(rows, setting: str, series, title: str, path: Path, relative_to: Option
         noises = sorted({r["noise"] for r in mine})
 
         def mean(method):
-            return np.array([np.mean([r["second"] for r in mine if r["method"] == method and r["noise"] == n] or [np.nan]) for n in noises])
+            return np.array(
+                [
+                    np.mean([r["second"] for r in mine if r["method"] == method and r["noise"] == n] or [np.nan])
+                    for n in noises
+                ]
+            )
 
         base = mean(relative_to) if relative_to else 1.0
         for method in series:
@@ -476,9 +633,21 @@ def plot(rows, setting: str, series, title: str, path: Path, relative_to: Option
 def plots(rows, output: Path) -> None:
     """The page's two pictures: does ours beat the peers (what a user gets), and what each stage
     of the paper does (the ablations, each at its oracle k, against all stages on)."""
-    plot(rows, DEFAULTS, PEER_SERIES, "What a user gets: no parameter chosen against the truth (lower is better)", output.with_suffix(".png"))
-    plot(rows, ORACLE, STAGE_SERIES, "What each stage does: error with one switched off, over the paper's (above 1: the stage helps)",
-         output.with_name(output.stem + "_stages.png"), relative_to=STAGE_SERIES[0])
+    plot(
+        rows,
+        DEFAULTS,
+        PEER_SERIES,
+        "What a user gets: no parameter chosen against the truth (lower is better)",
+        output.with_suffix(".png"),
+    )
+    plot(
+        rows,
+        ORACLE,
+        STAGE_SERIES,
+        "What each stage does: error with one switched off, over the paper's (above 1: the stage helps)",
+        output.with_name(output.stem + "_stages.png"),
+        relative_to=STAGE_SERIES[0],
+    )
 
 
 if __name__ == "__main__":

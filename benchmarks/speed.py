@@ -66,11 +66,14 @@ def stage_times(x: torch.Tensor, **kwargs) -> dict:
     return out
 
 
-PEAK_MEMORY = """
+PEAK_MEMORY = (
+    """
 import sys, torch
 from rpca_torch import rpca_denoise
 from rpca_torch.data import gaussian_noise, sphere
-""" + PEAK_MB_SOURCE + """
+"""
+    + PEAK_MB_SOURCE
+    + """
 n, chunk = int(sys.argv[1]), int(sys.argv[2])
 g = torch.Generator().manual_seed(0)
 x = gaussian_noise(sphere(n, generator=g).points, 0.01, g)
@@ -79,10 +82,13 @@ out = rpca_denoise(x, 16, chunk_size=chunk).points
 torch.save(out, sys.argv[3])
 print(before, peak_mb())
 """
+)
 
 
 def peak_memory(n: int, chunk: int, out: Path):
-    res = subprocess.run([sys.executable, "-c", PEAK_MEMORY, str(n), str(chunk), str(out)], capture_output=True, text=True, check=True)
+    res = subprocess.run(
+        [sys.executable, "-c", PEAK_MEMORY, str(n), str(chunk), str(out)], capture_output=True, text=True, check=True
+    )
     before, peak = map(float, res.stdout.split())
     return before, peak
 
@@ -113,7 +119,11 @@ def peer_pcl(points: np.ndarray, repeats: int):
     radius = float(np.mean(cKDTree(points).query(points[:2000], k=16)[0][:, -1]))  # ~16 neighbours
     with tempfile.TemporaryDirectory() as tmp:
         np.save(Path(tmp) / "x.npy", points)
-        res = subprocess.run(["/usr/bin/python3", "-c", PCL_MLS, str(Path(tmp) / "x.npy"), str(radius), str(repeats)], capture_output=True, text=True)
+        res = subprocess.run(
+            ["/usr/bin/python3", "-c", PCL_MLS, str(Path(tmp) / "x.npy"), str(radius), str(repeats)],
+            capture_output=True,
+            text=True,
+        )
     return float(res.stdout) if res.returncode == 0 else None
 
 
@@ -124,7 +134,9 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
         import open3d as o3d
 
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        out["Open3D estimate_normals"] = timed(lambda: cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16)), repeats)
+        out["Open3D estimate_normals"] = timed(
+            lambda: cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16)), repeats
+        )
     except ImportError:
         out["Open3D estimate_normals"] = None
     try:
@@ -148,7 +160,9 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
     try:
         import torch_cluster
 
-        out["torch_cluster.knn"] = timed(lambda: torch_cluster.knn(x, x, 16, num_workers=torch.get_num_threads()), repeats)
+        out["torch_cluster.knn"] = timed(
+            lambda: torch_cluster.knn(x, x, 16, num_workers=torch.get_num_threads()), repeats
+        )
     except ImportError:
         out["torch_cluster.knn"] = None
     return out
@@ -191,7 +205,10 @@ def main() -> None:
     device = torch.device(args.device)
     repeats = 1 if args.quick else 3
     sizes = [10_000, 100_000] if args.quick else [10_000, 100_000, 1_000_000]
-    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)", "device": str(device)}
+    report = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)",
+        "device": str(device),
+    }
     if device.type == "cuda":
         report["device"] += f" ({torch.cuda.get_device_name(device)})"
     print(report, flush=True)
@@ -241,8 +258,17 @@ def main() -> None:
 
 
 def render(report: dict, args) -> str:
-    cmd = "python benchmarks/speed.py" + (" --quick" if args.quick else "") + (f" --device {args.device}" if args.device != "cpu" else "")
-    lines = [f"# Speed (`{cmd}`)", "", f"Machine: {report['machine']}; device: {report['device']}. k = 16, float32.", ""]
+    cmd = (
+        "python benchmarks/speed.py"
+        + (" --quick" if args.quick else "")
+        + (f" --device {args.device}" if args.device != "cpu" else "")
+    )
+    lines = [
+        f"# Speed (`{cmd}`)",
+        "",
+        f"Machine: {report['machine']}; device: {report['device']}. k = 16, float32.",
+        "",
+    ]
     single = report["single"]
     if single and "peers" in single[0]:
         peer_names = list(single[0]["peers"])
@@ -256,16 +282,29 @@ def render(report: dict, args) -> str:
             o3d = row["peers"].get("Open3D estimate_normals")
             ratio = f"{row['rpca_denoise'] / o3d:.2f}" if o3d else "n/a"
             cells = " | ".join(fmt(row["peers"][p]) for p in peer_names)
-            lines.append(f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | {cells} | {ratio} |")
-        lines += ["", "## Where the time goes (one profiled run of the defaults)", "",
-                  "| shape | N | knn | statistics | eigen | stages | rest |", "|---|---:|---:|---:|---:|---:|---:|"]
+            lines.append(
+                f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | {cells} | {ratio} |"
+            )
+        lines += [
+            "",
+            "## Where the time goes (one profiled run of the defaults)",
+            "",
+            "| shape | N | knn | statistics | eigen | stages | rest |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
         for row in single:
             st = row["stages"]
-            lines.append(f"| {row['shape']} | {row['n']:,} | " + " | ".join(fmt(st[s]) for s in ("knn", "statistics", "eigen", "stages", "rest")) + " |")
+            lines.append(
+                f"| {row['shape']} | {row['n']:,} | "
+                + " | ".join(fmt(st[s]) for s in ("knn", "statistics", "eigen", "stages", "rest"))
+                + " |"
+            )
     else:
         lines += ["| shape | N | rpca_denoise | recompute_knn=False |", "|---|---:|---:|---:|"]
         for row in single:
-            lines.append(f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} |")
+            lines.append(
+                f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} |"
+            )
     if "memory" in report:
         m = report["memory"]
         lines += [
@@ -289,7 +328,9 @@ def render(report: dict, args) -> str:
         "",
     ]
     for name, r in report["backward"].items():
-        lines.append(f"- {name}: forward {fmt(r['forward_s'])}, backward {fmt(r['backward_s'])}, ratio {r['ratio']:.2f}")
+        lines.append(
+            f"- {name}: forward {fmt(r['forward_s'])}, backward {fmt(r['backward_s'])}, ratio {r['ratio']:.2f}"
+        )
     lines += ["", "## Growth in N (sphere): time per point relative to N = 1e4", ""]
     lines += [f"- N = {int(n):,}: {g:.2f}" for n, g in report["growth"].items()]
     return "\n".join(lines) + "\n"

@@ -70,7 +70,9 @@ def evaluate(methods: dict, data: dict) -> dict:
             for method, fn in methods.items():
                 with torch.no_grad():
                     out = fn(noisy)
-                table[(method, name, sigma)] = 1e4 * float(point_to_mesh_distance(out.double(), mesh.vertices, mesh.faces).total)
+                table[(method, name, sigma)] = 1e4 * float(
+                    point_to_mesh_distance(out.double(), mesh.vertices, mesh.faces).total
+                )
     return table
 
 
@@ -92,17 +94,26 @@ def main() -> None:
     try:
         from baselines import cgal_jet_smooth
 
-        methods["CGAL jet_smooth_point_set (k=16)"] = lambda x: torch.as_tensor(cgal_jet_smooth(x.double().numpy(), 16)).float()
+        methods["CGAL jet_smooth_point_set (k=16)"] = lambda x: torch.as_tensor(
+            cgal_jet_smooth(x.double().numpy(), 16)
+        ).float()
     except ImportError:
         pass
     table = evaluate(methods, shapes(TEST))
     lines = [
         f"# The learned filter (`python benchmarks/train.py --steps {args.steps}`, {(time.perf_counter() - start) / 60:.0f} min)",
         "",
-        "Trained on " + ", ".join(TRAIN) + "; tested on " + ", ".join(TEST) + " (unseen). Point-to-mesh distance x 1e4, lower is better.",
+        "Trained on "
+        + ", ".join(TRAIN)
+        + "; tested on "
+        + ", ".join(TEST)
+        + " (unseen). Point-to-mesh distance x 1e4, lower is better.",
         "",
         "Learned values (paper: all 1): "
-        + ", ".join(f"{n} = {json.dumps([round(x, 3) for x in v] if isinstance(v, list) else round(v, 3))}" for n, v in learned.items()),
+        + ", ".join(
+            f"{n} = {json.dumps([round(x, 3) for x in v] if isinstance(v, list) else round(v, 3))}"
+            for n, v in learned.items()
+        ),
         "",
         "| method | " + " | ".join(f"{n.split('.')[0]} {s:.0%}" for n in TEST for s in NOISES) + " |",
         "|---|" + "---:|" * (len(TEST) * len(NOISES)),

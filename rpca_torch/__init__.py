@@ -8,8 +8,21 @@ from .outliers import outlier_scores, remove_outliers
 from .tiling import rpca_denoise_tiled
 
 __all__ = [
-    "OPTION_NAMES", "CloudDecision", "DenoiseOptions", "FilterParams", "RPCADenoise", "RPCADenoiser", "RPCAResult", "auto_k",
-    "estimate_normals", "knn", "knn_points", "outlier_scores", "remove_outliers", "rpca_denoise", "rpca_denoise_tiled",
+    "OPTION_NAMES",
+    "CloudDecision",
+    "DenoiseOptions",
+    "FilterParams",
+    "RPCADenoise",
+    "RPCADenoiser",
+    "RPCAResult",
+    "auto_k",
+    "estimate_normals",
+    "knn",
+    "knn_points",
+    "outlier_scores",
+    "remove_outliers",
+    "rpca_denoise",
+    "rpca_denoise_tiled",
 ]
 
 
@@ -20,4 +33,6 @@ def __getattr__(name: str):
 
         return RPCADenoise
     raise AttributeError(f"module 'rpca_torch' has no attribute {name!r}")
+
+
 __version__ = "0.1.0"

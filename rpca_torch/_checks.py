@@ -27,13 +27,9 @@ def check_points(x: torch.Tensor, name: str = "x") -> None:
     if x.device.type == "meta":
         raise ValueError(f"{name} is a meta tensor, which holds no values to denoise")
     if not x.is_floating_point():
-        raise TypeError(
-            f"{name} must have a floating dtype (float16, bfloat16, float32 or float64), got {x.dtype}"
-        )
+        raise TypeError(f"{name} must have a floating dtype (float16, bfloat16, float32 or float64), got {x.dtype}")
     if x.dim() not in (2, 3):
-        raise ValueError(
-            f"{name} must have shape (N, D) or (B, N, D), got {x.dim()} dimensions: {tuple(x.shape)}"
-        )
+        raise ValueError(f"{name} must have shape (N, D) or (B, N, D), got {x.dim()} dimensions: {tuple(x.shape)}")
     if x.shape[-1] not in (2, 3):
         raise ValueError(
             f"{name} must hold 2-D or 3-D points (last dimension 2 or 3), got last dimension {x.shape[-1]}"
@@ -77,7 +73,9 @@ def check_strength(value, name: str, low: float = -math.inf, high: float = math.
     """Return a continuous strength (a real number or a 0-dim floating tensor), finite and in [low, high]."""
     if isinstance(value, torch.Tensor):
         if value.dim() != 0 or not value.is_floating_point():
-            raise TypeError(f"{name} must be a number or a 0-dim floating tensor, got a {value.dtype} tensor of shape {tuple(value.shape)}")
+            raise TypeError(
+                f"{name} must be a number or a 0-dim floating tensor, got a {value.dtype} tensor of shape {tuple(value.shape)}"
+            )
         number = float(value.detach())
     elif isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)):
         number = value = float(value)

@@ -127,8 +127,12 @@ def choose_sizes(
 
 
 def choose_cloud_sizes(
-    eigenvalues: torch.Tensor, candidates: Sequence[int], available: torch.Tensor, cloud: torch.Tensor,
-    num_clouds: int, noisy: Optional[torch.Tensor] = None,
+    eigenvalues: torch.Tensor,
+    candidates: Sequence[int],
+    available: torch.Tensor,
+    cloud: torch.Tensor,
+    num_clouds: int,
+    noisy: Optional[torch.Tensor] = None,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """Per cloud (num_clouds,), the size k="auto" uses: the largest candidate whose residual quantile
     the cloud's noise floor explains (module constants above); the smallest candidate if none does.
@@ -159,7 +163,9 @@ def choose_cloud_sizes(
         rows = residuals[mine]
         if decide:
             wide = lam[mine, candidates.index(AUTO_K_ISOTROPY_SIZE)]
-            noisy[b] = bool((wide[:, 0] / wide[:, 1].clamp(min=torch.finfo(wide.dtype).tiny)).median() >= AUTO_K_ISOTROPY)
+            noisy[b] = bool(
+                (wide[:, 0] / wide[:, 1].clamp(min=torch.finfo(wide.dtype).tiny)).median() >= AUTO_K_ISOTROPY
+            )
         floor = rows[:, candidates.index(AUTO_K_REFERENCE)].median()
         # kthvalue, not torch.quantile, which refuses more than 2^24 elements.
         rank = max(1, min(len(rows), round(AUTO_K_QUANTILE * len(rows))))

@@ -66,43 +66,116 @@ def build_parser() -> argparse.ArgumentParser:
         "128+N stopped by signal N. Under torchrun (RANK/WORLD_SIZE set) each process takes a disjoint share of the files.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("inputs", nargs="+", metavar="INPUT", help="files, folders or glob patterns (" + ", ".join(sorted(FORMATS)) + ")")
-    parser.add_argument("-o", "--output-dir", required=True, type=Path, default=argparse.SUPPRESS, help="folder for the denoised files")
+    parser.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="files, folders or glob patterns (" + ", ".join(sorted(FORMATS)) + ")",
+    )
+    parser.add_argument(
+        "-o", "--output-dir", required=True, type=Path, default=argparse.SUPPRESS, help="folder for the denoised files"
+    )
     parser.add_argument("-r", "--recursive", action="store_true", help="search folders recursively")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="paper",
-                        help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
-                        "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them)")
-    parser.add_argument("--k", type=_size, default=argparse.SUPPRESS,
-                        help="neighbourhood size, or auto: chosen per cloud from its residuals "
-                        "(default: the preset's, 16 for paper; a cloud of fewer points uses all of them)")
-    parser.add_argument("--iterations", type=_size, default=argparse.SUPPRESS,
-                        help="passes before the bias correction, or auto (default: the preset's, 1 for paper)")
-    parser.add_argument("--sharpness-angle", type=float, default=argparse.SUPPRESS, metavar="DEGREES",
-                        help="keep edges whose faces meet at more than about this angle, in (0, 90) (default: the preset's, "
-                        "20 for sharp, none otherwise)")
-    parser.add_argument("--weighting", choices=WEIGHTINGS, default="inverse", help="robust 1/d weights or uniform (classic PCA)")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="paper",
+        help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
+        "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them)",
+    )
+    parser.add_argument(
+        "--k",
+        type=_size,
+        default=argparse.SUPPRESS,
+        help="neighbourhood size, or auto: chosen per cloud from its residuals "
+        "(default: the preset's, 16 for paper; a cloud of fewer points uses all of them)",
+    )
+    parser.add_argument(
+        "--iterations",
+        type=_size,
+        default=argparse.SUPPRESS,
+        help="passes before the bias correction, or auto (default: the preset's, 1 for paper)",
+    )
+    parser.add_argument(
+        "--sharpness-angle",
+        type=float,
+        default=argparse.SUPPRESS,
+        metavar="DEGREES",
+        help="keep edges whose faces meet at more than about this angle, in (0, 90) (default: the preset's, "
+        "20 for sharp, none otherwise)",
+    )
+    parser.add_argument(
+        "--weighting", choices=WEIGHTINGS, default="inverse", help="robust 1/d weights or uniform (classic PCA)"
+    )
     parser.add_argument("--no-shift", action="store_true", help="turn off the feature-preserving shift")
     parser.add_argument("--no-shrink", action="store_true", help="turn off the shrinkage prevention")
-    parser.add_argument("--no-bias-correction", action="store_true", help="one pass instead of the bootstrap correction 2F(P) - F(F(P))")
+    parser.add_argument(
+        "--no-bias-correction", action="store_true", help="one pass instead of the bootstrap correction 2F(P) - F(F(P))"
+    )
     parser.add_argument("--knn-backend", choices=KNN_BACKENDS, default="auto", help="neighbour search")
-    parser.add_argument("--device", default="cpu", type=_device, help="cpu, cuda, cuda:N or mps (under torchrun, cuda means cuda:LOCAL_RANK)")
-    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32",
-                        help="compute precision (each file is moved to its own unit frame in float64 first, "
-                        "so float32 keeps the file's precision at any scale)")
-    parser.add_argument("--batch-size", type=int, default=1, help="clouds denoised together as one padded batch (a failing batch is retried cloud by cloud)")
-    parser.add_argument("--workers", type=int, default=0, help="processes reading files ahead of the filter (0: read in the main process)")
-    parser.add_argument("--normals", action="store_true", help="also write the estimated normals: into fields named nx ny nz, else as three new ones")
-    parser.add_argument("--format", choices=sorted({s.lstrip(".") for s in FORMATS}), help="output format (default: the input's)")
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        type=_device,
+        help="cpu, cuda, cuda:N or mps (under torchrun, cuda means cuda:LOCAL_RANK)",
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=("float32", "float64"),
+        default="float32",
+        help="compute precision (each file is moved to its own unit frame in float64 first, "
+        "so float32 keeps the file's precision at any scale)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=1,
+        help="clouds denoised together as one padded batch (a failing batch is retried cloud by cloud)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="processes reading files ahead of the filter (0: read in the main process)",
+    )
+    parser.add_argument(
+        "--normals",
+        action="store_true",
+        help="also write the estimated normals: into fields named nx ny nz, else as three new ones",
+    )
+    parser.add_argument(
+        "--format", choices=sorted({s.lstrip(".") for s in FORMATS}), help="output format (default: the input's)"
+    )
     existing = parser.add_mutually_exclusive_group()
-    existing.add_argument("--skip-existing", action="store_true", help="leave outputs that already exist (resume an interrupted run)")
-    existing.add_argument("--overwrite", action="store_true",
-                          help="replace existing outputs; also allows writing into an input's own folder (never over an input)")
-    parser.add_argument("--report", type=Path, help="write a JSON line per file (path, output, status, points, seconds, error, and what the "
-                        "filter did: k, passes, noise, bias_correction) as files finish, and print a line per file at the end")
-    parser.add_argument("--preview", type=Path, metavar="DIR",
-                        help="also write a before/after PNG per file into DIR (named after the output, plus .png; needs matplotlib)")
-    parser.add_argument("--rendezvous-timeout", type=float, default=120.0, help="seconds to wait for the other processes of a distributed run")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line; failures are still listed")
+    existing.add_argument(
+        "--skip-existing", action="store_true", help="leave outputs that already exist (resume an interrupted run)"
+    )
+    existing.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace existing outputs; also allows writing into an input's own folder (never over an input)",
+    )
+    parser.add_argument(
+        "--report",
+        type=Path,
+        help="write a JSON line per file (path, output, status, points, seconds, error, and what the "
+        "filter did: k, passes, noise, bias_correction) as files finish, and print a line per file at the end",
+    )
+    parser.add_argument(
+        "--preview",
+        type=Path,
+        metavar="DIR",
+        help="also write a before/after PNG per file into DIR (named after the output, plus .png; needs matplotlib)",
+    )
+    parser.add_argument(
+        "--rendezvous-timeout",
+        type=float,
+        default=120.0,
+        help="seconds to wait for the other processes of a distributed run",
+    )
+    parser.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress bar and no summary line; failures are still listed"
+    )
     return parser
 
 
@@ -200,11 +273,21 @@ def execute(run: Run, args: argparse.Namespace) -> int:
     if run.rank == 0:
         if run.report is not None and not run.report.finish(records):
             code = EXIT_FAILED
-        _summary(records, time.perf_counter() - start, run.world, args.quiet, stopped, len(run.jobs) + len(run.unusable), bool(args.report))
+        _summary(
+            records,
+            time.perf_counter() - start,
+            run.world,
+            args.quiet,
+            stopped,
+            len(run.jobs) + len(run.unusable),
+            bool(args.report),
+        )
     return 128 + int(stopped) if stopped else code
 
 
-def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: Optional[str]) -> Tuple[List[Job], List[Tuple[str, str]]]:
+def collect_jobs(
+    inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: Optional[str]
+) -> Tuple[List[Job], List[Tuple[str, str]]]:
     """The jobs, sorted by input path: each input file with its target, the output folder plus the
     file's path relative to the folder it was found in (a file or glob match: its own folder;
     symbolic links are not followed out of it). A folder's scan skips the output folder. A file
@@ -216,16 +299,25 @@ def collect_jobs(inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: 
     for pattern in inputs:
         path = Path(pattern)
         if path.is_dir():  # never the outputs of an earlier run into a folder inside this one
-            candidates = [(m, m.relative_to(path)) for m in (path.rglob("*") if recursive else path.glob("*"))
-                          if m.is_file() and _is_cloud_name(m) and not _inside(m, outputs)]
+            candidates = [
+                (m, m.relative_to(path))
+                for m in (path.rglob("*") if recursive else path.glob("*"))
+                if m.is_file() and _is_cloud_name(m) and not _inside(m, outputs)
+            ]
         elif path.exists():
             candidates = [(path, Path(path.name))] if _is_cloud_name(path) else []
             if not candidates:
                 unusable.append((pattern, _why_not_a_cloud(path)))
         else:
-            candidates = [(Path(m), Path(Path(m).name)) for m in glob.glob(pattern, recursive=recursive) if Path(m).is_file() and _is_cloud_name(Path(m))]
+            candidates = [
+                (Path(m), Path(Path(m).name))
+                for m in glob.glob(pattern, recursive=recursive)
+                if Path(m).is_file() and _is_cloud_name(Path(m))
+            ]
             if not candidates:
-                unusable.append((pattern, "no matching point-cloud file" if glob.has_magic(pattern) else "no such file"))
+                unusable.append(
+                    (pattern, "no matching point-cloud file" if glob.has_magic(pattern) else "no such file")
+                )
         for file, relative in candidates:
             target = output_dir / relative
             if fmt:
@@ -258,20 +350,26 @@ def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
         raise UsageError("no point-cloud files found in " + " ".join(args.inputs))
     output = args.output_dir.resolve()
     if output in {j.source.resolve().parent for j in jobs} and not args.overwrite:
-        raise UsageError(f"refusing to write into {args.output_dir}, the folder of an input; pass --overwrite to allow it")
+        raise UsageError(
+            f"refusing to write into {args.output_dir}, the folder of an input; pass --overwrite to allow it"
+        )
     by_target: Dict[Path, List[Job]] = {}
     for job in jobs:
         by_target.setdefault(job.target.resolve(), []).append(job)
     for target, same in by_target.items():
         if len(same) > 1:
-            raise UsageError(f"{' and '.join(str(j.source) for j in same)} would be written to the same output {same[0].target}; "
-                             "run them into separate output folders, or rename one")
+            raise UsageError(
+                f"{' and '.join(str(j.source) for j in same)} would be written to the same output {same[0].target}; "
+                "run them into separate output folders, or rename one"
+            )
     if args.report:
         report = args.report.resolve()
         clash = next((j for j in jobs if report in (j.source.resolve(), j.target.resolve())), None)
         if clash is not None:
             role = "input" if report == clash.source.resolve() else "output"
-            raise UsageError(f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose another path")
+            raise UsageError(
+                f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose another path"
+            )
         if report.is_dir():
             raise UsageError(f"--report {args.report} is a folder; give a file path")
     if args.preview is not None:
@@ -289,14 +387,22 @@ def distributed_environment() -> Tuple[int, int, int]:
     if raw["RANK"] is None and raw["WORLD_SIZE"] is None:
         return 0, 1, 0
     try:
-        rank, world, local_rank = (int(raw[n] if raw[n] is not None else default) for n, default in zip(names, ("0", "1", "0")))
+        rank, world, local_rank = (
+            int(raw[n] if raw[n] is not None else default) for n, default in zip(names, ("0", "1", "0"))
+        )
     except ValueError:
-        raise UsageError("RANK, WORLD_SIZE and LOCAL_RANK must be integers, got " + ", ".join(f"{n}={raw[n]!r}" for n in names)) from None
+        raise UsageError(
+            "RANK, WORLD_SIZE and LOCAL_RANK must be integers, got " + ", ".join(f"{n}={raw[n]!r}" for n in names)
+        ) from None
     if world < 1 or not 0 <= rank < world:
-        raise UsageError(f"RANK={rank} and WORLD_SIZE={world} do not describe a process of the run (0 <= RANK < WORLD_SIZE)")
+        raise UsageError(
+            f"RANK={rank} and WORLD_SIZE={world} do not describe a process of the run (0 <= RANK < WORLD_SIZE)"
+        )
     if world > 1 and not (os.environ.get("MASTER_ADDR") and os.environ.get("MASTER_PORT")):
-        raise UsageError(f"WORLD_SIZE={world} but MASTER_ADDR or MASTER_PORT is not set: stale variables from another run? "
-                         "Unset RANK and WORLD_SIZE, or start the command under torchrun")
+        raise UsageError(
+            f"WORLD_SIZE={world} but MASTER_ADDR or MASTER_PORT is not set: stale variables from another run? "
+            "Unset RANK and WORLD_SIZE, or start the command under torchrun"
+        )
     return rank, world, local_rank
 
 
@@ -308,9 +414,11 @@ def _rendezvous(timeout: float, world: int):
     try:
         dist.init_process_group("gloo", timeout=timedelta(seconds=timeout))
     except Exception as error:
-        raise UsageError(f"could not reach the other {world - 1} process(es) at {os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} "
-                         f"within {timeout:g} s ({type(error).__name__}); stale RANK/WORLD_SIZE in the environment? "
-                         "Unset them, or start the command under torchrun") from None
+        raise UsageError(
+            f"could not reach the other {world - 1} process(es) at {os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} "
+            f"within {timeout:g} s ({type(error).__name__}); stale RANK/WORLD_SIZE in the environment? "
+            "Unset them, or start the command under torchrun"
+        ) from None
     return dist.new_group(backend="gloo", timeout=timedelta(days=7))
 
 
@@ -363,7 +471,7 @@ def _write_all(file, data: bytes) -> None:
     """Write all of data to an unbuffered file (a raw write may take only part of it)."""
     view = memoryview(data)
     while view:
-        view = view[file.write(view):]
+        view = view[file.write(view) :]
 
 
 def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, add, where: Tuple[int, int]) -> None:
@@ -381,9 +489,15 @@ def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, a
             add(_record(job, "failed", error="the output exists; pass --skip-existing or --overwrite"))
         else:
             todo.append(job)
-    switches = dict(weighting=args.weighting, shift=not args.no_shift, shrink=not args.no_shrink,
-                    bias_correction=not args.no_bias_correction, knn_backend=args.knn_backend, iterations=args.iterations,
-                    sharpness_angle=args.sharpness_angle)
+    switches = dict(
+        weighting=args.weighting,
+        shift=not args.no_shift,
+        shrink=not args.no_shrink,
+        bias_correction=not args.no_bias_correction,
+        knn_backend=args.knn_backend,
+        iterations=args.iterations,
+        sharpness_angle=args.sharpness_angle,
+    )
     settings = (args.k, device, getattr(torch, args.dtype), switches, args.normals)
     preview = _preview_paths(args)
     progress = None if args.quiet else _progress(len(todo), *where)
@@ -591,8 +705,12 @@ def _decision_fields(decision: Optional[CloudDecision], k: Union[int, str], radi
     the correction; for a cloud it passed through (fewer than 3 points) no k, no pass, no noise."""
     if decision is None:
         return {"k": None, "passes": 0, "noise": None, "bias_correction": False}
-    return {"k": decision.k if decision.k is not None else k, "passes": decision.passes,
-            "noise": float(f"{decision.noise * radius:.4g}"), "bias_correction": decision.bias_correction}
+    return {
+        "k": decision.k if decision.k is not None else k,
+        "passes": decision.passes,
+        "noise": float(f"{decision.noise * radius:.4g}"),
+        "bias_correction": decision.bias_correction,
+    }
 
 
 def _describe(record: dict) -> str:
@@ -611,13 +729,22 @@ def _unit_frame(points: np.ndarray) -> Tuple[np.ndarray, float]:
 
 
 def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error: Optional[str] = None) -> dict:
-    return {"path": str(job.source), "output": str(job.target), "status": status, "points": points, "seconds": round(seconds, 4), "error": error}
+    return {
+        "path": str(job.source),
+        "output": str(job.target),
+        "status": status,
+        "points": points,
+        "seconds": round(seconds, 4),
+        "error": error,
+    }
 
 
 def _progress(total: int, rank: int, world: int):
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="file", desc="denoising" if world == 1 else f"rank {rank}", position=rank, file=sys.stderr)
+    return tqdm(
+        total=total, unit="file", desc="denoising" if world == 1 else f"rank {rank}", position=rank, file=sys.stderr
+    )
 
 
 def _gather_records(records: List[dict], group) -> List[dict]:
@@ -634,16 +761,24 @@ def _gather_records(records: List[dict], group) -> List[dict]:
     return sorted((r for part in gathered for r in part), key=lambda r: r["path"])
 
 
-def _summary(records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int, per_file: bool) -> None:
+def _summary(
+    records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int, per_file: bool
+) -> None:
     """The summary line and, with per_file (--report), a line per file written (unless quiet), and
     always the failed files and an interruption."""
     count = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}
     points = sum(r["points"] for r in records if r["status"] == "done")
     where = f" on {world} processes" if world > 1 else ""
     if stopped:
-        print(f"rpca-denoise: stopped by {signal.Signals(stopped).name} after {len(records)} of {total} files", file=sys.stderr)
+        print(
+            f"rpca-denoise: stopped by {signal.Signals(stopped).name} after {len(records)} of {total} files",
+            file=sys.stderr,
+        )
     if not quiet:
-        print(f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}", file=sys.stderr)
+        print(
+            f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}",
+            file=sys.stderr,
+        )
         for r in records if per_file else ():
             if r["status"] == "done":
                 print(f"  {r['path']}: {_describe(r)}, {r['seconds']:.2f} s", file=sys.stderr)

@@ -28,8 +28,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output-dir", type=Path, default=Path("out/demo"), help="where to write (default: out/demo)")
     parser.add_argument("--points", type=int, default=20_000, help="points on the cube (default: 20000)")
-    parser.add_argument("--noise", type=float, default=0.005, help="noise sigma as a fraction of the bounding-box diagonal (default: 0.005)")
-    parser.add_argument("--k", type=int, default=16, help="neighbourhood size (default: 16; preset('auto') chooses its own)")
+    parser.add_argument(
+        "--noise",
+        type=float,
+        default=0.005,
+        help="noise sigma as a fraction of the bounding-box diagonal (default: 0.005)",
+    )
+    parser.add_argument(
+        "--k", type=int, default=16, help="neighbourhood size (default: 16; preset('auto') chooses its own)"
+    )
     args = parser.parse_args(argv)
 
     generator = torch.Generator().manual_seed(0)
@@ -44,13 +51,17 @@ def main(argv=None) -> int:
         "rpca_torch preset('auto')": PRESETS["auto"],
     }
     edges = near_edges(shape.points, 1.0, 4 * sigma)
-    print(f"cube [-1, 1]^3, {args.points} points, Gaussian noise sigma = {sigma:.4f} ({args.noise:.1%} of the diagonal), "
-          f"k = {args.k} (preset('auto'): from the data)")
+    print(
+        f"cube [-1, 1]^3, {args.points} points, Gaussian noise sigma = {sigma:.4f} ({args.noise:.1%} of the diagonal), "
+        f"k = {args.k} (preset('auto'): from the data)"
+    )
     print(f"{'method':<30} {'mean dist':>10} {'near edges':>11} {'seconds':>8}")
     results = {}
     for name, switches in methods.items():
         start = time.perf_counter()
-        points = noisy if switches is None else rpca_denoise(noisy, **{"k": args.k, **switches}).points  # the preset picks its k
+        points = (
+            noisy if switches is None else rpca_denoise(noisy, **{"k": args.k, **switches}).points
+        )  # the preset picks its k
         seconds = time.perf_counter() - start
         dist = shape.distance(points)
         results[name] = points

@@ -15,14 +15,33 @@ from . import _checks
 from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
 from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
 from .adaptive import (
-    AUTO_K_CANDIDATES, AUTO_K_ISOTROPY_SIZE, AUTO_K_KEEP_GOING, AUTO_K_MAX_PASSES, AUTO_K_REFERENCE, AUTO_K_SAMPLE,
-    MAD_TO_SIGMA, NOISE_NEIGHBOURS, candidate_scores, choose_cloud_sizes, choose_sizes,
-    cloud_medians, noise_scale, prefix_eigenvalues, truncate,
+    AUTO_K_CANDIDATES,
+    AUTO_K_ISOTROPY_SIZE,
+    AUTO_K_KEEP_GOING,
+    AUTO_K_MAX_PASSES,
+    AUTO_K_REFERENCE,
+    AUTO_K_SAMPLE,
+    MAD_TO_SIGMA,
+    NOISE_NEIGHBOURS,
+    candidate_scores,
+    choose_cloud_sizes,
+    choose_sizes,
+    cloud_medians,
+    noise_scale,
+    prefix_eigenvalues,
+    truncate,
 )
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import (
-    Strength, feature_shift, filtered_normal, normal_agreement, plane_agreement, planes_projection, robust_weights, shrink_back,
+    Strength,
+    feature_shift,
+    filtered_normal,
+    normal_agreement,
+    plane_agreement,
+    planes_projection,
+    robust_weights,
+    shrink_back,
 )
 
 
@@ -174,8 +193,10 @@ class CloudDecision:
     def describe(self) -> str:
         size = f"k {self.k} (chosen), " if self.k is not None else ""
         ratio = f", noise ratio {self.noise_ratio:.3f}" if self.noise_ratio is not None else ""
-        return (f"cloud {self.cloud} of {self.num_clouds}: {size}{self.passes} pass(es){ratio}, noise sigma {self.noise:.3g}, "
-                f"bias correction {'applied' if self.bias_correction else 'not applied'}")
+        return (
+            f"cloud {self.cloud} of {self.num_clouds}: {size}{self.passes} pass(es){ratio}, noise sigma {self.noise:.3g}, "
+            f"bias correction {'applied' if self.bias_correction else 'not applied'}"
+        )
 
 
 def rpca_pass(
@@ -223,8 +244,14 @@ def rpca_pass(
     return filtered, normals
 
 
-def _sharp_update(points: torch.Tensor, neighbours: torch.Tensor, normals: torch.Tensor, variances: torch.Tensor,
-                  sharpness_angle: float, chunk_size: int) -> Tuple[torch.Tensor, torch.Tensor]:
+def _sharp_update(
+    points: torch.Tensor,
+    neighbours: torch.Tensor,
+    normals: torch.Tensor,
+    variances: torch.Tensor,
+    sharpness_angle: float,
+    chunk_size: int,
+) -> Tuple[torch.Tensor, torch.Tensor]:
     """The sharp variant of steps 4-5: SHARP_NORMAL_ROUNDS rounds of bilateral normal filtering
     (:func:`filtered_normal`), then each point moved onto the planes of its SHARP_PLANES nearest
     neighbours that share its side of an edge (:func:`planes_projection`). A neighbour counts by
@@ -251,13 +278,21 @@ def _sharp_update(points: torch.Tensor, neighbours: torch.Tensor, normals: torch
     chunks = [slice(start, start + chunk_size) for start in range(0, len(neighbours), chunk_size)]
     for _ in range(SHARP_NORMAL_ROUNDS):
         table = points.new_zeros(points.shape).index_put((owners,), normals)  # every point's normal
-        normals = torch.cat([filtered_normal(*_agreement(points, table, normals, variances, safe, mask, rows, safe.shape[1], sharpness_angle))
-                             for rows in chunks])
+        normals = torch.cat(
+            [
+                filtered_normal(
+                    *_agreement(points, table, normals, variances, safe, mask, rows, safe.shape[1], sharpness_angle)
+                )
+                for rows in chunks
+            ]
+        )
     table = points.new_zeros(points.shape).index_put((owners,), normals)
     width = min(SHARP_PLANES, safe.shape[1])
     moved = []
     for rows in chunks:
-        near_normals, weights, _ = _agreement(points, table, normals, variances, safe, mask, rows, width, sharpness_angle)
+        near_normals, weights, _ = _agreement(
+            points, table, normals, variances, safe, mask, rows, width, sharpness_angle
+        )
         moved.append(planes_projection(points[owners[rows]], points[safe[rows, :width]], near_normals, weights))
     return torch.cat(moved), normals
 
@@ -403,7 +438,9 @@ class DenoisePlan:
         """The plan of ``given`` options (names of :class:`DenoiseOptions`), each checked once."""
         unknown = sorted(set(given) - set(OPTION_NAMES))
         if unknown:
-            raise TypeError(f"unknown option(s) {', '.join(map(repr, unknown))}; the options are {', '.join(OPTION_NAMES)}")
+            raise TypeError(
+                f"unknown option(s) {', '.join(map(repr, unknown))}; the options are {', '.join(OPTION_NAMES)}"
+            )
         o = DenoiseOptions(**given)
         k, k_mode, candidates = _checked_sizes(o.k, o.k_candidates, o.k_criterion)
         _checks.check_weighting(o.weighting)
@@ -418,12 +455,24 @@ class DenoisePlan:
         else:
             iterations = _checks.check_int(o.iterations, 1, "iterations")
         if params.steps is not None and (iterations == "auto" or len(params.steps) != iterations):
-            raise ValueError(f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps")
+            raise ValueError(
+                f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps"
+            )
         sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
         chunk_size = _checks.check_int(o.chunk_size, 1, "chunk_size")
-        normalised = replace(o, k=k if k_mode == "fixed" else o.k, shift=shift, shrink=shrink, bias_correction=bias_correction,
-                             recompute_knn=recompute_knn, iterations=iterations, chunk_size=chunk_size, sharpness_angle=sharpness_angle,
-                             k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))), params=params)
+        normalised = replace(
+            o,
+            k=k if k_mode == "fixed" else o.k,
+            shift=shift,
+            shrink=shrink,
+            bias_correction=bias_correction,
+            recompute_knn=recompute_knn,
+            iterations=iterations,
+            chunk_size=chunk_size,
+            sharpness_angle=sharpness_angle,
+            k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))),
+            params=params,
+        )
         return cls(k, k_mode, candidates, normalised)
 
 
@@ -461,8 +510,10 @@ def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -
         raise ValueError(f"sharpness_angle must be in (0, 90) degrees, got {angle}")
     paper = all(isinstance(s, float) and s == 1.0 for s in (params.shift, params.shrink))
     if not (shift and shrink and paper):
-        raise ValueError("sharpness_angle replaces the shift and the shrinkage prevention (eq. 6-9) by the projection onto "
-                         "the neighbours' planes: leave shift, shrink and params.shift / params.shrink at the paper's values")
+        raise ValueError(
+            "sharpness_angle replaces the shift and the shrinkage prevention (eq. 6-9) by the projection onto "
+            "the neighbours' planes: leave shift, shrink and params.shift / params.shrink at the paper's values"
+        )
     return float(angle)
 
 
@@ -545,7 +596,9 @@ class _Batch:
             with torch.no_grad():
                 usable = [c for c in plan.candidates if c <= idx.shape[1]]
                 scores = candidate_scores(_prefix_eigenvalues(current, idx, usable, plan.chunk_size), plan.k_criterion)
-                idx = truncate(idx, choose_sizes(scores, usable, plan.k_criterion, (idx >= 0).sum(1), self.cloud_of_row))
+                idx = truncate(
+                    idx, choose_sizes(scores, usable, plan.k_criterion, (idx >= 0).sum(1), self.cloud_of_row)
+                )
         return idx
 
     def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: Optional[torch.Tensor] = None):
@@ -557,7 +610,9 @@ class _Batch:
         sizes = sorted({*plan.candidates, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE})
         sample = self.sample_rows()
         eigenvalues = _prefix_eigenvalues(current, neighbours[sample], sizes, plan.chunk_size)
-        picked, noisy = choose_cloud_sizes(eigenvalues, sizes, (neighbours[sample] >= 0).sum(1), self.cloud_of_row[sample], len(lengths), noisy)
+        picked, noisy = choose_cloud_sizes(
+            eigenvalues, sizes, (neighbours[sample] >= 0).sum(1), self.cloud_of_row[sample], len(lengths), noisy
+        )
         # Only the candidates may be chosen; the reference sizes are measured, not offered.
         allowed = torch.as_tensor(plan.candidates, device=picked.device)
         return allowed[(allowed[None, :] <= picked[:, None]).sum(1).clamp(min=1) - 1], noisy
@@ -606,8 +661,17 @@ class _Batch:
     def filter_pass(self, current: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """One pass F on the filtered rows: the table (B N, D) filtered, and its normals."""
         plan = self.plan
-        filtered, normals = rpca_pass(current, neighbours, plan.weighting, plan.shift, plan.shrink, plan.eigen_solver, plan.chunk_size,
-                                      plan.params, plan.sharpness_angle)
+        filtered, normals = rpca_pass(
+            current,
+            neighbours,
+            plan.weighting,
+            plan.shift,
+            plan.shrink,
+            plan.eigen_solver,
+            plan.chunk_size,
+            plan.params,
+            plan.sharpness_angle,
+        )
         return self.on_rows(current, filtered), self.on_rows(torch.zeros_like(current), normals)
 
     def noise_ratio(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
@@ -617,10 +681,14 @@ class _Batch:
         radius = cloud_medians(radius, self.cloud_of_row, self.batch_size).clamp_min(torch.finfo(current.dtype).tiny)
         return (noise / radius)[self.cloud_of_row]
 
-    def restore(self, x: torch.Tensor, current: torch.Tensor, normals: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def restore(
+        self, x: torch.Tensor, current: torch.Tensor, normals: torch.Tensor
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
         """The table's points and normals (B N, D) back in x's order, frame and dtype (B, N, D)."""
         order, active = self.layout.order, self.layout.active
-        inverse = torch.empty_like(order).scatter_(1, order, torch.arange(self.num_points, device=x.device).expand_as(order))
+        inverse = torch.empty_like(order).scatter_(
+            1, order, torch.arange(self.num_points, device=x.device).expand_as(order)
+        )
         unsort = inverse[..., None].expand(-1, -1, self.dim)
         shape = (self.batch_size, self.num_points, self.dim)
         points = torch.gather(current.view(shape), 1, unsort) * self.layout.scale + self.layout.centre
@@ -653,7 +721,11 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
         return x.clone(), torch.zeros_like(x)
     batch = _Batch(x, lengths, plan)
     state = _iterate(batch, plan)
-    corrected = torch.full_like(state.running, bool(plan.bias_correction)) if plan.bias_correction != "auto" else state.ratio < AUTO_BIAS_RATIO
+    corrected = (
+        torch.full_like(state.running, bool(plan.bias_correction))
+        if plan.bias_correction != "auto"
+        else state.ratio < AUTO_BIAS_RATIO
+    )
     if state.noise is not None:
         _log_decisions(batch.cloud_of_row, state, corrected, batch.batch_size)
     current, normals = state.current, state.normals
@@ -680,9 +752,17 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
     needs_ratio = ratio_stops or plan.bias_correction == "auto"
     rows = len(batch.cloud_of_row)
     noise = batch.noise_levels(table, neighbours) if _log.isEnabledFor(logging.INFO) else None
-    state = _PassState(table, torch.zeros_like(table), neighbours,
-                       batch.noise_ratio(table, batch.sized(neighbours, sizes)) if needs_ratio else None, sizes, noisy,
-                       torch.ones(rows, dtype=torch.bool, device=table.device), torch.zeros(rows, dtype=torch.long, device=table.device), noise)
+    state = _PassState(
+        table,
+        torch.zeros_like(table),
+        neighbours,
+        batch.noise_ratio(table, batch.sized(neighbours, sizes)) if needs_ratio else None,
+        sizes,
+        noisy,
+        torch.ones(rows, dtype=torch.bool, device=table.device),
+        torch.zeros(rows, dtype=torch.long, device=table.device),
+        noise,
+    )
     most = (AUTO_K_MAX_PASSES if sizes is not None else AUTO_MAX_ITERATIONS) if auto_iterations else plan.iterations
     for t in range(most):
         if sizes is not None and t > 0 and not _auto_k_goes_on(batch, plan, state, auto_iterations):
@@ -695,7 +775,10 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
             filtered = state.current + step * (filtered - state.current)
         if auto_iterations:  # clouds already done keep their state
             moving = batch.row_mask(state.running)
-            filtered, normals = torch.where(moving, filtered, state.current), torch.where(moving, normals, state.normals)
+            filtered, normals = (
+                torch.where(moving, filtered, state.current),
+                torch.where(moving, normals, state.normals),
+            )
         state.current, state.normals = filtered, normals
         if plan.recompute_knn:
             # Only the bias correction's pass follows (it keeps the sizes): no wider search is needed.
@@ -704,7 +787,9 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
             state.neighbours = None  # freed before the new search (at 10^6 points and k = 96, 0.8 GB)
             state.neighbours = batch.neighbourhoods(state.current, width)
         if needs_ratio:
-            state.ratio = torch.where(state.running, batch.noise_ratio(state.current, batch.sized(state.neighbours, state.sizes)), state.ratio)
+            state.ratio = torch.where(
+                state.running, batch.noise_ratio(state.current, batch.sized(state.neighbours, state.sizes)), state.ratio
+            )
         if ratio_stops and _ratio_stop(batch, state, last, t):
             break
     return state
@@ -741,26 +826,41 @@ def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> b
     return not bool(state.running.any())
 
 
-def _prefix_eigenvalues(current: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int], chunk_size: int) -> torch.Tensor:
+def _prefix_eigenvalues(
+    current: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int], chunk_size: int
+) -> torch.Tensor:
     """:func:`prefix_eigenvalues` (M, len(sizes), D) of the rows' neighbourhoods (M, K), chunk by
     chunk; empty slots repeat the point (they add nothing to a prefix of real neighbours)."""
     safe = torch.where(neighbours >= 0, neighbours, neighbours[:, :1])
     usable = [s for s in sizes if s <= safe.shape[1]]
     if len(safe) == 0:
         return current.new_zeros(0, len(usable), current.shape[-1])
-    return torch.cat([prefix_eigenvalues(current.detach(), safe[s : s + chunk_size], usable) for s in range(0, len(safe), chunk_size)])
+    return torch.cat(
+        [
+            prefix_eigenvalues(current.detach(), safe[s : s + chunk_size], usable)
+            for s in range(0, len(safe), chunk_size)
+        ]
+    )
 
 
 def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
     """One INFO record per filtered cloud, carrying its :class:`CloudDecision`. cloud_of_row and
     corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values."""
     row_of_cloud = torch.full((batch_size,), -1, dtype=torch.long, device=cloud_of_row.device)
-    row_of_cloud.scatter_reduce_(0, cloud_of_row, torch.arange(len(cloud_of_row), device=cloud_of_row.device), "amin", include_self=False)
+    row_of_cloud.scatter_reduce_(
+        0, cloud_of_row, torch.arange(len(cloud_of_row), device=cloud_of_row.device), "amin", include_self=False
+    )
     for cloud, row in enumerate(row_of_cloud.tolist()):
         if row >= 0:
             decision = CloudDecision(
-                cloud, batch_size, int(state.sizes[cloud]) if state.sizes is not None else None, int(state.passes[row]),
-                float(state.noise[cloud]), float(state.ratio[row]) if state.ratio is not None else None, bool(corrected[row]))
+                cloud,
+                batch_size,
+                int(state.sizes[cloud]) if state.sizes is not None else None,
+                int(state.passes[row]),
+                float(state.noise[cloud]),
+                float(state.ratio[row]) if state.ratio is not None else None,
+                bool(corrected[row]),
+            )
             _log.info("%s", decision.describe(), extra={"decision": decision})
 
 

@@ -10,7 +10,6 @@ import torch
 from ._types import EIGEN_SOLVERS  # noqa: F401  (re-exported: the solvers this module offers)
 
 
-
 def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     """Weighted mean and covariance of each neighbourhood (eq. 4-5 of the paper).
 

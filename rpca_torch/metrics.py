@@ -55,7 +55,9 @@ def chamfer_distance(
         raise ValueError(f"x and y must hold the same number of clouds, got {x.shape[0]} and {y.shape[0]}")
     x_lengths = _checks.check_lengths(x_lengths, x) if x_lengths is not None else full_lengths(x)
     y_lengths = _checks.check_lengths(y_lengths, y) if y_lengths is not None else full_lengths(y)
-    per_cloud = _one_way(x, y, x_lengths, y_lengths, point_reduction) + _one_way(y, x, y_lengths, x_lengths, point_reduction)
+    per_cloud = _one_way(x, y, x_lengths, y_lengths, point_reduction) + _one_way(
+        y, x, y_lengths, x_lengths, point_reduction
+    )
     if single:
         return per_cloud[0]
     if batch_reduction is None:
@@ -63,7 +65,9 @@ def chamfer_distance(
     return per_cloud.sum() if batch_reduction == "sum" else per_cloud.mean()
 
 
-def _one_way(a: torch.Tensor, b: torch.Tensor, a_lengths: torch.Tensor, b_lengths: torch.Tensor, reduction: str) -> torch.Tensor:
+def _one_way(
+    a: torch.Tensor, b: torch.Tensor, a_lengths: torch.Tensor, b_lengths: torch.Tensor, reduction: str
+) -> torch.Tensor:
     """Per cloud (B,), the sum or mean over a's real points (B, N, D) of the squared distance to the nearest of b."""
     nearest = knn_points(a, b, a_lengths, b_lengths, K=1).dists[..., 0]  # (B, N), 0 on padding
     total = nearest.sum(-1)
@@ -153,15 +157,20 @@ def _nearest_face_squared(points, vertices, faces, corners, centres, radii, chun
         return _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_query=True)
     import point_cloud_utils as pcu
 
-    _, face, _ = pcu.closest_points_on_mesh(points.detach().cpu().double().numpy(), vertices.detach().cpu().double().numpy(),
-                                            faces.cpu().numpy().astype(np.int32))
+    _, face, _ = pcu.closest_points_on_mesh(
+        points.detach().cpu().double().numpy(),
+        vertices.detach().cpu().double().numpy(),
+        faces.cpu().numpy().astype(np.int32),
+    )
     return _distances(points, corners[torch.as_tensor(face, dtype=torch.long, device=points.device)])
 
 
 def _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_query: bool) -> torch.Tensor:
     """Per point (point_is_query) or per triangle, the exact squared distance to the nearest of the other set."""
     if not point_is_query:  # a point is no nearer to triangle t than to its centre minus radius t
-        return _widening_search(centres, points, radii, lambda q, c: _distances(points[c], corners[q][:, None]), chunk_pairs)
+        return _widening_search(
+            centres, points, radii, lambda q, c: _distances(points[c], corners[q][:, None]), chunk_pairs
+        )
     best = torch.full((len(points),), float("inf"), dtype=points.dtype, device=points.device)
     # Triangles in groups of similar size, radii within a factor 2: no triangle of a group is
     # nearer than its centre minus the group's largest radius.
@@ -169,7 +178,11 @@ def _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_quer
     for g in group.unique().tolist():
         members = (group == g).nonzero()[:, 0]
         found = _widening_search(
-            points, centres[members], radii[members].amax(), lambda q, c: _distances(points[q][:, None], corners[members[c]]), chunk_pairs
+            points,
+            centres[members],
+            radii[members].amax(),
+            lambda q, c: _distances(points[q][:, None], corners[members[c]]),
+            chunk_pairs,
         )
         best = torch.minimum(best, found)
     return best
@@ -194,7 +207,9 @@ def _widening_search(queries, tree_points, slack, distances, chunk_pairs) -> tor
         dist, cand = tree.query(queries_np[open_ids.cpu().numpy()], k=k, workers=-1)
         cand = torch.as_tensor(cand.reshape(len(open_ids), k), device=queries.device)
         rows = max(1, chunk_pairs // k)
-        exact = torch.cat([distances(open_ids[s : s + rows], cand[s : s + rows]).amin(-1) for s in range(0, len(open_ids), rows)])
+        exact = torch.cat(
+            [distances(open_ids[s : s + rows], cand[s : s + rows]).amin(-1) for s in range(0, len(open_ids), rows)]
+        )
         result[open_ids] = exact
         bound = torch.as_tensor(dist.reshape(len(open_ids), k)[:, -1], dtype=queries.dtype, device=queries.device)
         bound = (bound - slack[open_ids]).clamp(min=0)
@@ -238,10 +253,14 @@ def distance_to_segments(points: torch.Tensor, segments: torch.Tensor, chunk_pai
     if len(segments) == 0:
         return points.new_full((len(points),), float("inf"))
     step = max(1, chunk_pairs // len(segments))
-    return torch.cat([
-        _segment_distance_squared(points[i : i + step, None], segments[None, :, 0], segments[None, :, 1]).amin(1).sqrt()
-        for i in range(0, len(points), step)
-    ])
+    return torch.cat(
+        [
+            _segment_distance_squared(points[i : i + step, None], segments[None, :, 0], segments[None, :, 1])
+            .amin(1)
+            .sqrt()
+            for i in range(0, len(points), step)
+        ]
+    )
 
 
 def normal_angle_error(n_est: torch.Tensor, n_true: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,15 @@ import torch
 from torch import nn
 
 from . import _checks
-from .functional import MAX_WEIGHT_EXPONENT, OPTION_NAMES, DenoiseOptions, DenoisePlan, FilterParams, RPCAResult, rpca_denoise
+from .functional import (
+    MAX_WEIGHT_EXPONENT,
+    OPTION_NAMES,
+    DenoiseOptions,
+    DenoisePlan,
+    FilterParams,
+    RPCAResult,
+    rpca_denoise,
+)
 
 # Named configurations; docs/auto_k.md says how "auto" was chosen. The command line's --preset reads them too.
 PRESETS = {
@@ -66,7 +74,9 @@ class RPCADenoiser(nn.Module):
         RPCADenoiser(k='auto', weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto', iterations='auto')
     """
 
-    def __init__(self, k: Union[int, str] = 16, *, learnable: bool = False, return_normals: bool = False, **options) -> None:
+    def __init__(
+        self, k: Union[int, str] = 16, *, learnable: bool = False, return_normals: bool = False, **options
+    ) -> None:
         super().__init__()
         if learnable and "params" in options:
             raise ValueError("learnable=True makes the strengths parameters: pass no params with it")
@@ -79,7 +89,9 @@ class RPCADenoiser(nn.Module):
             if self.iterations == "auto":
                 raise ValueError("learnable=True needs an integer number of iterations (one step size each)")
             if self.sharpness_angle is not None:
-                raise ValueError("learnable=True learns the shift and shrink strengths, which sharpness_angle replaces: use one or the other")
+                raise ValueError(
+                    "learnable=True learns the shift and shrink strengths, which sharpness_angle replaces: use one or the other"
+                )
             self.weight_exponent = nn.Parameter(torch.tensor(1.0))
             self.shift_strength = nn.Parameter(torch.tensor(1.0))
             self.shrink_strength = nn.Parameter(torch.tensor(1.0))
@@ -131,7 +143,11 @@ class RPCADenoiser(nn.Module):
     def extra_repr(self) -> str:
         """The paper's hyperparameters always; the other options where they differ from their defaults."""
         defaults = DenoiseOptions()
-        shown = [name for name in OPTION_NAMES if name in ALWAYS_SHOWN or _differs(getattr(self, name), getattr(defaults, name))]
+        shown = [
+            name
+            for name in OPTION_NAMES
+            if name in ALWAYS_SHOWN or _differs(getattr(self, name), getattr(defaults, name))
+        ]
         shown += [name for name in ("learnable", "return_normals") if getattr(self, name)]
         return ", ".join(f"{name}={getattr(self, name)!r}" for name in shown)
 

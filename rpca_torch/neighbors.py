@@ -164,9 +164,21 @@ _MORTON_CELLS = (1 << 21) - 1
 def _interleave(cells: torch.Tensor) -> torch.Tensor:
     """Morton codes (...,) of integer cells (..., D), D in {2, 3}, 21 bits per axis."""
     if cells.shape[-1] == 2:
-        shifts = [(16, 0x0000FFFF0000FFFF), (8, 0x00FF00FF00FF00FF), (4, 0x0F0F0F0F0F0F0F0F), (2, 0x3333333333333333), (1, 0x5555555555555555)]
+        shifts = [
+            (16, 0x0000FFFF0000FFFF),
+            (8, 0x00FF00FF00FF00FF),
+            (4, 0x0F0F0F0F0F0F0F0F),
+            (2, 0x3333333333333333),
+            (1, 0x5555555555555555),
+        ]
     else:
-        shifts = [(32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F), (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)]
+        shifts = [
+            (32, 0x1F00000000FFFF),
+            (16, 0x1F0000FF0000FF),
+            (8, 0x100F00F00F00F00F),
+            (4, 0x10C30C30C30C30C3),
+            (2, 0x1249249249249249),
+        ]
     spread = cells
     for shift, mask in shifts:
         spread = (spread | (spread << shift)) & mask
@@ -343,7 +355,9 @@ def knn_points(
     """
     for name, t in (("p1", p1), ("p2", p2)):
         if not isinstance(t, torch.Tensor) or not t.is_floating_point() or t.dim() != 3:
-            raise TypeError(f"{name} must be a floating (B, P, D) tensor, got {type(t).__name__} {getattr(t, 'shape', '')}")
+            raise TypeError(
+                f"{name} must be a floating (B, P, D) tensor, got {type(t).__name__} {getattr(t, 'shape', '')}"
+            )
     if p1.shape[0] != p2.shape[0] or p1.shape[2] != p2.shape[2]:
         raise ValueError(f"p1 and p2 must have the same B and D, got {tuple(p1.shape)} and {tuple(p2.shape)}")
     K = _checks.check_int(K, 1, "K")
@@ -374,5 +388,9 @@ def _nearest_of(queries: torch.Tensor, points: torch.Tensor, k: int, norm: int) 
         found = cKDTree(points.double().numpy()).query(queries.double().numpy(), k=k, p=norm, workers=-1)[1]
         return torch.from_numpy(found.reshape(len(queries), k)).long()
     chunk = max(1, BRUTE_CHUNK_ELEMENTS // len(points))
-    return torch.cat([torch.cdist(queries[s : s + chunk], points, p=float(norm)).topk(k, dim=-1, largest=False).indices
-                      for s in range(0, len(queries), chunk)])
+    return torch.cat(
+        [
+            torch.cdist(queries[s : s + chunk], points, p=float(norm)).topk(k, dim=-1, largest=False).indices
+            for s in range(0, len(queries), chunk)
+        ]
+    )

@@ -67,8 +67,15 @@ def estimate_normals(
     _checks.check_points(x)
     _checks.check_choice(orient, ORIENTATIONS, "orient")
     robust = _checks.check_switch(robust, "robust")
-    normals = rpca_denoise(x, k, lengths, batch, weighting="inverse" if robust else "uniform", bias_correction=False,
-                           knn_backend=knn_backend).normals
+    normals = rpca_denoise(
+        x,
+        k,
+        lengths,
+        batch,
+        weighting="inverse" if robust else "uniform",
+        bias_correction=False,
+        knn_backend=knn_backend,
+    ).normals
     if orient is None or x.numel() == 0:
         return normals
     if orient == "viewpoint":
@@ -87,24 +94,34 @@ def estimate_normals(
 
 def _towards(x: torch.Tensor, normals: torch.Tensor, viewpoint) -> torch.Tensor:
     """Each normal turned to face ``viewpoint`` (D,) (the origin if None)."""
-    target = torch.zeros(x.shape[-1], dtype=x.dtype, device=x.device) if viewpoint is None else torch.as_tensor(viewpoint, dtype=x.dtype, device=x.device)
+    target = (
+        torch.zeros(x.shape[-1], dtype=x.dtype, device=x.device)
+        if viewpoint is None
+        else torch.as_tensor(viewpoint, dtype=x.dtype, device=x.device)
+    )
     if target.shape != (x.shape[-1],):
         raise ValueError(f"viewpoint must have shape ({x.shape[-1]},), got {tuple(target.shape)}")
     sign = torch.where(((target - x.detach()) * normals.detach()).sum(-1, keepdim=True) < 0, -1.0, 1.0)
     return normals * sign
 
 
-def _disambiguated(x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str) -> torch.Tensor:
+def _disambiguated(
+    x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str
+) -> torch.Tensor:
     """PyTorch3D's rule: flip a normal unless at least half of its neighbours lie on its side."""
     idx = knn(x, k, lengths, backend=knn_backend)  # (B, N, k)
     valid = idx >= 0
-    neighbours = torch.gather(x, 1, idx.clamp(min=0).view(x.shape[0], -1, 1).expand(-1, -1, x.shape[-1])).view(*idx.shape, -1)
+    neighbours = torch.gather(x, 1, idx.clamp(min=0).view(x.shape[0], -1, 1).expand(-1, -1, x.shape[-1])).view(
+        *idx.shape, -1
+    )
     ahead = (((neighbours - x[:, :, None]) * normals.detach()[:, :, None]).sum(-1) > 0) & valid
     flip = ahead.sum(-1) < valid.sum(-1) / 2
     return torch.where(flip[..., None], -normals, normals)
 
 
-def _propagated(x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str) -> torch.Tensor:
+def _propagated(
+    x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str
+) -> torch.Tensor:
     """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i . n_j|
     (plus a tiny share of the distance, which breaks the ties of flat regions), walked breadth
     first from the point of largest first coordinate, whose normal is turned to +x."""

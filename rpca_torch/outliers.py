@@ -32,7 +32,11 @@ MIN_LOG_SPREAD = 0.4
 
 
 def outlier_scores(
-    x: torch.Tensor, k: int = 16, lengths: Optional[torch.Tensor] = None, batch: Optional[torch.Tensor] = None, knn_backend: str = "auto"
+    x: torch.Tensor,
+    k: int = 16,
+    lengths: Optional[torch.Tensor] = None,
+    batch: Optional[torch.Tensor] = None,
+    knn_backend: str = "auto",
 ) -> torch.Tensor:
     """Robust z-scores of the outlier score of each point; higher is more outlying.
 
@@ -91,7 +95,11 @@ def _cloud_scores(x: torch.Tensor, k: int, knn_backend: str) -> torch.Tensor:
 
 
 def remove_outliers(
-    x: torch.Tensor, k: int = 16, threshold: float = 3.0, lengths: Optional[torch.Tensor] = None, batch: Optional[torch.Tensor] = None,
+    x: torch.Tensor,
+    k: int = 16,
+    threshold: float = 3.0,
+    lengths: Optional[torch.Tensor] = None,
+    batch: Optional[torch.Tensor] = None,
     knn_backend: str = "auto",
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """The points of x whose :func:`outlier_scores` is at most ``threshold`` (a finite number,

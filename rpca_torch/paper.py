@@ -68,7 +68,13 @@ def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: i
     (both without bias correction), and the mean distance to the true curve without and with
     bias correction (both with shrinkage prevention), averaged over ``seeds``.
     """
-    names = ("area_error_without_shrink", "area_error_with_shrink", "distance_noisy", "distance_without_bias_correction", "distance_with_bias_correction")
+    names = (
+        "area_error_without_shrink",
+        "area_error_with_shrink",
+        "distance_noisy",
+        "distance_without_bias_correction",
+        "distance_with_bias_correction",
+    )
     out = {name: [] for name in names}
     for seed in range(seeds):
         g = torch.Generator().manual_seed(seed)
@@ -85,7 +91,9 @@ def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: i
         out["distance_without_bias_correction"].append(curve.distance(one_pass).mean().item())
         out["distance_with_bias_correction"].append(curve.distance(corrected).mean().item())
     means = {name: float(np.mean(values)) for name, values in out.items()}
-    means["bias_correction_distance_reduction"] = 1 - means["distance_with_bias_correction"] / means["distance_without_bias_correction"]
+    means["bias_correction_distance_reduction"] = (
+        1 - means["distance_with_bias_correction"] / means["distance_without_bias_correction"]
+    )
     return means
 
 
@@ -109,7 +117,9 @@ def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
     return shape, normal_noise(shape.points, shape.normals, sigma, g)
 
 
-def cube_experiment(n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: int = 2, band: float = 0.05) -> Dict[str, Dict[str, float]]:
+def cube_experiment(
+    n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: int = 2, band: float = 0.05
+) -> Dict[str, Dict[str, float]]:
     """Figure 5: distance to the cube and normal error (degrees), over all points and over the
     points within ``band`` of an edge (of two faces), for the paper's defaults against plain PCA
     and the sharp variant (whose preset chooses its own k)."""
@@ -121,6 +131,8 @@ def cube_experiment(n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: in
             res = rpca_denoise(noisy, **{"k": k, **switches})
             dist = shape.distance(res.points)
             angle = normal_angle_error(res.normals, shape.normals)
-            rows[name].append([dist.mean().item(), dist[edge].mean().item(), angle.mean().item(), angle[edge].mean().item()])
+            rows[name].append(
+                [dist.mean().item(), dist[edge].mean().item(), angle.mean().item(), angle[edge].mean().item()]
+            )
     keys = ("distance", "distance_near_edges", "normal_error", "normal_error_near_edges")
     return {name: dict(zip(keys, np.mean(values, 0).tolist())) for name, values in rows.items()}

@@ -37,8 +37,16 @@ def point_size(count: int) -> float:
     return float(min(4.0, max(0.3, 15_000 / max(count, 1))))
 
 
-def draw_cloud(ax, points: np.ndarray, values: np.ndarray, scale: Tuple[float, float], view: Tuple[float, float] = (20.0, 35.0),
-               size: float = 1.0, centre: Optional[np.ndarray] = None, extent: Optional[float] = None):
+def draw_cloud(
+    ax,
+    points: np.ndarray,
+    values: np.ndarray,
+    scale: Tuple[float, float],
+    view: Tuple[float, float] = (20.0, 35.0),
+    size: float = 1.0,
+    centre: Optional[np.ndarray] = None,
+    extent: Optional[float] = None,
+):
     """Draw points (N, 3) on a 2-D axes, coloured by values (N,) on the fixed scale (low, high).
 
     centre (3,) and extent (half-width) fix the framing, so that pictures of the same shape line up;
@@ -49,8 +57,17 @@ def draw_cloud(ax, points: np.ndarray, values: np.ndarray, scale: Tuple[float, f
     camera = (points - centre) @ rotation.T
     order = np.argsort(camera[:, 2])  # far to near: the nearest are drawn last, on top
     half = float(np.abs(camera[:, :2]).max()) if extent is None else extent
-    drawn = ax.scatter(camera[order, 0], camera[order, 1], c=values[order], s=size, cmap=COLOUR_MAP, vmin=scale[0], vmax=scale[1],
-                       linewidths=0, rasterized=True)
+    drawn = ax.scatter(
+        camera[order, 0],
+        camera[order, 1],
+        c=values[order],
+        s=size,
+        cmap=COLOUR_MAP,
+        vmin=scale[0],
+        vmax=scale[1],
+        linewidths=0,
+        rasterized=True,
+    )
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal")
@@ -58,7 +75,9 @@ def draw_cloud(ax, points: np.ndarray, values: np.ndarray, scale: Tuple[float, f
     return drawn
 
 
-def before_after(path: Path, before: np.ndarray, after: np.ndarray, title: str, view: Tuple[float, float] = (20.0, 35.0)) -> None:
+def before_after(
+    path: Path, before: np.ndarray, after: np.ndarray, title: str, view: Tuple[float, float] = (20.0, 35.0)
+) -> None:
     """A small PNG of a cloud before (N, 3) and after (N, 3) denoising, both coloured by how far each
     point moved (one scale, the 99th percentile at the top), framed alike."""
     import matplotlib
@@ -74,7 +93,9 @@ def before_after(path: Path, before: np.ndarray, after: np.ndarray, title: str, 
     extent = float(np.abs((before - centre) @ view_matrix(*view).T)[:, :2].max()) * 1.02
     fig, axes = plt.subplots(1, 2, figsize=(8, 4.3), layout="constrained")
     for ax, points, name in zip(axes, (before, after), ("before", "after")):
-        drawn = draw_cloud(ax, points, moved, (0.0, top or 1.0), view, size=point_size(len(points)), centre=centre, extent=extent)
+        drawn = draw_cloud(
+            ax, points, moved, (0.0, top or 1.0), view, size=point_size(len(points)), centre=centre, extent=extent
+        )
         ax.set_title(name, fontsize=10)
     bar = fig.colorbar(drawn, ax=axes, shrink=0.8, pad=0.02)
     bar.set_label("distance moved (file units)")
@@ -91,4 +112,3 @@ def is_blank(path: Path, share: float = 0.01) -> bool:
     pixels = matplotlib.image.imread(str(path))[..., :3].reshape(-1, 3)
     _, counts = np.unique((pixels * 255).round().astype(np.uint8), axis=0, return_counts=True)
     return 1.0 - counts.max() / len(pixels) < share
-

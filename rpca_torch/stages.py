@@ -75,7 +75,9 @@ def feature_shift(weighted_mean: torch.Tensor, normal: torch.Tensor, strength: S
     return weighted_mean + (strength * t) * normal
 
 
-def shrink_back(point: torch.Tensor, fitted: torch.Tensor, normal: torch.Tensor, strength: Strength = 1.0) -> torch.Tensor:
+def shrink_back(
+    point: torch.Tensor, fitted: torch.Tensor, normal: torch.Tensor, strength: Strength = 1.0
+) -> torch.Tensor:
     """Shrinkage prevention (eq. 8-9): p' plus ``strength`` times the tangential part of p - p'.
 
     With strength 1 (the paper) that is p projected onto the plane through p' with normal n.
@@ -124,8 +126,9 @@ def normal_agreement(
     return psi, torch.where(cos < 0, -1.0, 1.0).to(cos.dtype)
 
 
-def plane_agreement(point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, variance: torch.Tensor,
-                    scale: float) -> torch.Tensor:
+def plane_agreement(
+    point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, variance: torch.Tensor, scale: float
+) -> torch.Tensor:
     """How well each neighbour's tangent plane passes through the point (the sharp variant's residual kernel).
 
     rho_j = exp(-((p_j - p) . n_j)^2 / (scale^2 v)), with v a residual variance of the fits near p:
@@ -162,7 +165,9 @@ def filtered_normal(neighbour_normals: torch.Tensor, psi: torch.Tensor, signs: t
     return torch.where(length > 0, total / length.clamp_min(torch.finfo(total.dtype).tiny), 0.0)
 
 
-def planes_projection(point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+def planes_projection(
+    point: torch.Tensor, neighbours: torch.Tensor, neighbour_normals: torch.Tensor, psi: torch.Tensor
+) -> torch.Tensor:
     """The sharp variant's position update: p moved onto the agreeing neighbours' tangent planes.
 
     p + sum_j psi_j ((p_j - p) . n_j) n_j / sum_j psi_j. With every n_j = n and psi_j = 1 this is

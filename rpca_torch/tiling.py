@@ -39,9 +39,11 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
     if x.dim() != 2:
         raise ValueError(f"rpca_denoise_tiled takes one cloud of shape (N, D), got {tuple(x.shape)}")
     if isinstance(k, str):
-        raise ValueError(f"rpca_denoise_tiled takes an integer k, got {k!r}: a size chosen per tile would differ between "
-                         "neighbouring tiles and leave seams; choose it once with rpca_torch.auto_k on a spatial crop of the cloud "
-                         "(a crop keeps the density, a random subsample would not)")
+        raise ValueError(
+            f"rpca_denoise_tiled takes an integer k, got {k!r}: a size chosen per tile would differ between "
+            "neighbouring tiles and leave seams; choose it once with rpca_torch.auto_k on a spatial crop of the cloud "
+            "(a crop keeps the density, a random subsample would not)"
+        )
     plan = DenoisePlan.validated(k=k, **options)
     _refuse_untileable(plan.options)
     max_tile_points = _checks.check_int(max_tile_points, 1, "max_tile_points")
@@ -66,13 +68,19 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
 
 def _refuse_untileable(o: DenoiseOptions) -> None:
     """Raise ValueError for the validated options (``o``) a tiled run cannot give exactly."""
-    refused = {"iterations": o.iterations == "auto", "bias_correction": o.bias_correction == "auto",
-               "sharpness_angle": o.sharpness_angle is not None, "knn_backend": o.knn_backend not in ("auto", "kdtree")}
+    refused = {
+        "iterations": o.iterations == "auto",
+        "bias_correction": o.bias_correction == "auto",
+        "sharpness_angle": o.sharpness_angle is not None,
+        "knn_backend": o.knn_backend not in ("auto", "kdtree"),
+    }
     for name, bad in refused.items():
         if bad:
-            raise ValueError(f"rpca_denoise_tiled cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
-                             "cKDTree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
-                             "and other search backends are left to rpca_denoise")
+            raise ValueError(
+                f"rpca_denoise_tiled cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
+                "cKDTree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
+                "and other search backends are left to rpca_denoise"
+            )
 
 
 def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseOptions):
@@ -92,7 +100,9 @@ def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseO
     if o.bias_correction:
         second, normals, _ = _tiled_pass(current, tiles, k, switches, neighbours, False)
         bias = o.params.bias
-        current = 2.0 * current - second if isinstance(bias, float) and bias == 1.0 else current + bias * (current - second)
+        current = (
+            2.0 * current - second if isinstance(bias, float) and bias == 1.0 else current + bias * (current - second)
+        )
     return current, normals
 
 

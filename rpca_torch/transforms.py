@@ -50,8 +50,15 @@ class RPCADenoise(_Transform):
     torch.Size([50, 3])
     """
 
-    def __init__(self, k: int = 16, normals: bool = False, normal_key: str = "normal", overwrite_normals: bool = False,
-                 node_types: Optional[Sequence[str]] = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        k: int = 16,
+        normals: bool = False,
+        normal_key: str = "normal",
+        overwrite_normals: bool = False,
+        node_types: Optional[Sequence[str]] = None,
+        **kwargs: Any,
+    ) -> None:
         rpca_denoise(torch.zeros(0, 3), k, **kwargs)  # validates k and the options once, here
         self.k, self.normals, self.kwargs = k, normals, kwargs
         self.normal_key, self.overwrite_normals = normal_key, overwrite_normals
@@ -66,20 +73,26 @@ class RPCADenoise(_Transform):
         """Denoise the (shallow-copied) sample ``data`` in place of its ``pos``."""
         if hasattr(data, "node_types") and hasattr(data, "edge_types"):  # HeteroData
             if self.node_types is None:
-                raise TypeError(f"RPCADenoise on HeteroData needs node_types=[...], the node types whose pos to denoise; this one has {data.node_types}")
+                raise TypeError(
+                    f"RPCADenoise on HeteroData needs node_types=[...], the node types whose pos to denoise; this one has {data.node_types}"
+                )
             for node_type in self.node_types:
                 self._denoise_store(data[node_type])
             return data
         if getattr(data, "pos", None) is None:
-            raise TypeError(f"RPCADenoise takes a tensor (N, D) or an object with a 'pos' attribute, got {type(data).__name__}")
+            raise TypeError(
+                f"RPCADenoise takes a tensor (N, D) or an object with a 'pos' attribute, got {type(data).__name__}"
+            )
         self._denoise_store(data)
         return data
 
     def _denoise_store(self, store: Any) -> None:
         """Denoise ``store.pos`` (honouring ``store.batch``) and set the normals."""
         if self.normals and getattr(store, self.normal_key, None) is not None and not self.overwrite_normals:
-            raise ValueError(f"the sample already has {self.normal_key!r}; pass overwrite_normals=True to replace it, "
-                             "or normal_key=... to store the estimated normals beside it")
+            raise ValueError(
+                f"the sample already has {self.normal_key!r}; pass overwrite_normals=True to replace it, "
+                "or normal_key=... to store the estimated normals beside it"
+            )
         res = rpca_denoise(store.pos, self.k, batch=getattr(store, "batch", None), **self.kwargs)
         store.pos = res.points
         if self.normals:
@@ -87,10 +100,12 @@ class RPCADenoise(_Transform):
 
     def __repr__(self) -> str:
         options = "".join(f", {name}={value!r}" for name, value in self.kwargs.items())
-        extras = "".join([
-            ", normals=True" if self.normals else "",
-            f", normal_key={self.normal_key!r}" if self.normal_key != "normal" else "",
-            ", overwrite_normals=True" if self.overwrite_normals else "",
-            f", node_types={self.node_types!r}" if self.node_types is not None else "",
-        ])
+        extras = "".join(
+            [
+                ", normals=True" if self.normals else "",
+                f", normal_key={self.normal_key!r}" if self.normal_key != "normal" else "",
+                ", overwrite_normals=True" if self.overwrite_normals else "",
+                f", node_types={self.node_types!r}" if self.node_types is not None else "",
+            ]
+        )
         return f"{type(self).__name__}(k={self.k!r}{extras}{options})"

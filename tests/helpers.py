@@ -26,7 +26,9 @@ def _default_data_dir() -> Path:
     beside the checkout it was cloned from."""
     repo = Path(__file__).resolve().parents[1]
     candidates = [repo.parent / "shared" / "data"]
-    origin = subprocess.run(["git", "-C", str(repo), "config", "--get", "remote.origin.url"], capture_output=True, text=True).stdout.strip()
+    origin = subprocess.run(
+        ["git", "-C", str(repo), "config", "--get", "remote.origin.url"], capture_output=True, text=True
+    ).stdout.strip()
     if origin and Path(origin).is_dir():
         candidates.append(Path(origin).resolve().parent / "shared" / "data")
     return next((path for path in candidates if path.is_dir()), candidates[0])
@@ -86,7 +88,9 @@ def reference_knn(points: np.ndarray, k: int) -> list:
     return out
 
 
-def reference_pass(points: np.ndarray, k: int, weighting="inverse", shift=True, shrink=True, floor=1e-3, neighbours=None):
+def reference_pass(
+    points: np.ndarray, k: int, weighting="inverse", shift=True, shrink=True, floor=1e-3, neighbours=None
+):
     """Steps 1-5 of the method, one point at a time, in float64 numpy (neighbours: given, or searched)."""
     out = np.empty_like(points)
     normals = np.empty_like(points)

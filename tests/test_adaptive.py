@@ -18,7 +18,9 @@ class TestAdaptiveK:
         for j, s in enumerate((4, 10, 24)):
             nb = x[idx[:, :s]]
             c = nb - nb.mean(1, keepdim=True)
-            torch.testing.assert_close(lam[:, j], torch.linalg.eigvalsh(c.transpose(1, 2) @ c / s), rtol=1e-6, atol=1e-12)
+            torch.testing.assert_close(
+                lam[:, j], torch.linalg.eigvalsh(c.transpose(1, 2) @ c / s), rtol=1e-6, atol=1e-12
+            )
 
     def test_small_neighbourhoods_at_edges_large_on_faces(self):
         """The residual criterion on a noisy cube: corners and edges get smaller k than face centres."""
@@ -29,7 +31,9 @@ class TestAdaptiveK:
         idx = knn(x, 48)
         candidates = (8, 12, 16, 24, 32, 48)
         scores = candidate_scores(prefix_eigenvalues(x, idx, candidates), "residual")
-        sizes = choose_sizes(scores, candidates, "residual", torch.full((len(x),), 48), torch.zeros(len(x), dtype=torch.long))
+        sizes = choose_sizes(
+            scores, candidates, "residual", torch.full((len(x),), 48), torch.zeros(len(x), dtype=torch.long)
+        )
         near_edge = ((1 - shape.points.abs()) < 0.05).sum(-1) >= 2
         face_centre = ((1 - shape.points.abs()) > 0.3).sum(-1) == 2
         assert sizes[near_edge].float().mean() < 0.7 * sizes[face_centre].float().mean()
@@ -43,7 +47,9 @@ class TestAdaptiveK:
     def test_adaptive_gradients(self, generator):
         x = torch.rand(40, 3, generator=generator, dtype=torch.float64)
         x[:, 2] *= 0.1
-        assert torch.autograd.gradcheck(lambda p: rpca_denoise(p, "adaptive", k_candidates=(6, 10)).points, (x.requires_grad_(),))
+        assert torch.autograd.gradcheck(
+            lambda p: rpca_denoise(p, "adaptive", k_candidates=(6, 10)).points, (x.requires_grad_(),)
+        )
 
     def test_bad_adaptive_options(self):
         with pytest.raises(ValueError, match="'auto' or 'adaptive'"):

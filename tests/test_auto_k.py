@@ -8,7 +8,13 @@ from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise
 from rpca_torch.adaptive import (
-    AUTO_K_CANDIDATES, AUTO_K_ISOTROPY, AUTO_K_ISOTROPY_SIZE, AUTO_K_REFERENCE, AUTO_K_SLACK, AUTO_K_SLACK_NOISY, choose_cloud_sizes,
+    AUTO_K_CANDIDATES,
+    AUTO_K_ISOTROPY,
+    AUTO_K_ISOTROPY_SIZE,
+    AUTO_K_REFERENCE,
+    AUTO_K_SLACK,
+    AUTO_K_SLACK_NOISY,
+    choose_cloud_sizes,
 )
 from rpca_torch.data import torus
 
@@ -39,19 +45,25 @@ class TestChoice:
         """choose_cloud_sizes against its definition on made-up eigenvalues."""
         sizes = [8, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE, 48]
         ones = torch.ones(100)
-        residuals = torch.stack([ones * 0.5, ones, ones * (AUTO_K_SLACK - 1), ones * (AUTO_K_SLACK_NOISY - 1)], 1)  # (M, C)
+        residuals = torch.stack(
+            [ones * 0.5, ones, ones * (AUTO_K_SLACK - 1), ones * (AUTO_K_SLACK_NOISY - 1)], 1
+        )  # (M, C)
         flat = torch.stack([residuals, 100 * ones[:, None].expand(-1, 4), 200 * ones[:, None].expand(-1, 4)], -1)
         cloud, available = torch.zeros(100, dtype=torch.long), torch.full((100,), 48)
         picked, noisy = choose_cloud_sizes(flat, sizes, available, cloud, 1)
         assert picked.tolist() == [AUTO_K_ISOTROPY_SIZE] and noisy.tolist() == [False]
-        assert choose_cloud_sizes(flat, sizes, torch.full((100,), 20), cloud, 1)[0].tolist() == [12]  # too few neighbours
+        assert choose_cloud_sizes(flat, sizes, torch.full((100,), 20), cloud, 1)[0].tolist() == [
+            12
+        ]  # too few neighbours
         # Nearly isotropic neighbourhoods at AUTO_K_ISOTROPY_SIZE: noise-bound, the wider slack.
         thick = flat.clone()
         thick[:, 2, 1] = thick[:, 2, 0] / AUTO_K_ISOTROPY
         picked, noisy = choose_cloud_sizes(thick, sizes, available, cloud, 1)
         assert picked.tolist() == [48] and noisy.tolist() == [True]
         # A regime passed in is kept.
-        assert choose_cloud_sizes(thick, sizes, available, cloud, 1, torch.tensor([False]))[0].tolist() == [AUTO_K_ISOTROPY_SIZE]
+        assert choose_cloud_sizes(thick, sizes, available, cloud, 1, torch.tensor([False]))[0].tolist() == [
+            AUTO_K_ISOTROPY_SIZE
+        ]
 
     def test_bad_candidates(self):
         x = torch.rand(50, 3)
@@ -85,7 +97,9 @@ class TestLayouts:
         padded[0], padded[1, :1500] = quiet, loud
         out = rpca_denoise(padded, "auto", torch.tensor([2000, 1500]), iterations="auto").points
         torch.testing.assert_close(out[0], rpca_denoise(quiet, "auto", iterations="auto").points, rtol=0, atol=1e-5)
-        torch.testing.assert_close(out[1, :1500], rpca_denoise(loud, "auto", iterations="auto").points, rtol=0, atol=1e-5)
+        torch.testing.assert_close(
+            out[1, :1500], rpca_denoise(loud, "auto", iterations="auto").points, rtol=0, atol=1e-5
+        )
         assert torch.equal(out[1, 1500:], padded[1, 1500:])
 
     def test_deterministic(self):

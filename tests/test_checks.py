@@ -33,7 +33,9 @@ def test_non_finite_points_are_counted(bad):
         rpca_denoise(x)
 
 
-@pytest.mark.parametrize("k, error", [(2, ValueError), (0, ValueError), (4.0, TypeError), (True, TypeError), ("8", ValueError)])
+@pytest.mark.parametrize(
+    "k, error", [(2, ValueError), (0, ValueError), (4.0, TypeError), (True, TypeError), ("8", ValueError)]
+)
 def test_bad_k(k, error):
     with pytest.raises(error, match="integer >= 3"):
         rpca_denoise(torch.rand(10, 3), k=k)

@@ -99,10 +99,22 @@ def test_report_says_what_the_filter_did_per_file(tmp_path, capsys):
     assert small["k"] in PRESETS_AUTO_CANDIDATES and small["passes"] >= 1 and small["bias_correction"] is True
     assert small["noise"] == pytest.approx(0.01, rel=0.15)
     assert big["noise"] == pytest.approx(50 * small["noise"], rel=0.02) and big["k"] == small["k"]
-    assert records["tiny.xyz"] | {"seconds": 0} == records["tiny.xyz"] | {"k": None, "passes": 0, "noise": None, "bias_correction": False, "seconds": 0}
+    assert records["tiny.xyz"] | {"seconds": 0} == records["tiny.xyz"] | {
+        "k": None,
+        "passes": 0,
+        "noise": None,
+        "bias_correction": False,
+        "seconds": 0,
+    }
     err = capsys.readouterr().err
-    assert f"a.xyz: 5,000 points, noise sigma ~ {small['noise']:.3g}, k {small['k']}, {small['passes']} pass(es), bias correction applied" in err
-    assert main([str(folder / "a.xyz"), "-o", str(tmp_path / "o2"), "--report", str(tmp_path / "r2.json"), "--k", "12"]) == EXIT_OK
+    assert (
+        f"a.xyz: 5,000 points, noise sigma ~ {small['noise']:.3g}, k {small['k']}, {small['passes']} pass(es), bias correction applied"
+        in err
+    )
+    assert (
+        main([str(folder / "a.xyz"), "-o", str(tmp_path / "o2"), "--report", str(tmp_path / "r2.json"), "--k", "12"])
+        == EXIT_OK
+    )
     assert read_report(tmp_path / "r2.json")[0]["k"] == 12  # a fixed k is reported as given
 
 
@@ -115,7 +127,10 @@ def test_preview_writes_a_picture_per_file_beside_nothing_else(scans, tmp_path):
     assert written == ["a.xyz.png", "b.npy.png", "sub/c.ply.png"]  # no temporaries left
     assert not any(is_blank(pictures / name) for name in written)
     (tmp_path / "file").write_text("")
-    assert main([str(scans / "a.xyz"), "-o", str(tmp_path / "o2"), "--preview", str(tmp_path / "file"), "-q"]) == EXIT_USAGE
+    assert (
+        main([str(scans / "a.xyz"), "-o", str(tmp_path / "o2"), "--preview", str(tmp_path / "file"), "-q"])
+        == EXIT_USAGE
+    )
     assert not (tmp_path / "o2").exists()  # refused before any file is written
 
 
@@ -142,11 +157,29 @@ def test_existing_outputs(scans, tmp_path):
 
 def test_options_reach_the_filter(scans, tmp_path):
     out = tmp_path / "out"
-    args = [str(scans / "a.xyz"), "-o", str(out), "-q", "--k", "10", "--no-bias-correction", "--weighting", "uniform", "--no-shift", "--dtype", "float64"]
+    args = [
+        str(scans / "a.xyz"),
+        "-o",
+        str(out),
+        "-q",
+        "--k",
+        "10",
+        "--no-bias-correction",
+        "--weighting",
+        "uniform",
+        "--no-shift",
+        "--dtype",
+        "float64",
+    ]
     assert main(args) == EXIT_OK
     points = read_cloud(scans / "a.xyz").points
     centre = (points.max(0) + points.min(0)) / 2
-    ref = rpca_denoise(torch.as_tensor(points - centre), 10, bias_correction=False, weighting="uniform", shift=False).points.numpy() + centre
+    ref = (
+        rpca_denoise(
+            torch.as_tensor(points - centre), 10, bias_correction=False, weighting="uniform", shift=False
+        ).points.numpy()
+        + centre
+    )
     np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-12)
 
 
@@ -169,7 +202,10 @@ def test_preset_sharp_and_its_angle(scans, tmp_path, capsys):
     centre = (points.max(0) + points.min(0)) / 2
     for extra, angle in (([], PRESETS["sharp"]["sharpness_angle"]), (["--sharpness-angle", "35"], 35.0)):
         out = tmp_path / f"out{angle}"
-        assert main([str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "sharp", "--dtype", "float64", *extra]) == EXIT_OK
+        assert (
+            main([str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "sharp", "--dtype", "float64", *extra])
+            == EXIT_OK
+        )
         options = {**PRESETS["sharp"], "sharpness_angle": angle}
         ref = rpca_denoise(torch.as_tensor(points - centre), **options).points.numpy() + centre
         np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
@@ -187,7 +223,25 @@ def test_every_preset_option_has_a_flag():
 def test_format_normals_batches_and_workers(scans, tmp_path):
     single, batched = tmp_path / "single", tmp_path / "batched"
     assert main([str(scans), "-r", "-o", str(single), "--format", "ply", "--normals", "-q"]) == EXIT_OK
-    assert main([str(scans), "-r", "-o", str(batched), "--format", "ply", "--normals", "--batch-size", "3", "--workers", "2", "-q"]) == EXIT_OK
+    assert (
+        main(
+            [
+                str(scans),
+                "-r",
+                "-o",
+                str(batched),
+                "--format",
+                "ply",
+                "--normals",
+                "--batch-size",
+                "3",
+                "--workers",
+                "2",
+                "-q",
+            ]
+        )
+        == EXIT_OK
+    )
     for name in ("a.ply", "b.ply", "sub/c.ply"):
         a, b = read_cloud(single / name), read_cloud(batched / name)
         np.testing.assert_allclose(a.points, b.points, atol=1e-6)  # padding changes nothing
@@ -198,7 +252,16 @@ def test_format_normals_batches_and_workers(scans, tmp_path):
 def test_help_and_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "rpca_torch", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
-    for option in ("--skip-existing", "--workers", "--batch-size", "--normals", "--format", "--preset", "(default: paper)", "16 for paper"):
+    for option in (
+        "--skip-existing",
+        "--workers",
+        "--batch-size",
+        "--normals",
+        "--format",
+        "--preset",
+        "(default: paper)",
+        "16 for paper",
+    ):
         assert option in out.stdout
 
 
@@ -235,8 +298,23 @@ def test_torchrun_two_processes(scans, tmp_path):
         np.save(scans / f"extra{i}.npy", noisy_sphere_array(200 + 10 * i, 10 + i))
     report = tmp_path / "report.json"
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "rpca_torch",
-           str(scans), "-r", "-o", str(tmp_path / "multi"), "--report", str(report), "-q"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        "-m",
+        "rpca_torch",
+        str(scans),
+        "-r",
+        "-o",
+        str(tmp_path / "multi"),
+        "--report",
+        str(report),
+        "-q",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     records = read_report(report)

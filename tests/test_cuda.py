@@ -28,7 +28,9 @@ def test_knn_on_cuda_matches_cpu(cloud, backend):
 def test_denoise_on_cuda_matches_cpu(cloud, solver):
     out = rpca_denoise(cloud.cuda(), 16, eigen_solver=solver)
     assert out.points.device.type == "cuda"
-    torch.testing.assert_close(out.points.cpu(), rpca_denoise(cloud, 16, eigen_solver=solver).points, rtol=0, atol=1e-10)
+    torch.testing.assert_close(
+        out.points.cpu(), rpca_denoise(cloud, 16, eigen_solver=solver).points, rtol=0, atol=1e-10
+    )
 
 
 def test_padded_batch_and_gradients_on_cuda(cloud):
@@ -37,7 +39,9 @@ def test_padded_batch_and_gradients_on_cuda(cloud):
     out = RPCADenoiser(k=16)(x, lengths=lengths)
     out.square().sum().backward()
     assert torch.isfinite(x.grad).all()
-    torch.testing.assert_close(out[1, :1500].cpu(), rpca_denoise(x[1, :1500].detach().cpu(), 16).points, rtol=0, atol=1e-5)
+    torch.testing.assert_close(
+        out[1, :1500].cpu(), rpca_denoise(x[1, :1500].detach().cpu(), 16).points, rtol=0, atol=1e-5
+    )
 
 
 def test_half_precision_on_cuda(cloud):

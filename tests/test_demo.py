@@ -24,7 +24,9 @@ def test_demo_without_matplotlib_writes_the_clouds_and_says_why_no_picture(tmp_p
     import importlib.util
 
     find_spec = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *args: None if name == "matplotlib" else find_spec(name, *args))
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *args: None if name == "matplotlib" else find_spec(name, *args)
+    )
     assert main(["--output-dir", str(tmp_path), "--points", "2000"]) == 0
     assert "matplotlib is not installed" in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["denoised.ply", "noisy.ply"]

@@ -75,12 +75,27 @@ def test_the_gallery_script_draws_every_picture(tmp_path):
     require_module("matplotlib")
     from rpca_torch.render import is_blank
 
-    data_path("meshes", "fandisk.obj"), data_path("punet_mc5k", "chair.xyz"), data_path("pointfilter", "fandisk_100K.npy")
+    (
+        data_path("meshes", "fandisk.obj"),
+        data_path("punet_mc5k", "chair.xyz"),
+        data_path("pointfilter", "fandisk_100K.npy"),
+    )
     env = {**os.environ, "RPCA_TORCH_DATA": str(DATA_DIR)}
-    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gallery.py"), "--output-dir", str(tmp_path)], check=True, env=env,
-                   cwd=ROOT / "benchmarks", capture_output=True)
+    subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "gallery.py"), "--output-dir", str(tmp_path)],
+        check=True,
+        env=env,
+        cwd=ROOT / "benchmarks",
+        capture_output=True,
+    )
     pictures = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert pictures == ["gallery_bunny.png", "gallery_chair.png", "gallery_fandisk.png", "gallery_fandisk_edge.png", "gallery_fandisk_pointfilter.png"]
+    assert pictures == [
+        "gallery_bunny.png",
+        "gallery_chair.png",
+        "gallery_fandisk.png",
+        "gallery_fandisk_edge.png",
+        "gallery_fandisk_pointfilter.png",
+    ]
     assert not [name for name in pictures if is_blank(tmp_path / name)]
     page = (tmp_path / "gallery.md").read_text()
     assert all(f"({name})" in page for name in pictures)

@@ -48,11 +48,17 @@ def run(*args):
 @pytest.fixture
 def cloud_ply(tmp_path):
     path = tmp_path / "a.ply"
-    ply(path, {**xyz_columns(noisy_sphere_array(300)), "red": np.full(300, 7, "u1")}, obj_info=["scanner XYZ-1"], comments=["c1"])
+    ply(
+        path,
+        {**xyz_columns(noisy_sphere_array(300)), "red": np.full(300, 7, "u1")},
+        obj_info=["scanner XYZ-1"],
+        comments=["c1"],
+    )
     return path
 
 
 # Data loss --------------------------------------------------------------------------------------
+
 
 def test_outputs_follow_the_umask(cloud_ply, tmp_path):
     """C1: not mkstemp's 0600."""
@@ -95,7 +101,10 @@ def test_normals_never_overwrite_attribute_columns(tmp_path):
     np.save(tmp_path / "rgb.npy", np.c_[p, rgb])
     np.save(tmp_path / "mm.npy", np.round(p * 1000).astype(np.int32))
     with open(tmp_path / "onehot.xyz", "w") as f:
-        f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {int(i % 3 == 0)} {int(i % 3 == 1)} {int(i % 3 == 2)}\n" for i, r in enumerate(p))
+        f.writelines(
+            f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} {int(i % 3 == 0)} {int(i % 3 == 1)} {int(i % 3 == 2)}\n"
+            for i, r in enumerate(p)
+        )
     with open(tmp_path / "named.xyz", "w") as f:
         f.write("# x y z r g b nx ny nz\n")
         f.writelines(f"{r[0]:.5f} {r[1]:.5f} {r[2]:.5f} 10 20 30 1 0 0\n" for r in p)
@@ -230,6 +239,7 @@ def test_a_report_that_cannot_be_written_leaves_no_empty_file(cloud_ply, tmp_pat
 
 # Silently wrong geometry --------------------------------------------------------------------------
 
+
 def test_coordinates_near_the_float_limits_are_denoised_or_refused(tmp_path):
     """C6: float32 1e37 and float64 1e300 files give finite outputs (float32 computing included)."""
     h = np.random.default_rng(0).random((100, 3)) * 1e37
@@ -266,6 +276,7 @@ def test_complex_coordinates_are_refused(tmp_path):
 
 # Crashes and hangs instead of clear errors --------------------------------------------------------
 
+
 def test_a_link_to_a_file_outside_its_folder(cloud_ply, tmp_path):
     """C8: processed, named after the link."""
     (tmp_path / "l" / "sub").mkdir(parents=True)
@@ -295,9 +306,15 @@ def test_missing_or_unsupported_explicit_inputs_are_failures(cloud_ply, tmp_path
     """C14: reported, exit 1; --quiet still lists the failures."""
     (tmp_path / "scan.obj").write_text("v 1 2 3\n")
     report = tmp_path / "r.json"
-    assert run(cloud_ply, tmp_path / "typo.ply", tmp_path / "scan.obj", "-o", tmp_path / "out", "--report", report) == EXIT_FAILED
+    assert (
+        run(cloud_ply, tmp_path / "typo.ply", tmp_path / "scan.obj", "-o", tmp_path / "out", "--report", report)
+        == EXIT_FAILED
+    )
     errors = {Path(r["path"]).name: r["error"] for r in report_lines(report) if r["status"] == "failed"}
-    assert errors == {"typo.ply": "no such file", "scan.obj": errors["scan.obj"]} and "unsupported extension" in errors["scan.obj"]
+    assert (
+        errors == {"typo.ply": "no such file", "scan.obj": errors["scan.obj"]}
+        and "unsupported extension" in errors["scan.obj"]
+    )
     err = capsys.readouterr().err
     assert "typo.ply: no such file" in err and "scan.obj" in err
 
@@ -324,7 +341,10 @@ def test_one_bad_cloud_fails_only_itself_in_a_batch(tmp_path, monkeypatch):
     [
         ({"RANK": "0", "WORLD_SIZE": "2"}, "MASTER_ADDR or MASTER_PORT is not set"),
         ({"WORLD_SIZE": "0"}, "do not describe a process"),
-        ({"RANK": "3", "WORLD_SIZE": "2", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "29611"}, "do not describe a process"),
+        (
+            {"RANK": "3", "WORLD_SIZE": "2", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "29611"},
+            "do not describe a process",
+        ),
         ({"RANK": "abc", "WORLD_SIZE": "2"}, "must be integers"),
     ],
 )
@@ -342,8 +362,23 @@ def test_a_missing_peer_times_out_instead_of_hanging(cloud_ply, tmp_path):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     env = dict(os.environ, RANK="0", WORLD_SIZE="2", MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-    done = subprocess.run([sys.executable, "-m", "rpca_torch", str(cloud_ply), "-o", str(tmp_path / "out"), "-q", "--rendezvous-timeout", "2"],
-                          env=env, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rpca_torch",
+            str(cloud_ply),
+            "-o",
+            str(tmp_path / "out"),
+            "-q",
+            "--rendezvous-timeout",
+            "2",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == EXIT_USAGE and "could not reach the other 1 process(es)" in done.stderr
 
 
@@ -353,10 +388,14 @@ def test_resume_into_an_output_folder_inside_a_recursive_input(cloud_ply, tmp_pa
     (tmp_path / "t" / "a.ply").write_bytes(cloud_ply.read_bytes())
     assert run(tmp_path / "t", "-r", "-o", tmp_path / "t" / "clean") == EXIT_OK
     assert run(tmp_path / "t", "-r", "-o", tmp_path / "t" / "clean", "--skip-existing") == EXIT_OK
-    assert sorted(str(p.relative_to(tmp_path / "t")) for p in (tmp_path / "t").rglob("*.ply")) == ["a.ply", "clean/a.ply"]
+    assert sorted(str(p.relative_to(tmp_path / "t")) for p in (tmp_path / "t").rglob("*.ply")) == [
+        "a.ply",
+        "clean/a.ply",
+    ]
 
 
 # Formats ----------------------------------------------------------------------------------------
+
 
 def test_text_layout_is_kept_byte_for_byte_except_coordinates(tmp_path):
     """C15, C17: CRLF, blank lines, aligned columns, quoted CSV fields, comments after the data, a BOM."""
@@ -383,10 +422,10 @@ def test_text_layout_is_kept_byte_for_byte_except_coordinates(tmp_path):
 def after_coordinates(line: bytes, name: str) -> bytes:
     """A data line's bytes after its three coordinates (BOM included); other lines whole."""
     bom = b"\xef\xbb\xbf" if line.startswith(b"\xef\xbb\xbf") else b""
-    body = line[len(bom):]
+    body = line[len(bom) :]
     sep = rb"," if name.endswith(".csv") else rb"\s+"
     match = re.match(rb"\s*-?[\d.]+(?:e[-+]?\d+)?" + (sep + rb"-?[\d.]+(?:e[-+]?\d+)?") * 2, body)
-    return bom + b"|" + body[match.end():] if match else line
+    return bom + b"|" + body[match.end() :] if match else line
 
 
 def test_standard_pts_layout(tmp_path):
@@ -410,8 +449,10 @@ def test_ascii_ply_keeps_the_text_of_every_other_value(tmp_path):
     """C18: only the coordinates' text changes (each the shortest text of its float32 value)."""
     p = noisy_sphere_array(100)
     with open(tmp_path / "hand.ply", "w", newline="") as f:
-        f.write("ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float y\r\n"
-                "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n")
+        f.write(
+            "ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float y\r\n"
+            "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n"
+        )
         f.writelines(f"{r[0]:.5f}  {r[1]:.5f} {r[2]:.5f}   0.1\r\n" for r in p)
         f.write("3 0 1 2\r\n")
     assert run(tmp_path / "hand.ply", "-o", tmp_path / "out") == EXIT_OK

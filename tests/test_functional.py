@@ -17,7 +17,9 @@ def random_cloud(n, dim, generator, dtype=torch.float64):
 class TestSmoke:
     def test_single_cloud(self, generator, device):
         res = rpca_denoise(noisy_sphere(200, generator, dtype=torch.float32).to(device), k=8)
-        assert res.points.shape == (200, 3) and res.points.dtype == torch.float32 and res.points.device.type == device.type
+        assert (
+            res.points.shape == (200, 3) and res.points.dtype == torch.float32 and res.points.device.type == device.type
+        )
         assert torch.isfinite(res.points).all()
         assert torch.allclose(res.normals.norm(dim=-1), torch.ones(200, device=device), atol=1e-5)
 
@@ -97,7 +99,9 @@ class TestChunksAndSolvers:
         reuse = rpca_denoise(x, k=10, recompute_knn=False).points
         assert not torch.allclose(reuse, rpca_denoise(x, k=10).points)
         single = dict(bias_correction=False)
-        assert torch.equal(rpca_denoise(x, k=10, recompute_knn=False, **single).points, rpca_denoise(x, k=10, **single).points)
+        assert torch.equal(
+            rpca_denoise(x, k=10, recompute_knn=False, **single).points, rpca_denoise(x, k=10, **single).points
+        )
 
 
 class TestShapes:
@@ -266,7 +270,10 @@ class TestExtremeMagnitudes:
         assert ((out.double() - scaled).abs().max() / 1e37) < 1e-5
 
     def test_float64_points_at_the_largest_finite_value(self):
-        x = torch.tensor([[1.7e308, 0, 0], [-1.7e308, 0, 0], [0, 1.7e308, 0], [0, 0, 1.7e308], [1e308, 1e308, 0]], dtype=torch.float64)
+        x = torch.tensor(
+            [[1.7e308, 0, 0], [-1.7e308, 0, 0], [0, 1.7e308, 0], [0, 0, 1.7e308], [1e308, 1e308, 0]],
+            dtype=torch.float64,
+        )
         assert torch.isfinite(rpca_denoise(x).points).all()
 
     def test_an_output_beyond_float16_raises(self, generator):
@@ -288,7 +295,9 @@ class TestPaperPathUnchanged:
         _, x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)
         one = torch.tensor(1.0, dtype=torch.float64)
         tensors = FilterParams(one, one, one, one, [one])
-        torch.testing.assert_close(rpca_denoise(x, 10, params=tensors).points, rpca_denoise(x, 10).points, rtol=0, atol=1e-12)
+        torch.testing.assert_close(
+            rpca_denoise(x, 10, params=tensors).points, rpca_denoise(x, 10).points, rtol=0, atol=1e-12
+        )
 
 
 class TestIterations:
@@ -296,7 +305,9 @@ class TestIterations:
         x = noisy_unit_sphere(300, 0.01, dtype=torch.float64)[1].to(device)
         once = rpca_denoise(x, 10, bias_correction=False).points
         twice = rpca_denoise(once, 10, bias_correction=False).points
-        torch.testing.assert_close(rpca_denoise(x, 10, iterations=2, bias_correction=False).points, twice, rtol=0, atol=1e-12)
+        torch.testing.assert_close(
+            rpca_denoise(x, 10, iterations=2, bias_correction=False).points, twice, rtol=0, atol=1e-12
+        )
 
     def test_step_sizes(self, generator, device):
         x = noisy_unit_sphere(200, 0.01, dtype=torch.float64)[1].to(device)
@@ -313,8 +324,10 @@ class TestIterations:
         batch = torch.stack([low, high])
         auto = rpca_denoise(batch, 16, iterations="auto", bias_correction=False).points
         for b, x in enumerate((low, high)):
-            errors = [((rpca_denoise(x, 16, iterations=t, bias_correction=False).points.norm(dim=-1) - 1).abs().mean(), t)
-                      for t in range(1, AUTO_MAX_ITERATIONS + 1)]
+            errors = [
+                ((rpca_denoise(x, 16, iterations=t, bias_correction=False).points.norm(dim=-1) - 1).abs().mean(), t)
+                for t in range(1, AUTO_MAX_ITERATIONS + 1)
+            ]
             chosen = min(errors, key=lambda e: abs(e[0] - (auto[b].norm(dim=-1) - 1).abs().mean()))[1]
             if b == 0:
                 low_t = chosen
@@ -332,7 +345,9 @@ class TestIterations:
 
     def test_auto_bias_correction_at_low_noise_keeps_it(self):
         _, x = noisy_unit_sphere(5000, 0.002, seed=4)
-        torch.testing.assert_close(rpca_denoise(x, 16, bias_correction="auto").points, rpca_denoise(x, 16).points, rtol=0, atol=1e-6)
+        torch.testing.assert_close(
+            rpca_denoise(x, 16, bias_correction="auto").points, rpca_denoise(x, 16).points, rtol=0, atol=1e-6
+        )
 
     def test_bad_values(self):
         x = torch.rand(50, 3)

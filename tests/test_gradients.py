@@ -47,7 +47,12 @@ class TestEigenpairBackward:
 
     @pytest.mark.parametrize(
         "cov",
-        [torch.eye(3), torch.zeros(3, 3), torch.diag(torch.tensor([0.0, 1.0, 1.0])), torch.diag(torch.tensor([0.0, 0.0, 1.0]))],
+        [
+            torch.eye(3),
+            torch.zeros(3, 3),
+            torch.diag(torch.tensor([0.0, 1.0, 1.0])),
+            torch.diag(torch.tensor([0.0, 0.0, 1.0])),
+        ],
         ids=["identity", "zero", "plane", "line"],
     )
     @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
@@ -92,15 +97,24 @@ DEGENERATE = {
     "planar-grid": lambda: _grid(),
     "duplicated": lambda: torch.cat([_grid(4), _grid(4), _grid(4)]) + torch.tensor([0, 0, 0.1], dtype=torch.float64),
     "all-identical": lambda: torch.ones(8, 3, dtype=torch.float64),
-    "collinear": lambda: torch.linspace(0, 1, 20, dtype=torch.float64)[:, None] * torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64),
-    "collinear-2d": lambda: torch.linspace(0, 1, 20, dtype=torch.float64)[:, None] * torch.tensor([1.0, 2.0], dtype=torch.float64),
+    "collinear": lambda: (
+        torch.linspace(0, 1, 20, dtype=torch.float64)[:, None] * torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    ),
+    "collinear-2d": lambda: (
+        torch.linspace(0, 1, 20, dtype=torch.float64)[:, None] * torch.tensor([1.0, 2.0], dtype=torch.float64)
+    ),
 }
 
 
 class TestDegenerateGradients:
     @pytest.mark.parametrize(
         "name, solver",
-        [(name, solver) for name in sorted(DEGENERATE) for solver in ("eigh", "closed_form") if not name.endswith("2d") or solver == "eigh"],
+        [
+            (name, solver)
+            for name in sorted(DEGENERATE)
+            for solver in ("eigh", "closed_form")
+            if not name.endswith("2d") or solver == "eigh"
+        ],
     )
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_finite(self, name, dtype, solver):

@@ -18,14 +18,29 @@ def moved(points):
 
 def ply_file(path, rng, text):
     n = 50
-    vertex = np.empty(n, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("quality", "<f4")])
+    vertex = np.empty(
+        n,
+        dtype=[
+            ("x", "<f8"),
+            ("y", "<f8"),
+            ("z", "<f8"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            ("quality", "<f4"),
+        ],
+    )
     for c in "xyz":
         vertex[c] = rng.random(n) + 1e5  # far from the origin: float64 needed
     for c in ("red", "green", "blue"):
         vertex[c] = rng.integers(0, 255, n)
     vertex["quality"] = rng.random(n)
     face = np.array([([0, 1, 2],), ([2, 3, 4],)], dtype=[("vertex_indices", "i4", (3,))])
-    PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")], text=text, comments=["made by a test"]).write(str(path))
+    PlyData(
+        [PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")],
+        text=text,
+        comments=["made by a test"],
+    ).write(str(path))
     return vertex
 
 
@@ -60,7 +75,10 @@ def test_ply_normals_added_then_replaced(tmp_path, rng):
 @pytest.mark.parametrize("suffix, sep", [(".xyz", " "), (".txt", "\t"), (".csv", ",")])
 def test_text_round_trip_keeps_other_columns_verbatim(tmp_path, rng, suffix, sep):
     points = rng.random((30, 3)) * 1000 + 4e5
-    lines = ["# scanner export", sep.join(["x", "y", "z", "intensity", "label"]) if suffix == ".csv" else "# x y z intensity label"]
+    lines = [
+        "# scanner export",
+        sep.join(["x", "y", "z", "intensity", "label"]) if suffix == ".csv" else "# x y z intensity label",
+    ]
     lines += [sep.join([repr(float(v)) for v in p] + [f"{i * 0.5:.1f}", f"0{i % 3}"]) for i, p in enumerate(points)]
     (tmp_path / f"in{suffix}").write_text("\n".join(lines) + "\n")
     cloud = read_cloud(tmp_path / f"in{suffix}")
@@ -160,7 +178,9 @@ def test_conversion_between_formats_keeps_coordinates(tmp_path, rng):
     cloud = read_cloud(tmp_path / "in.npy")
     for suffix in (".ply", ".xyz", ".csv", ".npz", ".las"):
         write_cloud(tmp_path / f"out{suffix}", cloud, p)
-        np.testing.assert_allclose(read_cloud(tmp_path / f"out{suffix}").points, p, atol=1e-4 if suffix == ".las" else 0)
+        np.testing.assert_allclose(
+            read_cloud(tmp_path / f"out{suffix}").points, p, atol=1e-4 if suffix == ".las" else 0
+        )
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,9 @@ def test_random_matrices_agree_with_eigh(generator, dtype):
     values, vectors = torch.linalg.eigh(cov.double())
     gap = (values[:, 1] - values[:, 0]) / values[:, 2]
     value, vector = smallest_eigenpair(cov, "closed_form")
-    torch.testing.assert_close(value.double(), values[:, 0], rtol=0, atol=100 * torch.finfo(dtype).eps * values[:, 2].max().item())
+    torch.testing.assert_close(
+        value.double(), values[:, 0], rtol=0, atol=100 * torch.finfo(dtype).eps * values[:, 2].max().item()
+    )
     well_conditioned = gap > 1e-2
     assert angle(vector.double(), vectors[:, :, 0])[well_conditioned].max() < 100 * torch.finfo(dtype).eps / 1e-2
 
@@ -91,7 +93,9 @@ def test_closed_form_is_as_accurate_as_eigh_for_every_rank_and_tie(generator, dt
     a = q @ torch.diag_embed(torch.tensor(spectrum, dtype=torch.float64).expand(5000, 3)) @ q.transpose(1, 2)
     a = (0.5 * (a + a.transpose(1, 2))).to(dtype)
     _, vector = smallest_eigenpair(a, "closed_form")
-    assert torch.allclose(vector.double().norm(dim=-1), torch.ones(5000, dtype=torch.float64), atol=10 * torch.finfo(dtype).eps)
+    assert torch.allclose(
+        vector.double().norm(dim=-1), torch.ones(5000, dtype=torch.float64), atol=10 * torch.finfo(dtype).eps
+    )
     assert residual_in_eps(a, vector) <= 32
 
 

@@ -91,7 +91,9 @@ class TestPointToMesh:
         points, _ = sample_mesh(fandisk, 20_000, method="uniform", seed=1)
         noisy = gaussian_noise(points, 0.02, generator)
         d = point_to_mesh_distance(noisy, fandisk.vertices, fandisk.faces)
-        dist, _, _ = pcu.closest_points_on_mesh(noisy.numpy(), fandisk.vertices.numpy(), fandisk.faces.numpy().astype(np.int32))
+        dist, _, _ = pcu.closest_points_on_mesh(
+            noisy.numpy(), fandisk.vertices.numpy(), fandisk.faces.numpy().astype(np.int32)
+        )
         torch.testing.assert_close(d.point_to_face, torch.as_tensor(np.mean(dist**2)), rtol=1e-6, atol=0)
 
     def test_face_term_against_trimesh_all_pairs(self, icosahedron, generator):
@@ -116,7 +118,9 @@ class TestPointToMesh:
         noisy = gaussian_noise(points, 0.02, generator).requires_grad_()
         fast = point_to_mesh_distance(noisy, fandisk.vertices, fandisk.faces).point_to_face
         find_spec = importlib.util.find_spec
-        monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "point_cloud_utils" else find_spec(name, *a))
+        monkeypatch.setattr(
+            importlib.util, "find_spec", lambda name, *a: None if name == "point_cloud_utils" else find_spec(name, *a)
+        )
         slow = point_to_mesh_distance(noisy, fandisk.vertices, fandisk.faces).point_to_face
         torch.testing.assert_close(fast, slow, rtol=1e-12, atol=0)
         (g_fast,), (g_slow,) = torch.autograd.grad(fast, noisy), torch.autograd.grad(slow, noisy)
@@ -143,7 +147,9 @@ class TestNormalsAndShrinkage:
         rotated = torch.stack([n[:, 1], -n[:, 0], n[:, 2]], -1)  # 90 degrees about z
         expected = torch.rad2deg(torch.arccos((n * rotated).sum(-1).abs()))
         torch.testing.assert_close(normal_angle_error(n, rotated), expected)
-        assert normal_angle_error(torch.tensor([1.0, 0.0]), torch.tensor([1.0, 1.0]) / math.sqrt(2)).item() == pytest.approx(45.0)
+        assert normal_angle_error(
+            torch.tensor([1.0, 0.0]), torch.tensor([1.0, 1.0]) / math.sqrt(2)
+        ).item() == pytest.approx(45.0)
 
     def test_enclosed_measures(self):
         ring = circle(20_000, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
@@ -167,7 +173,16 @@ class TestSharpEdges:
     def test_split_vertices_are_merged_and_flat_folds_ignored(self):
         """Two squares folded by 20 degrees: no sharp edge at 30, one at 10; vertices duplicated per face."""
         fold = np.radians(20.0)
-        quad = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [-np.cos(fold), 1, np.sin(fold)], [-np.cos(fold), 0, np.sin(fold)]]
+        quad = [
+            [0, 0, 0],
+            [1, 0, 0],
+            [1, 1, 0],
+            [0, 1, 0],
+            [0, 0, 0],
+            [0, 1, 0],
+            [-np.cos(fold), 1, np.sin(fold)],
+            [-np.cos(fold), 0, np.sin(fold)],
+        ]
         vertices = torch.tensor(quad, dtype=torch.float64)
         faces = torch.tensor([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
         assert sharp_edges(vertices, faces, angle=30.0).shape == (0, 2, 3)
@@ -184,4 +199,3 @@ class TestSharpEdges:
         got = distance_to_segments(points, segments, chunk_pairs=50)  # several chunks
         assert (got <= expected + 1e-12).all() and (expected - got).max() < 1e-3
         assert torch.isinf(distance_to_segments(points, segments[:0])).all()
-

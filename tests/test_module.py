@@ -33,7 +33,9 @@ def test_module_with_lengths_and_batch(cloud, device):
 
 
 def test_repr_shows_engineering_options_only_when_set():
-    assert repr(RPCADenoiser(chunk_size=1024, recompute_knn=False)).endswith("knn_backend='auto', chunk_size=1024, recompute_knn=False)")
+    assert repr(RPCADenoiser(chunk_size=1024, recompute_knn=False)).endswith(
+        "knn_backend='auto', chunk_size=1024, recompute_knn=False)"
+    )
 
 
 def test_module_passes_every_option(cloud):
@@ -44,9 +46,20 @@ def test_module_passes_every_option(cloud):
 
 # A value other than the default for every option, valid with the others at their defaults.
 NON_DEFAULT = {
-    "k": 9, "weighting": "uniform", "shift": False, "shrink": False, "bias_correction": "auto", "knn_backend": "kdtree",
-    "eigen_solver": "eigh", "chunk_size": 77, "recompute_knn": False, "iterations": 2, "k_candidates": (8, 12),
-    "k_criterion": "eigenentropy", "sharpness_angle": 30.0, "params": FilterParams(weight_exponent=2.0),
+    "k": 9,
+    "weighting": "uniform",
+    "shift": False,
+    "shrink": False,
+    "bias_correction": "auto",
+    "knn_backend": "kdtree",
+    "eigen_solver": "eigh",
+    "chunk_size": 77,
+    "recompute_knn": False,
+    "iterations": 2,
+    "k_candidates": (8, 12),
+    "k_criterion": "eigenentropy",
+    "sharpness_angle": 30.0,
+    "params": FilterParams(weight_exponent=2.0),
 }
 
 
@@ -62,7 +75,9 @@ def test_every_option_is_declared_once_and_reaches_the_filter(cloud, monkeypatch
         assert getattr(module, name) == value and getattr(defaults, name) != value, name
         assert f"{name}={value!r}" in repr(module), name
         seen = {}
-        monkeypatch.setattr("rpca_torch.module.rpca_denoise", lambda x, **options: seen.update(options) or rpca_denoise(x, **options))
+        monkeypatch.setattr(
+            "rpca_torch.module.rpca_denoise", lambda x, **options: seen.update(options) or rpca_denoise(x, **options)
+        )
         module(cloud)
         assert seen[name] == value and set(seen) == set(OPTION_NAMES) | {"lengths", "batch"}, name
 
@@ -84,8 +99,7 @@ def test_module_holds_no_state_and_pickles():
 
 def test_repr_names_every_hyperparameter():
     assert repr(RPCADenoiser(k=10, shrink=False, knn_backend="kdtree")) == (
-        "RPCADenoiser(k=10, weighting='inverse', shift=True, shrink=False, "
-        "bias_correction=True, knn_backend='kdtree')"
+        "RPCADenoiser(k=10, weighting='inverse', shift=True, shrink=False, bias_correction=True, knn_backend='kdtree')"
     )
 
 
@@ -130,7 +144,13 @@ class TestLearnable:
     def test_parameters_start_at_the_paper_and_get_gradients(self, device):
         x = noisy_unit_sphere(500, 0.01)[1].to(device)
         learned = RPCADenoiser(k=12, learnable=True, iterations=2).to(device)
-        assert {n for n, _ in learned.named_parameters()} == {"weight_exponent", "shift_strength", "shrink_strength", "bias_strength", "step_sizes"}
+        assert {n for n, _ in learned.named_parameters()} == {
+            "weight_exponent",
+            "shift_strength",
+            "shrink_strength",
+            "bias_strength",
+            "step_sizes",
+        }
         paper = RPCADenoiser(k=12, iterations=2)
         torch.testing.assert_close(learned(x), paper(x), rtol=0, atol=1e-5)
         learned(x).norm(dim=-1).sub(1).square().mean().backward()
@@ -143,7 +163,9 @@ class TestLearnable:
         def f(alpha, shift, shrink, bias, step):
             return rpca_denoise(x, 6, params=FilterParams(alpha, shift, shrink, bias, [step])).points
 
-        values = [torch.tensor(v, dtype=torch.float64, device=device, requires_grad=True) for v in (1.3, 0.8, 0.7, 0.5, 0.9)]
+        values = [
+            torch.tensor(v, dtype=torch.float64, device=device, requires_grad=True) for v in (1.3, 0.8, 0.7, 0.5, 0.9)
+        ]
         assert torch.autograd.gradcheck(f, values)
 
     def test_a_few_steps_of_training_lower_the_loss(self):

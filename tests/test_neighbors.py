@@ -46,7 +46,9 @@ class TestBatchedKdtree:
     @pytest.mark.parametrize("scales", [(1.0, 1.0, 1.0), (1.0, 1e-6, 1e3), (0.0, 1.0, 0.0), (0.0, 0.0, 0.0)])
     def test_equals_each_cloud_alone(self, generator, scales):
         x = torch.rand(3, 60, 3, generator=generator, dtype=torch.float64)
-        x = x * torch.tensor(scales, dtype=torch.float64)[:, None, None] + torch.tensor([[[5.0, 0, 0]], [[5.0, 0, 0]], [[-3.0, 0, 0]]], dtype=torch.float64)
+        x = x * torch.tensor(scales, dtype=torch.float64)[:, None, None] + torch.tensor(
+            [[[5.0, 0, 0]], [[5.0, 0, 0]], [[-3.0, 0, 0]]], dtype=torch.float64
+        )
         lengths = torch.tensor([60, 7, 40])
         idx = knn(x, 9, lengths=lengths, backend="kdtree")
         for b, length in enumerate(lengths.tolist()):
@@ -192,7 +194,13 @@ class TestErrors:
 
 @pytest.mark.parametrize(
     "scale, dtype",
-    [(1e-30, torch.float32), (1e20, torch.float32), (1e35, torch.float32), (1e200, torch.float64), (1e-300, torch.float64)],
+    [
+        (1e-30, torch.float32),
+        (1e20, torch.float32),
+        (1e35, torch.float32),
+        (1e200, torch.float64),
+        (1e-300, torch.float64),
+    ],
 )
 def test_extreme_scales_give_the_unscaled_neighbours(backend, scale, dtype):
     """A4: every backend searches each cloud in its unit frame: no -1 in a full cloud, no index N."""
@@ -217,7 +225,10 @@ class TestKnnPoints:
 
     @pytest.mark.parametrize("dim, norm", [(3, 2), (5, 2), (1, 2), (3, 1)])
     def test_padded_any_dimension_against_a_loop(self, generator, dim, norm):
-        p1, p2 = torch.rand(3, 40, dim, generator=generator, dtype=torch.float64), torch.rand(3, 30, dim, generator=generator, dtype=torch.float64)
+        p1, p2 = (
+            torch.rand(3, 40, dim, generator=generator, dtype=torch.float64),
+            torch.rand(3, 30, dim, generator=generator, dtype=torch.float64),
+        )
         l1, l2 = torch.tensor([40, 25, 0]), torch.tensor([30, 3, 10])  # the second cloud has fewer than K points
         result = knn_points(p1, p2, l1, l2, norm=norm, K=5, return_nn=True)
         dists, idx = self.reference(p1, p2, l1, l2, 5, norm)

@@ -64,7 +64,9 @@ def test_mst_on_a_real_mesh():
 
     mesh = normalise_mesh(load_mesh(data_path("meshes", "spot.obj")))
     clean, true_normals = sample_mesh(mesh, 10_000, method="poisson", seed=0)
-    noisy = (clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)).float()
+    noisy = (
+        clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
+    ).float()
     n = estimate_normals(noisy, 16, orient="mst")
     assert ((n.double() * true_normals).sum(-1) > 0).double().mean() >= 0.99
 

@@ -35,7 +35,9 @@ class TestOutliers:
     def test_padded_and_packed_batches_score_each_cloud_alone(self):
         """The layouts of rpca_denoise: each cloud scored as if alone; padding rows score 0 and are never kept."""
         g = torch.Generator().manual_seed(3)
-        clouds = [torch.cat([noisy_unit_sphere(n, 0.005, seed=n)[1], 3 * torch.rand(5, 3, generator=g)]) for n in (400, 250)]
+        clouds = [
+            torch.cat([noisy_unit_sphere(n, 0.005, seed=n)[1], 3 * torch.rand(5, 3, generator=g)]) for n in (400, 250)
+        ]
         alone = [outlier_scores(c) for c in clouds]
         padded = torch.zeros(2, 405, 3)
         padded[0], padded[1, :255] = clouds[0], clouds[1]
@@ -65,7 +67,9 @@ class TestOutlierRobustness:
 
     def test_a_clean_grid_keeps_its_boundary(self):
         """All but its 4 corners (the MAD alone would remove all 116 boundary points)."""
-        g = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(-1, 2)
+        g = torch.stack(torch.meshgrid(torch.linspace(0, 1, 30), torch.linspace(0, 1, 30), indexing="ij"), -1).reshape(
+            -1, 2
+        )
         keep = remove_outliers(torch.cat([g, torch.zeros(900, 1)], 1))[1].view(30, 30)
         corners = torch.zeros(30, 30, dtype=torch.bool)
         corners[[0, 0, -1, -1], [0, -1, 0, -1]] = True

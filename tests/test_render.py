@@ -5,7 +5,6 @@ from helpers import require_module
 from rpca_torch.render import before_after, draw_cloud, even_sample, is_blank, view_matrix
 
 
-
 @pytest.fixture(autouse=True)
 def _matplotlib():
     require_module("matplotlib")  # the viz extra: make test installs it, so CI fails without it

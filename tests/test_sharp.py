@@ -77,7 +77,9 @@ class TestStages:
         normal = unit(torch.randn(5, 3, generator=generator, dtype=torch.float64))
         weighted = centred[:, 3] * 0.3  # any p_w: the shift puts p' on the plane through m
         paper = mean + shrink_back(centred[:, 0], feature_shift(weighted, normal), normal)
-        ours = planes_projection(near[:, 0], near, normal[:, None].expand(-1, 9, -1), torch.ones(5, 9, dtype=torch.float64))
+        ours = planes_projection(
+            near[:, 0], near, normal[:, None].expand(-1, 9, -1), torch.ones(5, 9, dtype=torch.float64)
+        )
         assert torch.allclose(ours, paper)
 
 
@@ -115,7 +117,9 @@ class TestCube:
         else:
             from rpca_torch.data.mesh import Mesh, sample_mesh
 
-            corners = torch.tensor([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=torch.float64)
+            corners = torch.tensor(
+                [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=torch.float64
+            )
             quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
             faces = torch.tensor([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
             points = sample_mesh(Mesh(corners, faces), 12_000, method="poisson", seed=0)[0].float()
@@ -136,7 +140,15 @@ class TestCube:
         t = torch.rand(4000, generator=g) * 4
         side, u = t.floor().long(), (t % 1) * 2 - 1
         one = torch.ones_like(u)
-        sides = torch.stack([torch.stack([u, one], -1), torch.stack([one, -u], -1), torch.stack([-u, -one], -1), torch.stack([-one, u], -1)], 1)
+        sides = torch.stack(
+            [
+                torch.stack([u, one], -1),
+                torch.stack([one, -u], -1),
+                torch.stack([-u, -one], -1),
+                torch.stack([-one, u], -1),
+            ],
+            1,
+        )
         clean = sides[torch.arange(4000), side]
         noisy = clean + 0.005 * torch.randn(clean.shape, generator=g)
 
@@ -145,8 +157,12 @@ class TestCube:
             distance = (excess.clamp(min=0).norm(dim=-1) + excess.amax(-1).clamp(max=0)).abs()
             return float(distance[((1 - clean.abs()) < 0.05).all(-1)].square().mean())
 
-        assert corner_error(rpca_denoise(noisy, k=16, iterations=2, sharpness_angle=ANGLE).points) < 0.6 * corner_error(rpca_denoise(noisy, k=16).points)
-        assert corner_error(RPCADenoiser.preset("sharp")(noisy)) < 0.6 * corner_error(RPCADenoiser.preset("auto")(noisy))
+        assert corner_error(rpca_denoise(noisy, k=16, iterations=2, sharpness_angle=ANGLE).points) < 0.6 * corner_error(
+            rpca_denoise(noisy, k=16).points
+        )
+        assert corner_error(RPCADenoiser.preset("sharp")(noisy)) < 0.6 * corner_error(
+            RPCADenoiser.preset("auto")(noisy)
+        )
 
 
 class TestLayouts:
@@ -157,7 +173,9 @@ class TestLayouts:
         padded = torch.zeros(2, 900, 3)
         padded[0], padded[1, :700] = clouds
         out = rpca_denoise(padded, lengths=torch.tensor([900, 700]), **options).points
-        packed = rpca_denoise(torch.cat(clouds), batch=torch.repeat_interleave(torch.tensor([900, 700])), **options).points
+        packed = rpca_denoise(
+            torch.cat(clouds), batch=torch.repeat_interleave(torch.tensor([900, 700])), **options
+        ).points
         for i, n in enumerate((900, 700)):
             assert torch.allclose(out[i, :n], alone[i], atol=1e-6)
         assert torch.allclose(packed, torch.cat(alone), atol=1e-6)
@@ -172,7 +190,10 @@ class TestLayouts:
         _, noisy = noisy_cube(800, 0.01)
         wide = torch.stack([noisy, noisy], -1)[..., 0]
         assert not wide.is_contiguous()
-        assert torch.allclose(rpca_denoise(wide, k=12, sharpness_angle=ANGLE).points, rpca_denoise(noisy, k=12, sharpness_angle=ANGLE).points)
+        assert torch.allclose(
+            rpca_denoise(wide, k=12, sharpness_angle=ANGLE).points,
+            rpca_denoise(noisy, k=12, sharpness_angle=ANGLE).points,
+        )
 
 
 def test_gradcheck(generator):

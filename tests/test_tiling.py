@@ -22,24 +22,36 @@ def test_tiled_equals_untiled(cloud, tile, switches):
 
 def test_tiles_of_an_uneven_cloud(generator):
     """Dense and sparse parts side by side: the halo estimate of a tile must grow to stay exact."""
-    dense = torch.rand(2000, 3, generator=generator, dtype=torch.float64) * torch.tensor([1.0, 1.0, 0.01], dtype=torch.float64)
+    dense = torch.rand(2000, 3, generator=generator, dtype=torch.float64) * torch.tensor(
+        [1.0, 1.0, 0.01], dtype=torch.float64
+    )
     flat = torch.tensor([1.0, 1.0, 0.01], dtype=torch.float64)
-    sparse = torch.rand(100, 3, generator=generator, dtype=torch.float64) * flat + torch.tensor([1.5, 0.0, 0.0], dtype=torch.float64)
+    sparse = torch.rand(100, 3, generator=generator, dtype=torch.float64) * flat + torch.tensor(
+        [1.5, 0.0, 0.0], dtype=torch.float64
+    )
     x = torch.cat([dense, sparse])
-    torch.testing.assert_close(rpca_denoise_tiled(x, k=8, max_tile_points=150).points, rpca_denoise(x, k=8).points, rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        rpca_denoise_tiled(x, k=8, max_tile_points=150).points, rpca_denoise(x, k=8).points, rtol=0, atol=1e-12
+    )
 
 
 def test_2d_and_small_clouds(generator):
     x = torch.rand(500, 2, generator=generator, dtype=torch.float64)
-    torch.testing.assert_close(rpca_denoise_tiled(x, k=6, max_tile_points=64).points, rpca_denoise(x, k=6).points, rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        rpca_denoise_tiled(x, k=6, max_tile_points=64).points, rpca_denoise(x, k=6).points, rtol=0, atol=1e-12
+    )
     tiny = torch.rand(5, 3, generator=generator, dtype=torch.float64)
-    torch.testing.assert_close(rpca_denoise_tiled(tiny, k=16, max_tile_points=2).points, rpca_denoise(tiny, k=16).points, rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        rpca_denoise_tiled(tiny, k=16, max_tile_points=2).points, rpca_denoise(tiny, k=16).points, rtol=0, atol=1e-12
+    )
     assert torch.equal(rpca_denoise_tiled(tiny[:2], k=4).points, tiny[:2])
 
 
 def test_float32(cloud):
     x = cloud.float()
-    torch.testing.assert_close(rpca_denoise_tiled(x, max_tile_points=500).points, rpca_denoise(x).points, rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        rpca_denoise_tiled(x, max_tile_points=500).points, rpca_denoise(x).points, rtol=0, atol=1e-6
+    )
 
 
 def test_rejects_batches():
@@ -47,20 +59,28 @@ def test_rejects_batches():
         rpca_denoise_tiled(torch.rand(2, 10, 3))
 
 
-@pytest.mark.parametrize("options", [
-    {"iterations": 3},
-    {"iterations": 3, "recompute_knn": False},
-    {"iterations": 2, "params": FilterParams(weight_exponent=0.5, shift=0.5, shrink=0.8, bias=1.5, steps=[1.0, 0.7])},
-    {"weighting": "uniform", "eigen_solver": "eigh", "chunk_size": 100, "knn_backend": "kdtree"},
-])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"iterations": 3},
+        {"iterations": 3, "recompute_knn": False},
+        {
+            "iterations": 2,
+            "params": FilterParams(weight_exponent=0.5, shift=0.5, shrink=0.8, bias=1.5, steps=[1.0, 0.7]),
+        },
+        {"weighting": "uniform", "eigen_solver": "eigh", "chunk_size": 100, "knn_backend": "kdtree"},
+    ],
+)
 def test_every_option_it_takes_gives_the_untiled_result(cloud, options):
     whole = rpca_denoise(cloud, k=12, **options)
     tiled = rpca_denoise_tiled(cloud, k=12, max_tile_points=700, **options)
     torch.testing.assert_close(tiled.points, whole.points, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name, value", [("bias_correction", "auto"), ("iterations", "auto"), ("sharpness_angle", 20.0),
-                                         ("knn_backend", "brute")])
+@pytest.mark.parametrize(
+    "name, value",
+    [("bias_correction", "auto"), ("iterations", "auto"), ("sharpness_angle", 20.0), ("knn_backend", "brute")],
+)
 def test_options_a_tile_cannot_run_exactly_are_refused_with_the_reason(name, value):
     """A8: e.g. the tiled run cannot apply the noise-aware rule, so it refuses instead of running the full correction."""
     with pytest.raises(ValueError, match=f"cannot take {name}="):

@@ -24,7 +24,9 @@ def test_object_with_pos_is_copied_not_modified(generator):
 
 def test_in_a_dataloader(generator):
     clouds = [torch.rand(100, 3, generator=generator) for _ in range(4)]
-    loader = torch.utils.data.DataLoader([SimpleNamespace(pos=c) for c in clouds], batch_size=None, collate_fn=RPCADenoise(k=6))
+    loader = torch.utils.data.DataLoader(
+        [SimpleNamespace(pos=c) for c in clouds], batch_size=None, collate_fn=RPCADenoise(k=6)
+    )
     for cloud, sample in zip(clouds, loader):
         assert torch.equal(sample.pos, rpca_denoise(cloud, 6).points)
 
@@ -52,7 +54,9 @@ def test_pyg_batch_keeps_clouds_apart(generator):
     require_module("torch_geometric")
     from torch_geometric.data import Batch, Data
 
-    clouds = [unit_sphere(300, generator, torch.float32) + 0.01 * torch.randn(300, 3, generator=generator) for _ in range(3)]
+    clouds = [
+        unit_sphere(300, generator, torch.float32) + 0.01 * torch.randn(300, 3, generator=generator) for _ in range(3)
+    ]
     batch = Batch.from_data_list([Data(pos=c) for c in clouds])
     out = RPCADenoise(k=8)(batch)
     for cloud, denoised in zip(clouds, out.pos.split(300)):
@@ -100,7 +104,9 @@ def test_hetero_data_needs_node_types(generator):
     with pytest.raises(TypeError, match="node_types"):
         RPCADenoise(k=8)(data)
     out = RPCADenoise(k=8, node_types=["scan"])(data)
-    assert torch.equal(out["scan"].pos, rpca_denoise(data["scan"].pos, 8).points) and torch.equal(out["label"].x, data["label"].x)
+    assert torch.equal(out["scan"].pos, rpca_denoise(data["scan"].pos, 8).points) and torch.equal(
+        out["label"].x, data["label"].x
+    )
 
 
 def test_without_pyg_it_is_a_plain_callable_with_the_same_behaviour(generator, monkeypatch):
@@ -111,8 +117,12 @@ def test_without_pyg_it_is_a_plain_callable_with_the_same_behaviour(generator, m
     import rpca_torch.transforms
 
     find_spec = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch_geometric" else find_spec(name, *a))
-    spec = importlib.util.spec_from_file_location("rpca_torch._transforms_without_pyg", Path(rpca_torch.transforms.__file__))
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "torch_geometric" else find_spec(name, *a)
+    )
+    spec = importlib.util.spec_from_file_location(
+        "rpca_torch._transforms_without_pyg", Path(rpca_torch.transforms.__file__)
+    )
     module = importlib.util.module_from_spec(spec)
     module.__package__ = "rpca_torch"
     spec.loader.exec_module(module)

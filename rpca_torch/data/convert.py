@@ -40,7 +40,9 @@ def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, norma
     if kind != "text":
         text = [name for name, values in attributes.items() if values.dtype.kind not in "biuf"]
         if text:
-            raise CloudFileError(f"the attribute(s) {', '.join(text)} hold text, which {path.suffix} cannot store; write .csv, .xyz or .txt")
+            raise CloudFileError(
+                f"the attribute(s) {', '.join(text)} hold text, which {path.suffix} cannot store; write .csv, .xyz or .txt"
+            )
     _NEW_WRITERS[kind](path, points, attributes)
 
 
@@ -81,7 +83,9 @@ def _npz_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
         if name == key:
             continue
         if array.ndim == 0 or array.shape[0] != count or array.ndim > 2:
-            raise CloudFileError(f"the archive's array {name!r} of shape {array.shape} is not one value per point; only .npz can store it")
+            raise CloudFileError(
+                f"the archive's array {name!r} of shape {array.shape} is not one value per point; only .npz can store it"
+            )
         if name == "normals" and array.shape == (count, 3):
             attributes.update(zip(NORMAL_NAMES, array.T))
         elif array.ndim == 1:
@@ -159,5 +163,11 @@ def _las_type(values: np.ndarray) -> np.dtype:
     return np.dtype(np.uint8) if values.dtype.kind == "b" else values.dtype.newbyteorder("=")
 
 
-_ATTRIBUTES = {"ply": _ply_attributes, "text": _text_attributes, "npy": _npy_attributes, "npz": _npz_attributes, "las": _las_attributes}
+_ATTRIBUTES = {
+    "ply": _ply_attributes,
+    "text": _text_attributes,
+    "npy": _npy_attributes,
+    "npz": _npz_attributes,
+    "las": _las_attributes,
+}
 _NEW_WRITERS = {"ply": _new_ply, "text": _new_text, "npy": _new_npy, "npz": _new_npz, "las": _new_las}

@@ -29,7 +29,17 @@ from plyfile import PlyData, PlyElement
 from .text import TextTableError, read_table, write_table
 
 PathLike = Union[str, Path]
-FORMATS = {".ply": "ply", ".xyz": "text", ".txt": "text", ".csv": "text", ".pts": "text", ".npy": "npy", ".npz": "npz", ".las": "las", ".laz": "las"}
+FORMATS = {
+    ".ply": "ply",
+    ".xyz": "text",
+    ".txt": "text",
+    ".csv": "text",
+    ".pts": "text",
+    ".npy": "npy",
+    ".npz": "npz",
+    ".las": "las",
+    ".laz": "las",
+}
 NORMAL_NAMES = ("nx", "ny", "nz")
 # Bytes of the target's name kept in its temporary's name: with ".XXXXXXXX.tmp" and the
 # extension, the temporary fits the 255-byte limit of common file systems.
@@ -78,7 +88,9 @@ def read_cloud(path: PathLike) -> PointCloudFile:
     return cloud
 
 
-def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray] = None) -> None:
+def write_cloud(
+    path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray] = None
+) -> None:
     """Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
     format its extension names, atomically. Another format than the cloud's gets its per-point
     attributes too, or a :class:`CloudFileError` saying which one it cannot hold."""
@@ -166,6 +178,7 @@ def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.
 
 # PLY -------------------------------------------------------------------------------------------
 
+
 @dataclass
 class PlySource:
     """A PLY file as read: plyfile's data and, for an ASCII file, its body lines (bytes, line
@@ -184,8 +197,14 @@ def _read_ply(path: Path) -> PointCloudFile:
     if missing:
         raise CloudFileError(f"the PLY vertices lack {', '.join(missing)}")
     points = np.stack([vertex[c].astype(np.float64) for c in "xyz"], 1)
-    normals = np.stack([vertex[c].astype(np.float64) for c in NORMAL_NAMES], 1) if set(NORMAL_NAMES) <= set(vertex.dtype.names) else None
-    return PointCloudFile(points, normals, "ply", PlySource(ply, path.read_bytes().splitlines(keepends=True) if ply.text else None))
+    normals = (
+        np.stack([vertex[c].astype(np.float64) for c in NORMAL_NAMES], 1)
+        if set(NORMAL_NAMES) <= set(vertex.dtype.names)
+        else None
+    )
+    return PointCloudFile(
+        points, normals, "ply", PlySource(ply, path.read_bytes().splitlines(keepends=True) if ply.text else None)
+    )
 
 
 def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
@@ -204,8 +223,13 @@ def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: O
     if normals is not None:
         for i, c in enumerate(NORMAL_NAMES):
             vertex[c] = store(normals[:, i], vertex.dtype[c], "normals")
-    out = PlyData([PlyElement.describe(vertex, "vertex")] + elements, text=ply.text, byte_order=ply.byte_order,
-                  comments=list(ply.comments), obj_info=list(ply.obj_info))
+    out = PlyData(
+        [PlyElement.describe(vertex, "vertex")] + elements,
+        text=ply.text,
+        byte_order=ply.byte_order,
+        comments=list(ply.comments),
+        obj_info=list(ply.obj_info),
+    )
     out.write(str(path))
 
 
@@ -225,7 +249,9 @@ def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, nor
         return False
     columns = {names.index(c): store(points[:, i], vertex.data.dtype[c]) for i, c in enumerate("xyz")}
     if normals is not None:
-        columns.update({names.index(c): store(normals[:, i], vertex.data.dtype[c], "normals") for i, c in enumerate(NORMAL_NAMES)})
+        columns.update(
+            {names.index(c): store(normals[:, i], vertex.data.dtype[c], "normals") for i, c in enumerate(NORMAL_NAMES)}
+        )
     out = list(lines)
     for row, line in enumerate(rows):
         spans = [m.span() for m in re.finditer(rb"\S+", line)]
@@ -243,6 +269,7 @@ def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, nor
 
 
 # Text tables (rpca_torch.data.text) -------------------------------------------------------------
+
 
 def _read_text(path: Path) -> PointCloudFile:
     try:
@@ -302,7 +329,9 @@ def _read_npz(path: Path) -> PointCloudFile:
         arrays = {name: archive[name] for name in archive.files}
     key = next((k for k in _NPZ_KEYS if k in arrays), None)
     if key is None:
-        raise CloudFileError(f"no points array in the archive: expected one of {', '.join(_NPZ_KEYS)}, found {', '.join(arrays) or 'none'}")
+        raise CloudFileError(
+            f"no points array in the archive: expected one of {', '.join(_NPZ_KEYS)}, found {', '.join(arrays) or 'none'}"
+        )
     points = arrays[key]
     if points.ndim != 2 or points.shape[1] < 3:
         raise CloudFileError(f"'{key}' must be (N, >=3), got shape {points.shape}")
@@ -322,7 +351,9 @@ def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: O
     if normals is not None:
         existing = arrays.get("normals")
         if existing is not None and existing.shape != (len(points), 3):
-            raise CloudFileError(f"the archive's 'normals' array has shape {existing.shape}, not one normal per point; refusing to replace it")
+            raise CloudFileError(
+                f"the archive's 'normals' array has shape {existing.shape}, not one normal per point; refusing to replace it"
+            )
         arrays["normals"] = normals.astype(original.dtype if original.dtype.kind == "f" else np.float64)
     with open(path, "wb") as f:
         np.savez(f, **arrays)
@@ -330,15 +361,23 @@ def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: O
 
 # LAS / LAZ -------------------------------------------------------------------------------------
 
+
 def _read_las(path: Path) -> PointCloudFile:
     try:
         import laspy
     except ImportError:
         raise CloudFileError("LAS/LAZ needs laspy: pip install 'rpca-torch[las]'") from None
     las = laspy.read(str(path))
-    points = np.stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64), np.asarray(las.z, dtype=np.float64)], 1)
+    points = np.stack(
+        [np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64), np.asarray(las.z, dtype=np.float64)],
+        1,
+    )
     names = set(las.point_format.dimension_names)
-    normals = np.stack([np.asarray(las[c], dtype=np.float64) for c in NORMAL_NAMES], 1) if set(NORMAL_NAMES) <= names else None
+    normals = (
+        np.stack([np.asarray(las[c], dtype=np.float64) for c in NORMAL_NAMES], 1)
+        if set(NORMAL_NAMES) <= names
+        else None
+    )
     return PointCloudFile(points, normals, "las", las)
 
 
@@ -368,11 +407,14 @@ _WRITERS = {"ply": _write_ply, "text": _write_text, "npy": _write_npy, "npz": _w
 
 # Small helpers kept for the demo and the tests ---------------------------------------------------
 
+
 def save_ply(path: PathLike, points: torch.Tensor, normals: Optional[torch.Tensor] = None, binary: bool = True) -> None:
     """Write points (N, 3) and optional normals (N, 3) as a new PLY file (binary unless ``binary=False``)."""
     coordinates = points.detach().cpu().double().numpy()
     vertex = np.empty(len(coordinates), dtype=[(c, "<f8") for c in "xyz"])
-    cloud = PointCloudFile(coordinates, None, "ply", PlySource(PlyData([PlyElement.describe(vertex, "vertex")], text=not binary)))
+    cloud = PointCloudFile(
+        coordinates, None, "ply", PlySource(PlyData([PlyElement.describe(vertex, "vertex")], text=not binary))
+    )
     write_cloud(path, cloud, cloud.points, None if normals is None else normals.detach().cpu().double().numpy())
 
 

@@ -38,7 +38,10 @@ def load_mesh(path: Union[str, Path]) -> Mesh:
     mesh = trimesh.load(str(path), force="mesh", process=False)
     if len(mesh.faces) == 0:
         raise ValueError(f"{path} holds no triangles")
-    return Mesh(torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64), torch.as_tensor(np.asarray(mesh.faces), dtype=torch.long))
+    return Mesh(
+        torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64),
+        torch.as_tensor(np.asarray(mesh.faces), dtype=torch.long),
+    )
 
 
 def normalise_mesh(mesh: Mesh) -> Mesh:

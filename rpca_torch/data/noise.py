@@ -46,5 +46,7 @@ def uniform_outliers(
     pad = margin * (highest - lowest).norm()
     u = torch.rand(count, points.shape[-1], generator=generator, dtype=points.dtype).to(points.device)
     outliers = lowest - pad + u * (highest - lowest + 2 * pad)
-    mask = torch.cat([torch.zeros(len(points), dtype=torch.bool), torch.ones(count, dtype=torch.bool)]).to(points.device)
+    mask = torch.cat([torch.zeros(len(points), dtype=torch.bool), torch.ones(count, dtype=torch.bool)]).to(
+        points.device
+    )
     return torch.cat([points, outliers]), mask

@@ -86,7 +86,9 @@ def _parabola_distance(q: torch.Tensor) -> torch.Tensor:
     companion[:, 2, 1] = 1.0
     companion[:, 0, 2] = u / 2
     companion[:, 1, 2] = -(1 - 2 * v) / 2
-    roots = torch.linalg.eigvals(companion).real.clamp(-1.0, 1.0)  # complex roots' real parts are harmless extra candidates
+    roots = torch.linalg.eigvals(companion).real.clamp(
+        -1.0, 1.0
+    )  # complex roots' real parts are harmless extra candidates
     candidates = torch.cat([roots, torch.tensor([-1.0, 1.0], dtype=torch.float64).expand(len(flat), 2)], -1)
     dist = ((candidates - u[:, None]).square() + (candidates.square() - v[:, None]).square()).amin(-1).sqrt()
     return dist.to(q.dtype).reshape(q.shape[:-1])
@@ -106,7 +108,9 @@ def plane(n: int, half_size: float = 1.0, generator: Optional[torch.Generator] =
     return Shape(points, normals, distance)
 
 
-def torus(n: int, major: float = 1.0, minor: float = 0.3, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def torus(
+    n: int, major: float = 1.0, minor: float = 0.3, generator: Optional[torch.Generator] = None, dtype=torch.float32
+) -> Shape:
     """``n`` points uniformly distributed (by area) on a torus around the z axis."""
     phi = torch.rand(n, generator=generator, dtype=torch.float64) * (2 * math.pi)
     theta = torch.empty(0, dtype=torch.float64)

@@ -141,7 +141,11 @@ def table_attributes(table: TextTable) -> dict:
     """Columns 4 on, by header name (``column4``... where unnamed): numbers as int64 or float64
     arrays where every value parses, else the text."""
     extra = [table.fields(row)[3:] for row in range(len(table.data))]
-    names = table.names if len(table.names) == table.columns else ["x", "y", "z"] + [f"column{i + 1}" for i in range(3, table.columns)]
+    names = (
+        table.names
+        if len(table.names) == table.columns
+        else ["x", "y", "z"] + [f"column{i + 1}" for i in range(3, table.columns)]
+    )
     attributes = {}
     for j, name in enumerate(names[3:]):
         values = [r[j] for r in extra]
@@ -184,7 +188,9 @@ def _normal_columns(table: TextTable) -> Optional[List[int]]:
     return None
 
 
-def _with_normals(line: str, delimiter: Optional[str], separator: str, named: Optional[List[int]], normals: List[str]) -> str:
+def _with_normals(
+    line: str, delimiter: Optional[str], separator: str, named: Optional[List[int]], normals: List[str]
+) -> str:
     content, ending = _content(line), _ending(line)
     if named is None:
         return content.rstrip() + separator + separator.join(normals) + ending
@@ -202,7 +208,7 @@ def _header_names(text: str, delimiter: Optional[str]) -> List[str]:
     """Column names of a header row ('x,y,z,intensity', '# x y z nx ny nz'), or []."""
     for prefix in COMMENT_PREFIXES:
         if text.startswith(prefix):
-            text = text[len(prefix):]
+            text = text[len(prefix) :]
     names = [n.strip().lower() for n in _split(text.strip(), delimiter)]
     return names if names[:3] == ["x", "y", "z"] else []
 
@@ -220,7 +226,7 @@ def _content(line: str) -> str:
 
 
 def _ending(line: str) -> str:
-    return line[len(_content(line)):]
+    return line[len(_content(line)) :]
 
 
 def _is_number(text: str) -> bool:
