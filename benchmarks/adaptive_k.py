@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from _common import DATA, ROOT
+
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import candidate_scores, choose_sizes, prefix_eigenvalues
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh

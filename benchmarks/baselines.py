@@ -16,7 +16,6 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 from tempfile import TemporaryDirectory
-from typing import Optional
 
 import numpy as np
 import torch
@@ -102,7 +101,7 @@ class PCLWorker:
 
     def __init__(self) -> None:
         self.tmp = TemporaryDirectory()
-        self.proc: Optional[subprocess.Popen] = None
+        self.proc: subprocess.Popen | None = None
         if (
             Path("/usr/bin/python3").exists()
             and subprocess.run(["/usr/bin/python3", "-c", "import pcl"], capture_output=True).returncode == 0

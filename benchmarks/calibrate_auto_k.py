@@ -30,8 +30,8 @@ import time
 
 import numpy as np
 import torch
-
 from _common import DATA
+
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import (
     AUTO_K_CANDIDATES,

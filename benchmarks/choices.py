@@ -23,10 +23,9 @@ import statistics
 from pathlib import Path
 
 import torch
+from _common import DATA, ROOT, timed
 from _common import noisy_sphere as sphere
-from _common import timed
 
-from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser, knn, rpca_denoise
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.linalg import smallest_eigenpair, weighted_mean_cov

@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import DATA, ROOT, method_style
 from baselines import PCLWorker, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
 from quality import CGAL_BILATERAL_K, CGAL_JET_K, pca_normals, pcl_tutorial, pointfilter_clouds
 from scipy.spatial import cKDTree
 
-from _common import DATA, ROOT, method_style
 from rpca_torch import RPCADenoiser
 from rpca_torch.data.mesh import Mesh, load_mesh, normalise_mesh, sample_mesh
 from rpca_torch.metrics import distance_to_segments, sharp_edges

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _common import DATA, ROOT
 from baselines import cgal_available, cgal_jet_smooth
 from edges import cloud_surface, mesh_surface
 from quality import CGAL_JET_K, pca_normals, pointfilter_clouds, unit_frame
 
-from _common import DATA, ROOT
 from rpca_torch import RPCADenoiser
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh

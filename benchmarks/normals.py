@@ -29,9 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _common import timed
+from _common import DATA, ROOT, timed
 
-from _common import DATA, ROOT
 from rpca_torch import estimate_normals
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 

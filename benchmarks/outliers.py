@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from _common import DATA, ROOT
+
 from rpca_torch import data, remove_outliers, rpca_denoise
 from rpca_torch.data import uniform_outliers
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh

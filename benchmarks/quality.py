@@ -43,14 +43,13 @@ import platform
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import torch
+from _common import DATA, ROOT, method_style
 from baselines import PCLWorker, bilateral_filter, cgal_available, cgal_bilateral_smooth, cgal_jet_smooth
 from scipy.spatial import cKDTree
 
-from _common import DATA, ROOT, method_style
 from rpca_torch import RPCADenoiser, rpca_denoise
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
@@ -586,7 +585,7 @@ STAGE_SERIES = (
 )
 
 
-def plot(rows, setting: str, series, title: str, path: Path, relative_to: Optional[str] = None) -> None:
+def plot(rows, setting: str, series, title: str, path: Path, relative_to: str | None = None) -> None:
     """Error against noise level, one panel per group of PLOT_GROUPS, one line per method of
     ``series`` (its rows of ``setting``), styled by _common.method_style; with ``relative_to``,
     each line divided by that method's."""

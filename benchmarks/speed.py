@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.profiler import ProfilerActivity, profile
-
 from _common import DATA, PEAK_MB_SOURCE, ROOT, synchronize, timed
 from _common import noisy_sphere as sphere
+from torch.profiler import ProfilerActivity, profile
+
 from rpca_torch import rpca_denoise
 
 STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")

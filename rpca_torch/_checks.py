@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Optional, Sequence, Union
+from collections.abc import Sequence
+from typing import Union
 
 import numpy as np
 import torch
@@ -57,7 +58,7 @@ def check_int(value: int, minimum: int, name: str) -> int:
     return value
 
 
-def check_switch(value, name: str, allowed: Sequence[str] = ()) -> Union[bool, str]:
+def check_switch(value, name: str, allowed: Sequence[str] = ()) -> bool | str:
     """Return an on/off option as a bool (Python or numpy bool), or one of the ``allowed`` strings."""
     words = " or ".join(["True", "False", *map(repr, allowed)])
     if isinstance(value, str):
@@ -97,7 +98,7 @@ def check_weighting(weighting: str) -> str:
     return check_choice(weighting, WEIGHTINGS, "weighting")
 
 
-def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tensor]:
+def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> torch.Tensor | None:
     """Return ``lengths`` as a (B,) int64 tensor on ``x``'s device, checking shape and range.
 
     ``x`` must be the padded (B, N, D) input that the lengths describe.
@@ -123,7 +124,7 @@ def check_lengths(lengths: LengthsLike, x: torch.Tensor) -> Optional[torch.Tenso
     return lengths.long()
 
 
-def check_batch(batch: Optional[torch.Tensor], x: torch.Tensor) -> Optional[torch.Tensor]:
+def check_batch(batch: torch.Tensor | None, x: torch.Tensor) -> torch.Tensor | None:
     """Return the packed cloud ids ``batch`` as a (N,) int64 tensor, checking it against (N, D) ``x``.
 
     Ids with gaps (0, 5, 10**9) are renumbered 0, 1, 2: clouds without points change nothing,

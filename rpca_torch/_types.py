@@ -1,6 +1,7 @@
 """The choices the public API accepts: each a ``Literal`` type for annotations and, derived from it
 by ``typing.get_args`` so that the two cannot drift apart, the tuple of names that the checks and
-the command line use."""
+the command line use.
+"""
 
 from typing import Literal, get_args
 

@@ -8,7 +8,7 @@ candidate sizes are evaluated in one pass over the largest neighbourhood with cu
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Tuple
+from collections.abc import Sequence
 
 import torch
 
@@ -47,7 +47,8 @@ NOISE_NEIGHBOURS = 16
 
 def cloud_medians(values: torch.Tensor, cloud: torch.Tensor, num_clouds: int) -> torch.Tensor:
     """Per cloud (num_clouds,), the median of values (M,) over its rows (cloud (M,) ids); 0 for a
-    cloud without rows."""
+    cloud without rows.
+    """
     medians = values.new_zeros(num_clouds)
     for b in cloud.unique().tolist():
         medians[b] = values[cloud == b].median()
@@ -132,8 +133,8 @@ def choose_cloud_sizes(
     available: torch.Tensor,
     cloud: torch.Tensor,
     num_clouds: int,
-    noisy: Optional[torch.Tensor] = None,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+    noisy: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per cloud (num_clouds,), the size k="auto" uses: the largest candidate whose residual quantile
     the cloud's noise floor explains (module constants above); the smallest candidate if none does.
 
@@ -178,15 +179,16 @@ def choose_cloud_sizes(
 
 
 def truncate(neighbours: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:
-    """neighbours (M, K) with the slots at and beyond each row's size (M,) emptied (-1)."""
+    """Neighbours (M, K) with the slots at and beyond each row's size (M,) emptied (-1)."""
     slot = torch.arange(neighbours.shape[1], device=neighbours.device)
     return neighbours.masked_fill(slot[None, :] >= sizes[:, None], -1)
 
 
-def noise_scale(points: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def noise_scale(points: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per neighbourhood (M,): the point's distance to its plain PCA plane and the neighbourhood's
     radius (distance to its farthest neighbour). The median of the first, over a cloud, times
-    MAD_TO_SIGMA, estimates the noise's standard deviation (noise_level)."""
+    MAD_TO_SIGMA, estimates the noise's standard deviation (noise_level).
+    """
     with torch.no_grad():
         mask, nb, mean, centred = gather_centred(points, neighbours, complete=False)
         cov = centred.transpose(1, 2) @ centred

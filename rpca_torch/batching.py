@@ -5,8 +5,6 @@ The filter itself works on the padded layout; these helpers move between the two
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
-
 import numpy as np
 import torch
 
@@ -70,8 +68,8 @@ def _positions(batch: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
 
 
 def packed_to_padded(
-    x: torch.Tensor, batch: torch.Tensor, num_clouds: Optional[int] = None
-) -> Tuple[torch.Tensor, torch.Tensor]:
+    x: torch.Tensor, batch: torch.Tensor, num_clouds: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Pad a packed cloud set.
 
     Args:
@@ -95,7 +93,7 @@ def packed_to_padded(
     return padded, counts
 
 
-def to_padded(x: torch.Tensor, lengths: Optional[torch.Tensor], batch: Optional[torch.Tensor]):
+def to_padded(x: torch.Tensor, lengths: torch.Tensor | None, batch: torch.Tensor | None):
     """Any validated layout as a padded batch: (padded (B, N, D), lengths (B,), restore), where
     ``restore`` maps a padded result (B, N, ...) back to x's layout.
 
@@ -117,7 +115,7 @@ def padded_to_packed(padded: torch.Tensor, batch: torch.Tensor) -> torch.Tensor:
     return padded[batch, _positions(batch, counts)]
 
 
-def cloud_frame(x: torch.Tensor, active: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def cloud_frame(x: torch.Tensor, active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Centre (B, 1, D) and radius (B, 1, 1) of each cloud's active points (B, N, D).
 
     The filter runs on (x - centre) / radius: float32 then keeps its precision

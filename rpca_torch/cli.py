@@ -20,11 +20,12 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -179,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _size(text: str) -> Union[int, str]:
+def _size(text: str) -> int | str:
     """An integer or "auto" (--k, --iterations)."""
     if text == "auto":
         return text
@@ -203,16 +204,16 @@ def _device(text: str) -> torch.device:
 class Run:
     """A checked plan: this process's place in the run, its jobs, and where records go."""
 
-    jobs: List[Job]
-    unusable: List[Tuple[str, str]]  # inputs that name no usable file, with the reason
+    jobs: list[Job]
+    unusable: list[tuple[str, str]]  # inputs that name no usable file, with the reason
     rank: int
     world: int
     device: torch.device
-    report: Optional["Report"]
+    report: Report | None
     group: Any  # the process group of a distributed run, else None
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     preset = {name: getattr(DenoiseOptions(), name) for name in PRESET_OPTIONS} | PRESETS[args.preset]
@@ -250,7 +251,7 @@ def plan(args: argparse.Namespace) -> Run:
 
 def execute(run: Run, args: argparse.Namespace) -> int:
     """Process this process's share, stopping cleanly on SIGINT or SIGTERM; the exit status."""
-    records: List[dict] = []
+    records: list[dict] = []
 
     def add(record: dict) -> None:
         records.append(record)
@@ -286,14 +287,15 @@ def execute(run: Run, args: argparse.Namespace) -> int:
 
 
 def collect_jobs(
-    inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: Optional[str]
-) -> Tuple[List[Job], List[Tuple[str, str]]]:
+    inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: str | None
+) -> tuple[list[Job], list[tuple[str, str]]]:
     """The jobs, sorted by input path: each input file with its target, the output folder plus the
     file's path relative to the folder it was found in (a file or glob match: its own folder;
     symbolic links are not followed out of it). A folder's scan skips the output folder. A file
     reached twice is one job, named after the real file where a link and its target are both
-    found. Also the inputs that name no usable file, with the reason: (input, reason)."""
-    found: Dict[Path, Tuple[bool, str, Job]] = {}
+    found. Also the inputs that name no usable file, with the reason: (input, reason).
+    """
+    found: dict[Path, tuple[bool, str, Job]] = {}
     unusable = []
     outputs = (output_dir.resolve(), Path(os.path.abspath(output_dir)))
     for pattern in inputs:
@@ -329,7 +331,7 @@ def collect_jobs(
     return sorted((entry[2] for entry in found.values()), key=lambda j: str(j.source)), unusable
 
 
-def _inside(path: Path, folders: Tuple[Path, Path]) -> bool:
+def _inside(path: Path, folders: tuple[Path, Path]) -> bool:
     """Whether path lies in the folder given as (resolved, absolute) paths, by either spelling."""
     return folders[0] in path.resolve().parents or folders[1] in Path(os.path.abspath(path)).parents
 
@@ -344,7 +346,7 @@ def _why_not_a_cloud(path: Path) -> str:
     return f"unsupported extension {path.suffix!r} (supported: {', '.join(sorted(FORMATS))})"
 
 
-def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
+def check_plan(jobs: list[Job], args: argparse.Namespace) -> None:
     """Raise :class:`UsageError` for a plan that could lose data, before any file is touched."""
     if not jobs:
         raise UsageError("no point-cloud files found in " + " ".join(args.inputs))
@@ -353,7 +355,7 @@ def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
         raise UsageError(
             f"refusing to write into {args.output_dir}, the folder of an input; pass --overwrite to allow it"
         )
-    by_target: Dict[Path, List[Job]] = {}
+    by_target: dict[Path, list[Job]] = {}
     for job in jobs:
         by_target.setdefault(job.target.resolve(), []).append(job)
     for target, same in by_target.items():
@@ -379,9 +381,10 @@ def check_plan(jobs: List[Job], args: argparse.Namespace) -> None:
             raise UsageError("--preview needs matplotlib: pip install 'rpca-torch[viz]'")
 
 
-def distributed_environment() -> Tuple[int, int, int]:
+def distributed_environment() -> tuple[int, int, int]:
     """(rank, world size, local rank) from torchrun's variables, checked: a stale or partial set
-    (no launcher, MASTER_ADDR missing, a rank outside the world) is a :class:`UsageError`."""
+    (no launcher, MASTER_ADDR missing, a rank outside the world) is a :class:`UsageError`.
+    """
     names = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
     raw = {n: os.environ.get(n) for n in names}
     if raw["RANK"] is None and raw["WORLD_SIZE"] is None:
@@ -408,7 +411,8 @@ def distributed_environment() -> Tuple[int, int, int]:
 
 def _rendezvous(timeout: float, world: int):
     """Join the other processes within ``timeout`` seconds; return a process group for the final
-    gather of the records, whose timeout allows the processes to finish hours apart."""
+    gather of the records, whose timeout allows the processes to finish hours apart.
+    """
     import torch.distributed as dist
 
     try:
@@ -428,7 +432,8 @@ def _raise_stopped(signum, frame) -> None:
 
 class Report:
     """The --report file: a JSON line per file as it finishes, flushed, in a temporary beside the
-    path; :meth:`finish` writes every record in file order and renames it into place."""
+    path; :meth:`finish` writes every record in file order and renames it into place.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -439,7 +444,7 @@ class Report:
             self.file = open(self.temporary, "wb", buffering=0)  # nothing left to flush at close
         except OSError as error:
             raise UsageError(f"cannot write the report {path}: {error.strerror or error}") from None
-        self.error: Optional[str] = None
+        self.error: str | None = None
 
     def add(self, record: dict) -> None:
         if self.error is None:
@@ -452,7 +457,7 @@ class Report:
         self.file.close()
         self.temporary.unlink(missing_ok=True)
 
-    def finish(self, records: List[dict]) -> bool:
+    def finish(self, records: list[dict]) -> bool:
         """Write all records and put the report in place; False, with a message, if that fails."""
         try:
             self.file.seek(0)
@@ -474,9 +479,10 @@ def _write_all(file, data: bytes) -> None:
         view = view[file.write(view) :]
 
 
-def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, add, where: Tuple[int, int]) -> None:
+def run_jobs(share: list[Job], args: argparse.Namespace, device: torch.device, add, where: tuple[int, int]) -> None:
     """Process this process's jobs (``where``: its rank and the world size), passing a record for
-    each to ``add`` as it finishes."""
+    each to ``add`` as it finishes.
+    """
     inputs = {j.source.resolve() for j in share}
     todo = []
     remove_stale_temporaries([job.target for job in share])
@@ -510,9 +516,10 @@ def run_jobs(share: List[Job], args: argparse.Namespace, device: torch.device, a
         progress.close()
 
 
-def read_batches(todo: List[Job], batch_size: int, workers: int, add):
+def read_batches(todo: list[Job], batch_size: int, workers: int, add):
     """Yield batches of (job, cloud), in order, as files are read (by ``workers`` processes ahead of
-    the filter, or here). A file that cannot be read gets a failed record through ``add``."""
+    the filter, or here). A file that cannot be read gets a failed record through ``add``.
+    """
     batch = []
     for job, (cloud, error) in zip(todo, _read_all(todo, workers)):
         if error is not None:
@@ -526,10 +533,11 @@ def read_batches(todo: List[Job], batch_size: int, workers: int, add):
         yield batch
 
 
-def _read_all(todo: List[Job], workers: int):
+def _read_all(todo: list[Job], workers: int):
     """(cloud, error) for each job in order. With workers, up to 2 files per worker are read ahead.
     When a reading process dies (killed, out of memory) every read in flight is lost: each is
-    retried alone, and the one that dies again fails ("the process reading this file died")."""
+    retried alone, and the one that dies again fails ("the process reading this file died").
+    """
     if not workers:
         yield from (read_job(job) for job in todo)
         return
@@ -600,10 +608,11 @@ def read_job(job: Job):
         return None, f"cannot open: {error.strerror or error}"
 
 
-def _process_batch(batch, settings, preview) -> List[dict]:
+def _process_batch(batch, settings, preview) -> list[dict]:
     """Denoise and write a batch of (job, cloud), and each file's preview picture (preview: job ->
     its path, or None); a batch that fails is retried cloud by cloud, so one bad cloud fails only
-    its own file."""
+    its own file.
+    """
     began = time.perf_counter()
     try:
         results = _denoise_batch([cloud for _, cloud in batch], *settings)
@@ -632,8 +641,9 @@ def _process_batch(batch, settings, preview) -> List[dict]:
 
 
 def _preview_paths(args: argparse.Namespace):
-    """job -> the path of its --preview picture (the output's path under the preview folder, plus
-    .png), or None without --preview."""
+    """Job -> the path of its --preview picture (the output's path under the preview folder, plus
+    .png), or None without --preview.
+    """
     if args.preview is None:
         return lambda job: None
     return lambda job: args.preview / job.target.relative_to(args.output_dir).with_name(job.target.name + ".png")
@@ -641,7 +651,8 @@ def _preview_paths(args: argparse.Namespace):
 
 def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str) -> None:
     """The before/after picture (points (N, 3) each), written to a temporary beside ``path`` and
-    renamed into place, as the outputs are."""
+    renamed into place, as the outputs are.
+    """
     from .render import before_after
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -657,7 +668,8 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
     """Denoise clouds as one padded batch. Each is moved to its own unit frame in float64 first
     (bounding-box centre, largest half-width), so float32 computing keeps the precision of
     coordinates far from the origin, and of any magnitude. Clouds of fewer than 3 points pass
-    through bit for bit."""
+    through bit for bit.
+    """
     frames = [_unit_frame(c.points) for c in clouds]
     lengths = torch.tensor([len(c.points) for c in clouds])
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
@@ -679,7 +691,7 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
 @contextmanager
 def _decisions():
     """Collect the filter's :class:`rpca_torch.CloudDecision` records, by cloud, while in the block."""
-    collected: Dict[int, CloudDecision] = {}
+    collected: dict[int, CloudDecision] = {}
 
     class Collect(logging.Handler):
         def emit(self, record: logging.LogRecord) -> None:
@@ -699,10 +711,11 @@ def _decisions():
         logger.setLevel(level)
 
 
-def _decision_fields(decision: Optional[CloudDecision], k: Union[int, str], radius: float) -> dict:
+def _decision_fields(decision: CloudDecision | None, k: int | str, radius: float) -> dict:
     """A report record's account of what the filter did: the k of its last pass (chosen, or --k),
     passes, noise sigma in the file's units (the filter saw the cloud scaled by 1 / radius) and
-    the correction; for a cloud it passed through (fewer than 3 points) no k, no pass, no noise."""
+    the correction; for a cloud it passed through (fewer than 3 points) no k, no pass, no noise.
+    """
     if decision is None:
         return {"k": None, "passes": 0, "noise": None, "bias_correction": False}
     return {
@@ -721,14 +734,14 @@ def _describe(record: dict) -> str:
     return f"{record['points']:,} points, {noise}{size}{record['passes']} pass(es), {correction}"
 
 
-def _unit_frame(points: np.ndarray) -> Tuple[np.ndarray, float]:
+def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Bounding-box centre (3,) and largest half-width of points (N, 3), without overflow."""
     lowest, highest = points.min(0), points.max(0)
     radius = float((highest / 2 - lowest / 2).max())
     return lowest / 2 + highest / 2, radius if radius > 0 else 1.0
 
 
-def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error: Optional[str] = None) -> dict:
+def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error: str | None = None) -> dict:
     return {
         "path": str(job.source),
         "output": str(job.target),
@@ -747,7 +760,7 @@ def _progress(total: int, rank: int, world: int):
     )
 
 
-def _gather_records(records: List[dict], group) -> List[dict]:
+def _gather_records(records: list[dict], group) -> list[dict]:
     """All processes' records on rank 0 (over ``group``, None for one process), in file order."""
     if group is None:
         return sorted(records, key=lambda r: r["path"])
@@ -762,10 +775,11 @@ def _gather_records(records: List[dict], group) -> List[dict]:
 
 
 def _summary(
-    records: List[dict], seconds: float, world: int, quiet: bool, stopped: Optional[int], total: int, per_file: bool
+    records: list[dict], seconds: float, world: int, quiet: bool, stopped: int | None, total: int, per_file: bool
 ) -> None:
     """The summary line and, with per_file (--report), a line per file written (unless quiet), and
-    always the failed files and an interruption."""
+    always the failed files and an interruption.
+    """
     count = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}
     points = sum(r["points"] for r in records if r["status"] == "done")
     where = f" on {world} processes" if world > 1 else ""

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, fields, replace
-from typing import NamedTuple, Optional, Sequence, Tuple, Union
+from typing import NamedTuple
 
 import torch
 from torch.profiler import record_function
 
 from . import _checks
 from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
-from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
 from .adaptive import (
     AUTO_K_CANDIDATES,
     AUTO_K_ISOTROPY_SIZE,
@@ -31,6 +31,7 @@ from .adaptive import (
     prefix_eigenvalues,
     truncate,
 )
+from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import (
@@ -43,7 +44,6 @@ from .stages import (
     robust_weights,
     shrink_back,
 )
-
 
 _log = logging.getLogger("rpca_torch")
 
@@ -87,7 +87,7 @@ class FilterParams(NamedTuple):
     shift: Strength = 1.0
     shrink: Strength = 1.0
     bias: Strength = 1.0
-    steps: Optional[Sequence[Strength]] = None
+    steps: Sequence[Strength] | None = None
 
 
 @dataclass(frozen=True)
@@ -136,19 +136,19 @@ class DenoiseOptions:
     params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
     """
 
-    k: Union[int, str] = 16
+    k: int | str = 16
     weighting: Weighting = "inverse"
     shift: bool = True
     shrink: bool = True
-    bias_correction: Union[bool, str] = True
+    bias_correction: bool | str = True
     knn_backend: KnnBackend = "auto"
     eigen_solver: EigenSolver = "auto"
     chunk_size: int = DEFAULT_CHUNK_SIZE
     recompute_knn: bool = True
-    iterations: Union[int, str] = 1
-    k_candidates: Optional[Sequence[int]] = None
+    iterations: int | str = 1
+    k_candidates: Sequence[int] | None = None
     k_criterion: KCriterion = "residual"
-    sharpness_angle: Optional[float] = None
+    sharpness_angle: float | None = None
     params: FilterParams = FilterParams()
 
 
@@ -184,10 +184,10 @@ class CloudDecision:
 
     cloud: int
     num_clouds: int
-    k: Optional[int]
+    k: int | None
     passes: int
     noise: float
-    noise_ratio: Optional[float]
+    noise_ratio: float | None
     bias_correction: bool
 
     def describe(self) -> str:
@@ -208,8 +208,8 @@ def rpca_pass(
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     params: FilterParams = FilterParams(),
-    sharpness_angle: Optional[float] = None,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+    sharpness_angle: float | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
 
     Args:
@@ -251,7 +251,7 @@ def _sharp_update(
     variances: torch.Tensor,
     sharpness_angle: float,
     chunk_size: int,
-) -> Tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The sharp variant of steps 4-5: SHARP_NORMAL_ROUNDS rounds of bilateral normal filtering
     (:func:`filtered_normal`), then each point moved onto the planes of its SHARP_PLANES nearest
     neighbours that share its side of an edge (:func:`planes_projection`). A neighbour counts by
@@ -300,7 +300,8 @@ def _sharp_update(
 def _agreement(points, normal_table, normals, variances, safe, mask, rows: slice, width: int, angle: float):
     """For the neighbourhoods ``rows`` cut to ``width``: the neighbours' normals (m, width, D) from
     ``normal_table`` (P, D), each neighbour's weight (m, width) (normal times plane agreement) and
-    the signs (m, width) that orient its normal like the point's."""
+    the signs (m, width) that orient its normal like the point's.
+    """
     near = safe[rows, :width]
     near_normals = normal_table[near]
     psi, signs = normal_agreement(normals[rows], near_normals, None if mask is None else mask[rows, :width], angle)
@@ -329,9 +330,9 @@ def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, so
 
 def rpca_denoise(
     x: torch.Tensor,
-    k: Union[int, str] = 16,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    k: int | str = 16,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     **options,
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
@@ -381,10 +382,10 @@ def rpca_denoise(
 
 def auto_k(
     x: torch.Tensor,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     *,
-    k_candidates: Optional[Sequence[int]] = None,
+    k_candidates: Sequence[int] | None = None,
     knn_backend: str = "auto",
 ) -> torch.Tensor:
     """The neighbourhood size ``rpca_denoise(x, k="auto")`` gives each cloud's first pass.
@@ -420,11 +421,12 @@ def auto_k(
 @dataclass(frozen=True)
 class DenoisePlan:
     """The validated options of one :func:`rpca_denoise` call: what k means for the search, and
-    every option (``plan.weighting`` and the like read :attr:`options`)."""
+    every option (``plan.weighting`` and the like read :attr:`options`).
+    """
 
     k: int  # the search size: k, or the largest candidate
     k_mode: str  # "fixed", "auto" (per cloud and pass) or "adaptive" (per point)
-    candidates: Tuple[int, ...]
+    candidates: tuple[int, ...]
     options: DenoiseOptions  # every option as given, normalised (what RPCADenoiser stores)
 
     def __getattr__(self, name: str):
@@ -434,7 +436,7 @@ class DenoisePlan:
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @classmethod
-    def validated(cls, **given) -> "DenoisePlan":
+    def validated(cls, **given) -> DenoisePlan:
         """The plan of ``given`` options (names of :class:`DenoiseOptions`), each checked once."""
         unknown = sorted(set(given) - set(OPTION_NAMES))
         if unknown:
@@ -476,7 +478,7 @@ class DenoisePlan:
         return cls(k, k_mode, candidates, normalised)
 
 
-def _checked_sizes(k, k_candidates, k_criterion) -> Tuple[int, str, Tuple[int, ...]]:
+def _checked_sizes(k, k_candidates, k_criterion) -> tuple[int, str, tuple[int, ...]]:
     """(the search size, the k mode, the candidates) of a k and its candidates."""
     if not isinstance(k, str):
         return _checks.check_int(k, 3, "k"), "fixed", ()
@@ -499,9 +501,10 @@ def _checked_sizes(k, k_candidates, k_criterion) -> Tuple[int, str, Tuple[int, .
 MAX_WEIGHT_EXPONENT = 4.0
 
 
-def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -> Optional[float]:
+def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -> float | None:
     """``angle`` None, or a number of degrees in (0, 90), as a float; the sharp variant replaces the
-    shift and the shrinkage prevention, so it needs them as the paper has them."""
+    shift and the shrinkage prevention, so it needs them as the paper has them.
+    """
     if angle is None:
         return None
     if isinstance(angle, bool) or not isinstance(angle, (int, float)):
@@ -538,7 +541,8 @@ def _checked_params(params: FilterParams) -> FilterParams:
 class _Layout(NamedTuple):
     """A padded batch (B, N, D) laid out for the filter: its filtered rows (the real points of
     clouds with at least D points) in the unit frame, in Z-order so that neighbourhoods lie close
-    in memory."""
+    in memory.
+    """
 
     table: torch.Tensor  # (B N, D) every row, sorted, in the unit frame (padding rows zero)
     order: torch.Tensor  # (B, N) original index of each sorted row
@@ -576,7 +580,8 @@ def _search(current: torch.Tensor, layout: _Layout, width: int, backend: str) ->
 
 class _Batch:
     """A validated padded batch (B, N, D) laid out for the filter (:class:`_Layout`), with the
-    operations on its M filtered rows that the passes need."""
+    operations on its M filtered rows that the passes need.
+    """
 
     def __init__(self, x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> None:
         self.plan = plan
@@ -588,7 +593,7 @@ class _Batch:
         # A cloud of fewer than k points uses all of them: k beyond N only adds empty slots.
         self.search_k = plan.k if plan.k_mode != "fixed" else min(plan.k, self.num_points)
 
-    def neighbourhoods(self, current: torch.Tensor, width: Optional[int] = None) -> torch.Tensor:
+    def neighbourhoods(self, current: torch.Tensor, width: int | None = None) -> torch.Tensor:
         """(M, width) sorted neighbours of the rows in ``current`` (B N, D); for k="adaptive", cut per row."""
         plan = self.plan
         idx = _search(current, self.layout, width or self.search_k, plan.knn_backend)
@@ -601,11 +606,12 @@ class _Batch:
                 )
         return idx
 
-    def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: Optional[torch.Tensor] = None):
+    def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: torch.Tensor | None = None):
         """k="auto": per cloud (B,), the size of the next pass (one of plan.candidates) from the
         residuals on ``current`` (B N, D) in ``neighbours`` (M, K, K at least the largest size
         measured), and its regime (B,) bool (:func:`rpca_torch.adaptive.choose_cloud_sizes`;
-        ``noisy`` None decides it)."""
+        ``noisy`` None decides it).
+        """
         plan, lengths = self.plan, self.layout.active_lengths
         sizes = sorted({*plan.candidates, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE})
         sample = self.sample_rows()
@@ -619,7 +625,8 @@ class _Batch:
 
     def sample_rows(self) -> torch.Tensor:
         """(S,) indices of about AUTO_K_SAMPLE filtered rows per cloud, every stride-th in Z-order:
-        a cloud's statistics need a sample of its rows, not all."""
+        a cloud's statistics need a sample of its rows, not all.
+        """
         stride = (self.layout.active_lengths // AUTO_K_SAMPLE + 1)[self.cloud_of_row]
         return ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
 
@@ -628,7 +635,8 @@ class _Batch:
         distance of a sample of rows of ``current`` (B N, D) to the plain PCA plane of their first
         NOISE_NEIGHBOURS ``neighbours`` (M, K, sorted). Where the noise is wider than those
         neighbourhoods the plane fits part of it and the estimate is low: on a unit sphere with
-        sigma = 1 % it is 1.00x sigma at 5K points and 0.80x at 50K; at 3 % and 20K, 0.52x."""
+        sigma = 1 % it is 1.00x sigma at 5K points and 0.80x at 50K; at 3 % and 20K, 0.52x.
+        """
         sample = self.sample_rows()
         if len(sample) == 0:  # no cloud large enough to filter
             return current.new_zeros(self.batch_size)
@@ -636,8 +644,8 @@ class _Batch:
         sigma = MAD_TO_SIGMA * cloud_medians(residual, self.cloud_of_row[sample], self.batch_size)
         return sigma * self.layout.scale.view(-1)
 
-    def sized(self, neighbours: torch.Tensor, sizes: Optional[torch.Tensor]) -> torch.Tensor:
-        """neighbours (M, K) cut to their cloud's size (sizes (B,), k="auto"); unchanged for None."""
+    def sized(self, neighbours: torch.Tensor, sizes: torch.Tensor | None) -> torch.Tensor:
+        """Neighbours (M, K) cut to their cloud's size (sizes (B,), k="auto"); unchanged for None."""
         if sizes is None:
             return neighbours
         row_sizes = sizes[self.cloud_of_row]
@@ -658,7 +666,7 @@ class _Batch:
         """(B,) bool: the clouds of the rows where ``per_row`` (M,) is True."""
         return per_row.new_zeros(self.batch_size).index_fill_(0, self.cloud_of_row[per_row], True)
 
-    def filter_pass(self, current: torch.Tensor, neighbours: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def filter_pass(self, current: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One pass F on the filtered rows: the table (B N, D) filtered, and its normals."""
         plan = self.plan
         filtered, normals = rpca_pass(
@@ -683,7 +691,7 @@ class _Batch:
 
     def restore(
         self, x: torch.Tensor, current: torch.Tensor, normals: torch.Tensor
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The table's points and normals (B N, D) back in x's order, frame and dtype (B, N, D)."""
         order, active = self.layout.order, self.layout.active
         inverse = torch.empty_like(order).scatter_(
@@ -702,20 +710,21 @@ class _PassState:
     """Where the passes stand. Per row (M,): ratio (the noise ratio, where estimated), running (the
     row's cloud still iterates), passes (kept so far, for the log); per cloud (B,): sizes (k="auto":
     the size of the last kept pass, which the bias correction's pass keeps: the bootstrap
-    estimates the bias of the same operator) and noisy (its regime). neighbours: the full search."""
+    estimates the bias of the same operator) and noisy (its regime). neighbours: the full search.
+    """
 
     current: torch.Tensor
     normals: torch.Tensor
     neighbours: torch.Tensor
-    ratio: Optional[torch.Tensor]
-    sizes: Optional[torch.Tensor]
-    noisy: Optional[torch.Tensor]
+    ratio: torch.Tensor | None
+    sizes: torch.Tensor | None
+    noisy: torch.Tensor | None
     running: torch.Tensor
     passes: torch.Tensor
-    noise: Optional[torch.Tensor] = None  # (B,) the input's noise sigma, estimated only for the INFO log
+    noise: torch.Tensor | None = None  # (B,) the input's noise sigma, estimated only for the INFO log
 
 
-def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> Tuple[torch.Tensor, torch.Tensor]:
+def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
     if x.numel() == 0:
         return x.clone(), torch.zeros_like(x)
@@ -743,7 +752,8 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
 
 def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
     """The passes before the bias correction: plan.iterations of them, or as iterations="auto" decides
-    (with k="auto" by the sizes, :func:`_auto_k_goes_on`; else by the noise ratio, :func:`_ratio_stop`)."""
+    (with k="auto" by the sizes, :func:`_auto_k_goes_on`; else by the noise ratio, :func:`_ratio_stop`).
+    """
     table = batch.layout.table
     neighbours = batch.neighbourhoods(table)
     sizes, noisy = batch.auto_sizes(table, neighbours) if plan.k_mode == "auto" else (None, None)
@@ -797,7 +807,8 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
 
 def _auto_k_goes_on(batch: _Batch, plan: DenoisePlan, state: _PassState, auto_iterations: bool) -> bool:
     """k="auto" before pass 2 onwards: choose the sizes again on the current points and, with
-    iterations="auto", stop the clouds that need no more passes. False: no cloud goes on."""
+    iterations="auto", stop the clouds that need no more passes. False: no cloud goes on.
+    """
     sizes, _ = batch.auto_sizes(state.current, state.neighbours, state.noisy)
     if auto_iterations:
         # A second pass where the data still ask for nearly as wide a neighbourhood as the first
@@ -814,7 +825,8 @@ def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> b
     """iterations="auto" with an integer k, after pass t: a cloud is done when its noise ratio fell
     below AUTO_NOISE_RATIO; stalled when it stopped falling while below AUTO_BIAS_RATIO (what is
     left is curvature, not noise), and then that pass is undone; the first pass is always kept
-    (undoing it would leave the noisy input). True: every cloud is done."""
+    (undoing it would leave the noisy input). True: every cloud is done.
+    """
     stalled = state.running & (t > 0) & (state.ratio < AUTO_BIAS_RATIO) & (state.ratio > AUTO_STALL * last.ratio)
     undo = batch.row_mask(stalled)
     state.current = torch.where(undo, last.current, state.current)
@@ -830,7 +842,8 @@ def _prefix_eigenvalues(
     current: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int], chunk_size: int
 ) -> torch.Tensor:
     """:func:`prefix_eigenvalues` (M, len(sizes), D) of the rows' neighbourhoods (M, K), chunk by
-    chunk; empty slots repeat the point (they add nothing to a prefix of real neighbours)."""
+    chunk; empty slots repeat the point (they add nothing to a prefix of real neighbours).
+    """
     safe = torch.where(neighbours >= 0, neighbours, neighbours[:, :1])
     usable = [s for s in sizes if s <= safe.shape[1]]
     if len(safe) == 0:
@@ -845,7 +858,8 @@ def _prefix_eigenvalues(
 
 def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
     """One INFO record per filtered cloud, carrying its :class:`CloudDecision`. cloud_of_row and
-    corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values."""
+    corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values.
+    """
     row_of_cloud = torch.full((batch_size,), -1, dtype=torch.long, device=cloud_of_row.device)
     row_of_cloud.scatter_reduce_(
         0, cloud_of_row, torch.arange(len(cloud_of_row), device=cloud_of_row.device), "amin", include_self=False
@@ -866,7 +880,8 @@ def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: tor
 
 def _check_representable(points: torch.Tensor, active: torch.Tensor, dtype: torch.dtype) -> None:
     """Raise where a denoised point (B, N, D) of an active row (B, N) is not finite in ``dtype``: the
-    finite input lay so close to the dtype's largest value that the output left its range."""
+    finite input lay so close to the dtype's largest value that the output left its range.
+    """
     overflow = int(((~torch.isfinite(points)).any(-1) & active).sum())
     if overflow:
         raise OverflowError(

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import math
-from typing import Tuple
 
 import torch
 
 from ._types import EIGEN_SOLVERS  # noqa: F401  (re-exported: the solvers this module offers)
 
 
-def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Weighted mean and covariance of each neighbourhood (eq. 4-5 of the paper).
 
     The covariance is formed from points centred on their weighted mean (never
@@ -66,8 +65,9 @@ def _null_vector(m: torch.Tensor) -> torch.Tensor:
 
 
 def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """a (..., 3, 3) times v (..., 3), written out: the same rounding for any batch size (a batched
-    matmul may pick another kernel, and so other bits, by the number of matrices)."""
+    """A (..., 3, 3) times v (..., 3), written out: the same rounding for any batch size (a batched
+    matmul may pick another kernel, and so other bits, by the number of matrices).
+    """
     return a[..., 0] * v[..., :1] + a[..., 1] * v[..., 1:2] + a[..., 2] * v[..., 2:]
 
 
@@ -85,8 +85,8 @@ def _perpendicular(v: torch.Tensor) -> torch.Tensor:
     return torch.where(v.square().sum(-1, keepdim=True) > 0, _cross(v, axis), unit_x)
 
 
-def _scaled(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """cov / s with s (...,) its largest |entry| (1 for a zero matrix), and s."""
+def _scaled(cov: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cov / s with s (...,) its largest |entry| (1 for a zero matrix), and s."""
     scale = cov.abs().amax((-2, -1))
     scale = torch.where(scale > 0, scale, 1.0)
     return cov / scale[..., None, None], scale
@@ -113,7 +113,7 @@ def eigvalsh3(cov: torch.Tensor) -> torch.Tensor:
     return _eigvalsh3_scaled(a) * scale[..., None]
 
 
-def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _eigenpairs_closed_form(cov: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Ascending eigenvalues (..., 3), the smallest one's eigenvector (..., 3) and the other
     two eigenvectors (..., 3, 2) of symmetric 3 x 3 matrices.
 
@@ -147,7 +147,7 @@ def _eigenpairs_closed_form(cov: torch.Tensor) -> Tuple[torch.Tensor, torch.Tens
     return values * scale[..., None], v0, torch.stack([v1, v2], -1)
 
 
-def _major_axis_2x2(m00: torch.Tensor, m11: torch.Tensor, m01: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+def _major_axis_2x2(m00: torch.Tensor, m11: torch.Tensor, m01: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(cos t, sin t), each (..., 1), of the larger eigenvalue's eigenvector of [[m00, m01], [m01, m11]].
 
     t = atan2(m01, (m00 - m11) / 2) / 2 through the half-angle formulas, each branch free of
@@ -186,7 +186,7 @@ class _SmallestEigenpair(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, cov: torch.Tensor, solver: str) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(ctx, cov: torch.Tensor, solver: str) -> tuple[torch.Tensor, torch.Tensor]:
         if solver == "eigh":
             values, vectors = torch.linalg.eigh(cov)
             v0, others = vectors[..., :, 0], vectors[..., :, 1:]
@@ -212,7 +212,7 @@ class _SmallestEigenpair(torch.autograd.Function):
         return 0.5 * (grad + grad.transpose(-1, -2)), None
 
 
-def smallest_eigenpair(cov: torch.Tensor, solver: str = "auto") -> Tuple[torch.Tensor, torch.Tensor]:
+def smallest_eigenpair(cov: torch.Tensor, solver: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
     """Smallest eigenvalue and its unit eigenvector of symmetric matrices.
 
     Args:

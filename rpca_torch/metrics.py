@@ -9,7 +9,7 @@ gradients; the distances themselves are differentiable in the points.
 from __future__ import annotations
 
 import importlib.util
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -22,9 +22,9 @@ from .neighbors import knn_points
 def chamfer_distance(
     x: torch.Tensor,
     y: torch.Tensor,
-    x_lengths: Optional[torch.Tensor] = None,
-    y_lengths: Optional[torch.Tensor] = None,
-    batch_reduction: Optional[str] = "mean",
+    x_lengths: torch.Tensor | None = None,
+    y_lengths: torch.Tensor | None = None,
+    batch_reduction: str | None = "mean",
     point_reduction: str = "mean",
 ) -> torch.Tensor:
     """Squared nearest-neighbour distances x -> y plus y -> x: PyTorch3D's ``chamfer_distance``
@@ -152,7 +152,8 @@ def _nearest_face_squared(points, vertices, faces, corners, centres, radii, chun
     """Per point, the exact squared distance to the nearest triangle. The search is
     point-cloud-utils' AABB tree where installed (15x faster than the widening search: 0.12 s
     against 1.8 s for 50K points and 69K faces, the same distances to 1e-17), the distance itself
-    this module's, so that it is differentiable in the points."""
+    this module's, so that it is differentiable in the points.
+    """
     if importlib.util.find_spec("point_cloud_utils") is None:
         return _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_query=True)
     import point_cloud_utils as pcu
@@ -189,7 +190,7 @@ def _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_quer
 
 
 def _widening_search(queries, tree_points, slack, distances, chunk_pairs) -> torch.Tensor:
-    """min over the objects behind tree_points (T, 3) of distances(query ids, candidate ids) for each query.
+    """Min over the objects behind tree_points (T, 3) of distances(query ids, candidate ids) for each query.
 
     Candidates are the k nearest tree points, k doubling for the queries whose
     result is not yet proven: an object not among them lies at least as far as
@@ -290,6 +291,7 @@ def enclosed_measure(points: torch.Tensor) -> float:
 
 def shrinkage(points: torch.Tensor, reference: torch.Tensor) -> float:
     """The paper's shrinkage measure: relative error |A(points) - A(reference)| / A(reference),
-    A the enclosed area or volume (:func:`enclosed_measure`)."""
+    A the enclosed area or volume (:func:`enclosed_measure`).
+    """
     true = enclosed_measure(reference)
     return abs(enclosed_measure(points) - true) / true

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Optional, Union
-
 import torch
 from torch import nn
 
@@ -74,9 +72,7 @@ class RPCADenoiser(nn.Module):
         RPCADenoiser(k='auto', weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto', iterations='auto')
     """
 
-    def __init__(
-        self, k: Union[int, str] = 16, *, learnable: bool = False, return_normals: bool = False, **options
-    ) -> None:
+    def __init__(self, k: int | str = 16, *, learnable: bool = False, return_normals: bool = False, **options) -> None:
         super().__init__()
         if learnable and "params" in options:
             raise ValueError("learnable=True makes the strengths parameters: pass no params with it")
@@ -99,11 +95,12 @@ class RPCADenoiser(nn.Module):
             self.step_sizes = nn.Parameter(torch.ones(self.iterations))
 
     @classmethod
-    def preset(cls, name: str = "auto", **overrides) -> "RPCADenoiser":
+    def preset(cls, name: str = "auto", **overrides) -> RPCADenoiser:
         """A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
         (the paper's method with k and the number of passes chosen per cloud from the data:
         docs/auto_k.md) or "sharp" (k chosen the same way, two passes of the sharp variant:
-        docs/edges.md); keyword arguments override its settings."""
+        docs/edges.md); keyword arguments override its settings.
+        """
         if name not in PRESETS:
             raise ValueError(f"preset must be one of {', '.join(map(repr, PRESETS))}; got {name!r}")
         return cls(**{**PRESETS[name], **overrides})
@@ -123,11 +120,12 @@ class RPCADenoiser(nn.Module):
     def forward(
         self,
         x: torch.Tensor,
-        lengths: Optional[torch.Tensor] = None,
-        batch: Optional[torch.Tensor] = None,
-    ) -> Union[torch.Tensor, RPCAResult]:
+        lengths: torch.Tensor | None = None,
+        batch: torch.Tensor | None = None,
+    ) -> torch.Tensor | RPCAResult:
         """Denoised points, x's shape (with ``return_normals``: an :class:`rpca_torch.RPCAResult` of
-        points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts."""
+        points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts.
+        """
         _refuse_graph_capture()
         params = self.filter_params()
         if self.learnable:  # computed in x's dtype
@@ -157,7 +155,7 @@ ALWAYS_SHOWN = ("k", "weighting", "shift", "shrink", "bias_correction", "knn_bac
 
 
 def _differs(value, default) -> bool:
-    """value != default, also for FilterParams holding tensors."""
+    """Value != default, also for FilterParams holding tensors."""
     try:
         return bool(value != default)
     except RuntimeError:  # a comparison of several tensor elements

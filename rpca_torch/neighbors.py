@@ -19,7 +19,7 @@ queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores) and
 from __future__ import annotations
 
 import importlib.util
-from typing import NamedTuple, Optional
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -69,8 +69,8 @@ def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
 def knn(
     x: torch.Tensor,
     k: int,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     backend: str = "auto",
 ) -> torch.Tensor:
     """Indices of the k nearest neighbours of every point, the point itself first.
@@ -208,7 +208,8 @@ def _knn_brute(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
 
 def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool) -> torch.Tensor:
     """One cKDTree over all clouds, moved apart along the first axis further than any is wide,
-    so that each point's own cloud comes first; neighbours from other clouds are dropped."""
+    so that each point's own cloud comes first; neighbours from other clouds are dropped.
+    """
     from scipy.spatial import cKDTree
 
     batch_size, num_points, _ = x.shape
@@ -242,11 +243,12 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
     return torch.from_numpy(idx).to(x.device)
 
 
-def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> Optional[np.ndarray]:
+def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> np.ndarray | None:
     """Shift (M,) along the first axis for each point, placing the clouds one after another
     with gaps larger than the widest cloud's diameter; None if the clouds' diameters differ by
     more than 1000x (the largest gap would cost the smallest cloud too much precision) or all
-    clouds are single repeated points (no scale to size a gap by)."""
+    clouds are single repeated points (no scale to size a gap by).
+    """
     counts = np.bincount(cloud, minlength=batch_size)
     present = counts > 0
     starts = segment_starts(counts)[present]
@@ -295,7 +297,7 @@ def _sort_by_distance(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(idx, -1, order)
 
 
-def self_first(idx: torch.Tensor, self_idx: Optional[torch.Tensor] = None) -> torch.Tensor:
+def self_first(idx: torch.Tensor, self_idx: torch.Tensor | None = None) -> torch.Tensor:
     """Move the query point to the front of its distance-sorted row of idx (..., N, k).
 
     self_idx (..., N): each row's own index; by default its position 0..N-1.
@@ -322,14 +324,14 @@ class KNN(NamedTuple):
 
     dists: torch.Tensor
     idx: torch.Tensor
-    knn: Optional[torch.Tensor]
+    knn: torch.Tensor | None
 
 
 def knn_points(
     p1: torch.Tensor,
     p2: torch.Tensor,
-    lengths1: Optional[torch.Tensor] = None,
-    lengths2: Optional[torch.Tensor] = None,
+    lengths1: torch.Tensor | None = None,
+    lengths2: torch.Tensor | None = None,
     norm: int = 2,
     K: int = 1,
     return_nn: bool = False,
@@ -381,7 +383,8 @@ def knn_points(
 
 def _nearest_of(queries: torch.Tensor, points: torch.Tensor, k: int, norm: int) -> torch.Tensor:
     """Indices (Q, k) of the k nearest of points (P, D) to each query (Q, D), by distance: scipy's
-    cKDTree on the CPU, chunked exact distances elsewhere."""
+    cKDTree on the CPU, chunked exact distances elsewhere.
+    """
     if queries.device.type == "cpu":
         from scipy.spatial import cKDTree
 

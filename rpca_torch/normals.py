@@ -7,7 +7,7 @@ point's k nearest neighbours.
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Union
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -29,11 +29,11 @@ MST_GUIDE_SCALE = 2
 def estimate_normals(
     x: torch.Tensor,
     k: int = 16,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     *,
-    orient: Optional[str] = None,
-    viewpoint: Union[Sequence[float], torch.Tensor, None] = None,
+    orient: str | None = None,
+    viewpoint: Sequence[float] | torch.Tensor | None = None,
     robust: bool = True,
     knn_backend: str = "auto",
 ) -> torch.Tensor:
@@ -124,7 +124,8 @@ def _propagated(
 ) -> torch.Tensor:
     """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i . n_j|
     (plus a tiny share of the distance, which breaks the ties of flat regions), walked breadth
-    first from the point of largest first coordinate, whose normal is turned to +x."""
+    first from the point of largest first coordinate, whose normal is turned to +x.
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 

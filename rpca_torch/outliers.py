@@ -12,8 +12,6 @@ by the cloud's median and MAD, so a threshold reads as robust standard deviation
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
-
 import torch
 
 from . import _checks
@@ -21,7 +19,6 @@ from .adaptive import MAD_TO_SIGMA
 from .batching import cloud_frame, compute_dtype, lengths_to_mask, to_padded
 from .neighbors import knn
 from .stages import robust_weights
-
 
 # The smallest spread of the log scores. A cloud without outliers (a clean grid) has a tiny MAD
 # and would turn its own boundary into "outliers" (all 116 boundary points of a 30 x 30 grid);
@@ -34,8 +31,8 @@ MIN_LOG_SPREAD = 0.4
 def outlier_scores(
     x: torch.Tensor,
     k: int = 16,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     knn_backend: str = "auto",
 ) -> torch.Tensor:
     """Robust z-scores of the outlier score of each point; higher is more outlying.
@@ -98,10 +95,10 @@ def remove_outliers(
     x: torch.Tensor,
     k: int = 16,
     threshold: float = 3.0,
-    lengths: Optional[torch.Tensor] = None,
-    batch: Optional[torch.Tensor] = None,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
     knn_backend: str = "auto",
-) -> Tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The points of x whose :func:`outlier_scores` is at most ``threshold`` (a finite number,
     robust standard deviations), and the keep mask.
 

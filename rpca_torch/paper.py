@@ -7,8 +7,6 @@ Noise is Gaussian along the true normals, as in the paper.
 
 from __future__ import annotations
 
-from typing import Dict
-
 import numpy as np
 import torch
 
@@ -29,7 +27,8 @@ PAPER = {
 
 def outlier_points(seed: int, inliers: int = 20) -> torch.Tensor:
     """Figure 1: ``inliers`` points on the segment y = 0, x in [-1, 1] (noise 0.02), and three
-    outliers above its right end; (inliers + 3, 2) float64."""
+    outliers above its right end; (inliers + 3, 2) float64.
+    """
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(inliers, generator=g, dtype=torch.float64) * 2 - 1
     line = torch.stack([x, 0.02 * torch.randn(inliers, generator=g, dtype=torch.float64)], -1)
@@ -37,9 +36,10 @@ def outlier_points(seed: int, inliers: int = 20) -> torch.Tensor:
     return torch.cat([line, outliers])
 
 
-def outlier_experiment(seeds: int = 200, inliers: int = 20) -> Dict[str, float]:
+def outlier_experiment(seeds: int = 200, inliers: int = 20) -> dict[str, float]:
     """Figure 1: mean angle error (degrees) of the line's normal fitted to all 23 points, by plain
-    PCA ("uniform") and by the paper's robust weights ("inverse")."""
+    PCA ("uniform") and by the paper's robust weights ("inverse").
+    """
     truth = torch.tensor([0.0, 1.0], dtype=torch.float64)
     errors = {"uniform": [], "inverse": []}
     for seed in range(seeds):
@@ -54,13 +54,14 @@ def outlier_experiment(seeds: int = 200, inliers: int = 20) -> Dict[str, float]:
 
 def curve_area(points: torch.Tensor, order: torch.Tensor) -> float:
     """Area between an open 2-D curve, its points (N, 2) taken in ``order``, and the chord joining
-    its ends (shoelace formula): for y = x^2 on [-1, 1], the region below y = 1, area 4/3."""
+    its ends (shoelace formula): for y = x^2 on [-1, 1], the region below y = 1, area 4/3.
+    """
     q = points[order].double()
     x, y = q[:, 0], q[:, 1]
     return 0.5 * abs(float((x * y.roll(-1)).sum() - (y * x.roll(-1)).sum()))
 
 
-def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: int = 20) -> Dict[str, float]:
+def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: int = 20) -> dict[str, float]:
     """Figures 3 and 4: the parabola y = x^2, ``n`` points uniform in x on [-1, 1], noise ``sigma``
     along the normals, one neighbourhood of ``k`` points covering k / n of the curve.
 
@@ -110,7 +111,8 @@ CUBE_METHODS = {
 def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
     """Figure 5: the cube [-1, 1]^3, ``n`` points, noise along the normals with sigma = ``noise``
     times the average |z| of the points (2/3 here), our reading of the paper's "5 % of the average
-    z"; sigma = 0.033, 1.7 % of the edge. Returns the shape and the noisy points."""
+    z"; sigma = 0.033, 1.7 % of the edge. Returns the shape and the noisy points.
+    """
     g = torch.Generator().manual_seed(seed)
     shape = cube(n, generator=g, dtype=torch.float64)
     sigma = noise * shape.points[:, 2].abs().mean().item()
@@ -119,11 +121,12 @@ def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
 
 def cube_experiment(
     n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: int = 2, band: float = 0.05
-) -> Dict[str, Dict[str, float]]:
+) -> dict[str, dict[str, float]]:
     """Figure 5: distance to the cube and normal error (degrees), over all points and over the
     points within ``band`` of an edge (of two faces), for the paper's defaults against plain PCA
-    and the sharp variant (whose preset chooses its own k)."""
-    rows: Dict[str, list] = {name: [] for name in CUBE_METHODS}
+    and the sharp variant (whose preset chooses its own k).
+    """
+    rows: dict[str, list] = {name: [] for name in CUBE_METHODS}
     for seed in range(seeds):
         shape, noisy = cube_points(seed, n, noise)
         edge = ((1 - shape.points.abs()) < band).sum(-1) >= 2

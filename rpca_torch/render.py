@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -19,7 +18,8 @@ COLOUR_MAP = "viridis"
 
 def view_matrix(elevation: float, azimuth: float) -> np.ndarray:
     """(3, 3) rotation to camera axes (right, up, towards the viewer) for a camera at ``elevation``
-    and ``azimuth`` degrees (matplotlib's convention: z up)."""
+    and ``azimuth`` degrees (matplotlib's convention: z up).
+    """
     e, a = math.radians(elevation), math.radians(azimuth)
     towards = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
     right = np.array([-math.sin(a), math.cos(a), 0.0])
@@ -33,7 +33,8 @@ def even_sample(count: int, most: int = MAX_DRAWN_POINTS) -> np.ndarray:
 
 def point_size(count: int) -> float:
     """Marker area (points^2) for a picture of ``count`` points about 3 inches wide: sparse clouds
-    get larger dots, so that their surface still reads."""
+    get larger dots, so that their surface still reads.
+    """
     return float(min(4.0, max(0.3, 15_000 / max(count, 1))))
 
 
@@ -41,11 +42,11 @@ def draw_cloud(
     ax,
     points: np.ndarray,
     values: np.ndarray,
-    scale: Tuple[float, float],
-    view: Tuple[float, float] = (20.0, 35.0),
+    scale: tuple[float, float],
+    view: tuple[float, float] = (20.0, 35.0),
     size: float = 1.0,
-    centre: Optional[np.ndarray] = None,
-    extent: Optional[float] = None,
+    centre: np.ndarray | None = None,
+    extent: float | None = None,
 ):
     """Draw points (N, 3) on a 2-D axes, coloured by values (N,) on the fixed scale (low, high).
 
@@ -76,10 +77,11 @@ def draw_cloud(
 
 
 def before_after(
-    path: Path, before: np.ndarray, after: np.ndarray, title: str, view: Tuple[float, float] = (20.0, 35.0)
+    path: Path, before: np.ndarray, after: np.ndarray, title: str, view: tuple[float, float] = (20.0, 35.0)
 ) -> None:
     """A small PNG of a cloud before (N, 3) and after (N, 3) denoising, both coloured by how far each
-    point moved (one scale, the 99th percentile at the top), framed alike."""
+    point moved (one scale, the 99th percentile at the top), framed alike.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,7 +108,8 @@ def before_after(
 
 def is_blank(path: Path, share: float = 0.01) -> bool:
     """Whether a PNG is (nearly) one colour: fewer than ``share`` of its pixels differ from the
-    most common colour."""
+    most common colour.
+    """
     import matplotlib.image
 
     pixels = matplotlib.image.imread(str(path))[..., :3].reshape(-1, 3)

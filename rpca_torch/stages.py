@@ -7,7 +7,7 @@ which keeps float32 exact for clouds far from the origin.
 from __future__ import annotations
 
 import math
-from typing import Optional, Tuple, Union
+from typing import Union
 
 import torch
 
@@ -20,7 +20,7 @@ WEIGHT_FLOOR = 1e-3
 
 
 def robust_weights(
-    centred: torch.Tensor, mask: Optional[torch.Tensor], weighting: str, exponent: Strength = 1.0
+    centred: torch.Tensor, mask: torch.Tensor | None, weighting: str, exponent: Strength = 1.0
 ) -> torch.Tensor:
     """Weights of the neighbours (eq. 3): w_i proportional to 1/d_i, d_i = |p_i - m|, summing to 1.
 
@@ -99,8 +99,8 @@ def shrink_back(
 
 
 def normal_agreement(
-    normal: torch.Tensor, neighbour_normals: torch.Tensor, mask: Optional[torch.Tensor], sharpness_angle: float
-) -> Tuple[torch.Tensor, torch.Tensor]:
+    normal: torch.Tensor, neighbour_normals: torch.Tensor, mask: torch.Tensor | None, sharpness_angle: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """How much each neighbour's normal counts as the point's own (the sharp variant's range kernel).
 
     psi_j = exp(-((1 - |n . n_j|) / (1 - cos angle))^2), the normal kernel of CGAL's

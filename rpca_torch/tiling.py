@@ -86,7 +86,8 @@ def _refuse_untileable(o: DenoiseOptions) -> None:
 def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseOptions):
     """The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``_iterate``
     with a fixed k and iteration count) on the Z-ordered table (N, D), tile by tile: the
-    filtered table and the last pass's normals."""
+    filtered table and the last pass's normals.
+    """
     num_points = len(table)
     tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
@@ -108,7 +109,8 @@ def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseO
 
 def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool):
     """One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods unless
-    ``reuse`` gives them; with ``keep``, also returns each tile's neighbourhoods (N k int64 in all)."""
+    ``reuse`` gives them; with ``keep``, also returns each tile's neighbourhoods (N k int64 in all).
+    """
     filtered = torch.empty_like(table)
     normals = torch.empty_like(table)
     points = table.cpu().double().numpy() if reuse is None else None

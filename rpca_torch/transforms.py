@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import copy
 import importlib.util
-from typing import Any, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 
@@ -56,7 +57,7 @@ class RPCADenoise(_Transform):
         normals: bool = False,
         normal_key: str = "normal",
         overwrite_normals: bool = False,
-        node_types: Optional[Sequence[str]] = None,
+        node_types: Sequence[str] | None = None,
         **kwargs: Any,
     ) -> None:
         rpca_denoise(torch.zeros(0, 3), k, **kwargs)  # validates k and the options once, here

@@ -13,7 +13,6 @@ dropped.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, Optional
 
 import numpy as np
 
@@ -29,9 +28,10 @@ def needs_conversion(cloud: PointCloudFile, path: Path) -> bool:
     return kind == "text" and (cloud.source.delimiter == ",") != (path.suffix.lower() == ".csv")
 
 
-def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     """Write points (N, 3), the cloud's attributes and, if given, normals (N, 3) (replacing any
-    attributes nx ny nz) in the format of ``path``'s extension."""
+    attributes nx ny nz) in the format of ``path``'s extension.
+    """
     attributes = attributes_of(cloud)
     if normals is not None:
         for i, name in enumerate(NORMAL_NAMES):
@@ -46,12 +46,12 @@ def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, norma
     _NEW_WRITERS[kind](path, points, attributes)
 
 
-def attributes_of(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def attributes_of(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     """The per-point attributes (N,) of ``cloud`` by name, in the file's order."""
     return _ATTRIBUTES[cloud.kind](cloud)
 
 
-def _ply_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def _ply_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     ply = cloud.source.data
     others = [e.name for e in ply.elements if e.name != "vertex"]
     if others:
@@ -63,19 +63,19 @@ def _ply_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
     return {n: np.asarray(vertex[n]) for n in vertex.dtype.names if n not in "xyz"}
 
 
-def _text_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def _text_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     return table_attributes(cloud.source)
 
 
-def _npy_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def _npy_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     return _columns(cloud.source)
 
 
-def _columns(array: np.ndarray) -> Dict[str, np.ndarray]:
+def _columns(array: np.ndarray) -> dict[str, np.ndarray]:
     return {f"column{j + 1}": array[:, j] for j in range(3, array.shape[1])}
 
 
-def _npz_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def _npz_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     key, arrays = cloud.source
     count = len(cloud.points)
     attributes = _columns(arrays[key])
@@ -95,12 +95,12 @@ def _npz_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
     return attributes
 
 
-def _las_attributes(cloud: PointCloudFile) -> Dict[str, np.ndarray]:
+def _las_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
     las = cloud.source
     return {n: np.asarray(las[n]) for n in las.point_format.dimension_names if n not in ("X", "Y", "Z")}
 
 
-def _new_ply(path: Path, points: np.ndarray, attributes: Dict[str, np.ndarray]) -> None:
+def _new_ply(path: Path, points: np.ndarray, attributes: dict[str, np.ndarray]) -> None:
     from plyfile import PlyData, PlyElement
 
     fields = [(c, "<f8") for c in "xyz"] + [(n, _ply_type(v)) for n, v in attributes.items()]
@@ -123,24 +123,24 @@ def _ply_type(values: np.ndarray) -> str:
     return ("<i4" if values.dtype.kind == "i" else "<u4") if fits else "<f8"
 
 
-def _new_text(path: Path, points: np.ndarray, attributes: Dict[str, np.ndarray]) -> None:
+def _new_text(path: Path, points: np.ndarray, attributes: dict[str, np.ndarray]) -> None:
     write_new_table(path, points, attributes)
 
 
-def _new_npy(path: Path, points: np.ndarray, attributes: Dict[str, np.ndarray]) -> None:
+def _new_npy(path: Path, points: np.ndarray, attributes: dict[str, np.ndarray]) -> None:
     table = np.column_stack([points, *(v.astype(np.float64) for v in attributes.values())])
     with open(path, "wb") as f:
         np.save(f, table)
 
 
-def _new_npz(path: Path, points: np.ndarray, attributes: Dict[str, np.ndarray]) -> None:
+def _new_npz(path: Path, points: np.ndarray, attributes: dict[str, np.ndarray]) -> None:
     if "points" in attributes:
         raise CloudFileError("an attribute is named 'points', the name of the coordinates in the archive")
     with open(path, "wb") as f:
         np.savez(f, points=points, **attributes)
 
 
-def _new_las(path: Path, points: np.ndarray, attributes: Dict[str, np.ndarray]) -> None:
+def _new_las(path: Path, points: np.ndarray, attributes: dict[str, np.ndarray]) -> None:
     import laspy
 
     header = laspy.LasHeader(point_format=3, version="1.2")

@@ -18,9 +18,10 @@ from __future__ import annotations
 import os
 import re
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Union
 
 import numpy as np
 import torch
@@ -61,7 +62,7 @@ class PointCloudFile:
     """
 
     points: np.ndarray
-    normals: Optional[np.ndarray]
+    normals: np.ndarray | None
     kind: str
     source: Any = field(repr=False, default=None)
 
@@ -88,12 +89,11 @@ def read_cloud(path: PathLike) -> PointCloudFile:
     return cloud
 
 
-def write_cloud(
-    path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray] = None
-) -> None:
+def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None = None) -> None:
     """Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
     format its extension names, atomically. Another format than the cloud's gets its per-point
-    attributes too, or a :class:`CloudFileError` saying which one it cannot hold."""
+    attributes too, or a :class:`CloudFileError` saying which one it cannot hold.
+    """
     from .convert import needs_conversion, write_converted  # convert.py builds on this module
 
     path = Path(path)
@@ -134,10 +134,11 @@ def create_temporary(path: Path) -> Path:
 _TEMPORARY_NAME = re.compile(r"(.*)\.[A-Za-z0-9_]{8}\.tmp(\.[^.]*)?")
 
 
-def remove_stale_temporaries(paths: Sequence[PathLike]) -> List[Path]:
+def remove_stale_temporaries(paths: Sequence[PathLike]) -> list[Path]:
     """Remove the temporaries that killed writes of ``paths`` left beside them; return them.
-    Each folder is listed once, however many of the paths it holds."""
-    wanted: Dict[Path, set] = {}
+    Each folder is listed once, however many of the paths it holds.
+    """
+    wanted: dict[Path, set] = {}
     for path in map(Path, paths):
         wanted.setdefault(path.parent, set()).add((_temporary_prefix(path), path.suffix))
     stale = []
@@ -157,7 +158,8 @@ def remove_stale_temporaries(paths: Sequence[PathLike]) -> List[Path]:
 
 def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.ndarray:
     """``values`` as ``dtype`` for a file: integers rounded, and refused (never wrapped) outside
-    the type's range; floats refused where they overflow it."""
+    the type's range; floats refused where they overflow it.
+    """
     dtype = np.dtype(dtype)
     if dtype.kind in "iu":
         rounded = np.rint(values)
@@ -182,10 +184,11 @@ def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.
 @dataclass
 class PlySource:
     """A PLY file as read: plyfile's data and, for an ASCII file, its body lines (bytes, line
-    endings included), so that writing it back changes only the coordinates' text."""
+    endings included), so that writing it back changes only the coordinates' text.
+    """
 
     data: PlyData
-    ascii_lines: Optional[List[bytes]] = None
+    ascii_lines: list[bytes] | None = None
 
 
 def _read_ply(path: Path) -> PointCloudFile:
@@ -207,7 +210,7 @@ def _read_ply(path: Path) -> PointCloudFile:
     )
 
 
-def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     if cloud.source.ascii_lines is not None and _write_ascii_in_place(path, cloud.source, points, normals):
         return
     ply = cloud.source.data
@@ -233,10 +236,11 @@ def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: O
     out.write(str(path))
 
 
-def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, normals: Optional[np.ndarray]) -> bool:
+def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, normals: np.ndarray | None) -> bool:
     """Write an ASCII PLY with only the text of x y z (and of existing nx ny nz) changed, each
     value printed as the shortest text of its property's type; False where the layout is not the
-    plain one line per element that this needs (the caller then writes through plyfile)."""
+    plain one line per element that this needs (the caller then writes through plyfile).
+    """
     ply, lines = source.data, source.ascii_lines
     header = next((i + 1 for i, line in enumerate(lines) if line.strip() == b"end_header"), None)
     vertex = ply["vertex"]
@@ -279,7 +283,7 @@ def _read_text(path: Path) -> PointCloudFile:
     return PointCloudFile(points, normals, "text", table)
 
 
-def _write_text(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def _write_text(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     write_table(path, cloud.source, points, normals)
 
 
@@ -302,9 +306,10 @@ def _check_real(dtype: np.dtype) -> None:
         raise CloudFileError(f"coordinates must be real numbers, got a {dtype} array")
 
 
-def _write_npy(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def _write_npy(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     """Columns 4 on unchanged; normals appended as three more columns (an NPY names no columns,
-    so none is taken for normals), an integer array becoming float64 to hold them."""
+    so none is taken for normals), an integer array becoming float64 to hold them.
+    """
     array = cloud.source
     if normals is not None and array.dtype.kind in "iu":
         array = array.astype(np.float64)
@@ -341,7 +346,7 @@ def _read_npz(path: Path) -> PointCloudFile:
     return PointCloudFile(points[:, :3].astype(np.float64), normals, "npz", (key, arrays))
 
 
-def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     key, arrays = cloud.source
     arrays = dict(arrays)
     original = arrays[key]
@@ -381,7 +386,7 @@ def _read_las(path: Path) -> PointCloudFile:
     return PointCloudFile(points, normals, "las", las)
 
 
-def _write_las(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def _write_las(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
     import laspy
 
     las = laspy.LasData(cloud.source.header.copy(), points=cloud.source.points.copy())
@@ -408,7 +413,7 @@ _WRITERS = {"ply": _write_ply, "text": _write_text, "npy": _write_npy, "npz": _w
 # Small helpers kept for the demo and the tests ---------------------------------------------------
 
 
-def save_ply(path: PathLike, points: torch.Tensor, normals: Optional[torch.Tensor] = None, binary: bool = True) -> None:
+def save_ply(path: PathLike, points: torch.Tensor, normals: torch.Tensor | None = None, binary: bool = True) -> None:
     """Write points (N, 3) and optional normals (N, 3) as a new PLY file (binary unless ``binary=False``)."""
     coordinates = points.detach().cpu().double().numpy()
     vertex = np.empty(len(coordinates), dtype=[(c, "<f8") for c in "xyz"])
@@ -418,7 +423,7 @@ def save_ply(path: PathLike, points: torch.Tensor, normals: Optional[torch.Tenso
     write_cloud(path, cloud, cloud.points, None if normals is None else normals.detach().cpu().double().numpy())
 
 
-def load_points(path: PathLike) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+def load_points(path: PathLike) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Points (N, 3) float64 and normals (N, 3) or None from any supported file."""
     cloud = read_cloud(path)
     normals = None if cloud.normals is None else torch.as_tensor(cloud.normals)

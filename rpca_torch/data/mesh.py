@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Tuple, Union
 
 import numpy as np
 import torch
@@ -31,7 +30,7 @@ class Mesh:
         return n / n.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(n.dtype).tiny)
 
 
-def load_mesh(path: Union[str, Path]) -> Mesh:
+def load_mesh(path: str | Path) -> Mesh:
     """Read a triangle mesh (OBJ, OFF, PLY, ...) with trimesh, vertices as stored (no merging)."""
     import trimesh
 
@@ -50,7 +49,7 @@ def normalise_mesh(mesh: Mesh) -> Mesh:
     return Mesh((mesh.vertices - centre) / scale, mesh.faces)
 
 
-def sample_mesh(mesh: Mesh, n: int, method: str = "poisson", seed: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
+def sample_mesh(mesh: Mesh, n: int, method: str = "poisson", seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Exactly ``n`` points on the mesh surface and their face normals, both (n, 3) float64.
 
     method: "uniform" (area-weighted random) or "poisson" (Poisson-disk: evenly

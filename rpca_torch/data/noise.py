@@ -1,9 +1,8 @@
 """Seeded noise models: Gaussian along the normals (the paper), isotropic Gaussian in the unit
-sphere (the PU-Net protocol), and uniformly scattered outliers."""
+sphere (the PU-Net protocol), and uniformly scattered outliers.
+"""
 
 from __future__ import annotations
-
-from typing import Optional, Tuple
 
 import torch
 
@@ -13,34 +12,37 @@ def bounding_box_diagonal(points: torch.Tensor) -> torch.Tensor:
     return (points.amax(0) - points.amin(0)).norm()
 
 
-def gaussian_noise(points: torch.Tensor, sigma: float, generator: Optional[torch.Generator] = None) -> torch.Tensor:
-    """points (..., D) plus isotropic Gaussian noise of standard deviation ``sigma`` per coordinate."""
+def gaussian_noise(points: torch.Tensor, sigma: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Points (..., D) plus isotropic Gaussian noise of standard deviation ``sigma`` per coordinate."""
     noise = torch.randn(points.shape, generator=generator, dtype=points.dtype)
     return points + sigma * noise.to(points.device)
 
 
 def normal_noise(
-    points: torch.Tensor, normals: torch.Tensor, sigma: float, generator: Optional[torch.Generator] = None
+    points: torch.Tensor, normals: torch.Tensor, sigma: float, generator: torch.Generator | None = None
 ) -> torch.Tensor:
-    """points (N, D) moved along their unit normals (N, D) by Gaussian offsets of deviation ``sigma``,
-    the paper's noise model."""
+    """Points (N, D) moved along their unit normals (N, D) by Gaussian offsets of deviation ``sigma``,
+    the paper's noise model.
+    """
     offset = torch.randn(points.shape[:-1], generator=generator, dtype=points.dtype).to(points.device)
     return points + sigma * offset[..., None] * normals
 
 
-def unit_sphere(points: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """points (N, D) moved and scaled into the unit sphere as in the PU-Net protocol (bounding-box
-    centre to the origin, farthest point to distance 1); also the centre and the scale."""
+def unit_sphere(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Points (N, D) moved and scaled into the unit sphere as in the PU-Net protocol (bounding-box
+    centre to the origin, farthest point to distance 1); also the centre and the scale.
+    """
     centre = (points.amax(0) + points.amin(0)) / 2
     scale = (points - centre).norm(dim=-1).amax()
     return (points - centre) / scale, centre, scale
 
 
 def uniform_outliers(
-    points: torch.Tensor, fraction: float, generator: Optional[torch.Generator] = None, margin: float = 0.1
-) -> Tuple[torch.Tensor, torch.Tensor]:
-    """points (N, D) with round(fraction N) outliers appended, uniform in the bounding box grown by
-    ``margin`` times its diagonal; also the mask (N + n_out,) that is True for the outliers."""
+    points: torch.Tensor, fraction: float, generator: torch.Generator | None = None, margin: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points (N, D) with round(fraction N) outliers appended, uniform in the bounding box grown by
+    ``margin`` times its diagonal; also the mask (N + n_out,) that is True for the outliers.
+    """
     count = int(round(fraction * len(points)))
     lowest, highest = points.amin(0), points.amax(0)
     pad = margin * (highest - lowest).norm()

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import torch
 
@@ -23,7 +23,7 @@ class Shape:
     distance: Callable[[torch.Tensor], torch.Tensor]
 
 
-def sphere(n: int, radius: float = 1.0, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def sphere(n: int, radius: float = 1.0, generator: torch.Generator | None = None, dtype=torch.float32) -> Shape:
     """``n`` points uniformly distributed on the sphere of ``radius`` centred at the origin.
 
     >>> s = sphere(100, generator=torch.Generator().manual_seed(0))
@@ -35,7 +35,7 @@ def sphere(n: int, radius: float = 1.0, generator: Optional[torch.Generator] = N
     return Shape(radius * normals, normals, lambda q: (q.norm(dim=-1) - radius).abs())
 
 
-def cube(n: int, half_size: float = 1.0, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def cube(n: int, half_size: float = 1.0, generator: torch.Generator | None = None, dtype=torch.float32) -> Shape:
     """``n`` points uniformly distributed on the surface of the cube [-half_size, half_size]^3.
 
     Its 12 sharp edges and 8 corners are what feature-preserving filters must keep.
@@ -58,14 +58,14 @@ def cube(n: int, half_size: float = 1.0, generator: Optional[torch.Generator] = 
     return Shape(points, normals, distance)
 
 
-def circle(n: int, radius: float = 1.0, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def circle(n: int, radius: float = 1.0, generator: torch.Generator | None = None, dtype=torch.float32) -> Shape:
     """``n`` points uniformly distributed on the circle of ``radius`` (2-D)."""
     t = torch.rand(n, generator=generator, dtype=dtype) * (2 * math.pi)
     normals = torch.stack([t.cos(), t.sin()], -1)
     return Shape(radius * normals, normals, lambda q: (q.norm(dim=-1) - radius).abs())
 
 
-def parabola(n: int, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def parabola(n: int, generator: torch.Generator | None = None, dtype=torch.float32) -> Shape:
     """The paper's 2-D curve y = x^2 for x in [-1, 1], ``n`` points uniform in x.
 
     The distance to the curve is exact: the nearest curve point solves the
@@ -94,7 +94,7 @@ def _parabola_distance(q: torch.Tensor) -> torch.Tensor:
     return dist.to(q.dtype).reshape(q.shape[:-1])
 
 
-def plane(n: int, half_size: float = 1.0, generator: Optional[torch.Generator] = None, dtype=torch.float32) -> Shape:
+def plane(n: int, half_size: float = 1.0, generator: torch.Generator | None = None, dtype=torch.float32) -> Shape:
     """``n`` points uniform on the square [-half_size, half_size]^2 in the plane z = 0."""
     xy = (torch.rand(n, 2, generator=generator, dtype=dtype) * 2 - 1) * half_size
     points = torch.cat([xy, torch.zeros(n, 1, dtype=dtype)], -1)
@@ -109,7 +109,7 @@ def plane(n: int, half_size: float = 1.0, generator: Optional[torch.Generator] =
 
 
 def torus(
-    n: int, major: float = 1.0, minor: float = 0.3, generator: Optional[torch.Generator] = None, dtype=torch.float32
+    n: int, major: float = 1.0, minor: float = 0.3, generator: torch.Generator | None = None, dtype=torch.float32
 ) -> Shape:
     """``n`` points uniformly distributed (by area) on a torus around the z axis."""
     phi = torch.rand(n, generator=generator, dtype=torch.float64) * (2 * math.pi)

@@ -14,7 +14,6 @@ import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional
 
 import numpy as np
 
@@ -43,15 +42,15 @@ class TextTable:
     columns: fields per data line.
     """
 
-    lines: List[str]
+    lines: list[str]
     data: np.ndarray
     spans: np.ndarray
-    delimiter: Optional[str]
-    names: List[str]
-    name_line: Optional[int]
+    delimiter: str | None
+    names: list[str]
+    name_line: int | None
     columns: int
 
-    def fields(self, row: int) -> List[str]:
+    def fields(self, row: int) -> list[str]:
         """All fields of data line ``row`` (CSV quoting understood)."""
         return _split(_content(self.lines[self.data[row]]), self.delimiter)
 
@@ -95,7 +94,7 @@ def read_table(path: Path) -> tuple:
     return np.array(coords), _normals(table), table
 
 
-def write_table(path: Path, table: TextTable, points: np.ndarray, normals: Optional[np.ndarray]) -> None:
+def write_table(path: Path, table: TextTable, points: np.ndarray, normals: np.ndarray | None) -> None:
     """Write ``table`` to ``path`` with new points (M, 3) and, if given, normals (M, 3)."""
     lines = list(table.lines)
     named = _normal_columns(table)
@@ -116,7 +115,8 @@ def write_table(path: Path, table: TextTable, points: np.ndarray, normals: Optio
 
 def write_new_table(path: Path, points: np.ndarray, attributes: dict) -> None:
     """A new text table: x y z and the (M,) ``attributes`` as columns, named in a header row
-    (CSV), a ``# x y z ...`` comment (XYZ, TXT) or after the point count (PTS)."""
+    (CSV), a ``# x y z ...`` comment (XYZ, TXT) or after the point count (PTS).
+    """
     csv_file = path.suffix.lower() == ".csv"
     names = ["x", "y", "z", *attributes]
     columns = [points[:, 0], points[:, 1], points[:, 2], *attributes.values()]
@@ -139,7 +139,8 @@ def write_new_table(path: Path, points: np.ndarray, attributes: dict) -> None:
 
 def table_attributes(table: TextTable) -> dict:
     """Columns 4 on, by header name (``column4``... where unnamed): numbers as int64 or float64
-    arrays where every value parses, else the text."""
+    arrays where every value parses, else the text.
+    """
     extra = [table.fields(row)[3:] for row in range(len(table.data))]
     names = (
         table.names
@@ -153,7 +154,7 @@ def table_attributes(table: TextTable) -> dict:
     return attributes
 
 
-def _parsed(values: List[str]) -> np.ndarray:
+def _parsed(values: list[str]) -> np.ndarray:
     for kind in (int, float):
         try:
             return np.array([kind(v) for v in values])
@@ -166,9 +167,10 @@ def _text(value) -> str:
     return repr(float(value)) if isinstance(value, (float, np.floating)) else str(value)
 
 
-def _normals(table: TextTable) -> Optional[np.ndarray]:
+def _normals(table: TextTable) -> np.ndarray | None:
     """Normals as read: the columns a header names nx ny nz or, without names, columns 4-6 when
-    they are unit vectors (x y z nx ny nz files). Only the named ones are replaced on writing."""
+    they are unit vectors (x y z nx ny nz files). Only the named ones are replaced on writing.
+    """
     named = _normal_columns(table)
     if named is None and (table.names or table.columns < 6):
         return None
@@ -182,15 +184,13 @@ def _normals(table: TextTable) -> Optional[np.ndarray]:
     return normals
 
 
-def _normal_columns(table: TextTable) -> Optional[List[int]]:
+def _normal_columns(table: TextTable) -> list[int] | None:
     if len(table.names) == table.columns and all(n in table.names for n in _NORMAL_NAMES):
         return [table.names.index(n) for n in _NORMAL_NAMES]
     return None
 
 
-def _with_normals(
-    line: str, delimiter: Optional[str], separator: str, named: Optional[List[int]], normals: List[str]
-) -> str:
+def _with_normals(line: str, delimiter: str | None, separator: str, named: list[int] | None, normals: list[str]) -> str:
     content, ending = _content(line), _ending(line)
     if named is None:
         return content.rstrip() + separator + separator.join(normals) + ending
@@ -204,7 +204,7 @@ def _with_normals(
     return separator.join(fields) + ending
 
 
-def _header_names(text: str, delimiter: Optional[str]) -> List[str]:
+def _header_names(text: str, delimiter: str | None) -> list[str]:
     """Column names of a header row ('x,y,z,intensity', '# x y z nx ny nz'), or []."""
     for prefix in COMMENT_PREFIXES:
         if text.startswith(prefix):
@@ -213,7 +213,7 @@ def _header_names(text: str, delimiter: Optional[str]) -> List[str]:
     return names if names[:3] == ["x", "y", "z"] else []
 
 
-def _split(text: str, delimiter: Optional[str]) -> List[str]:
+def _split(text: str, delimiter: str | None) -> list[str]:
     if delimiter is None:
         return text.split()
     if '"' in text:
@@ -237,7 +237,7 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def _why_no_points(lines: List[str], delimiter: Optional[str]) -> str:
+def _why_no_points(lines: list[str], delimiter: str | None) -> str:
     sample = next((_content(line).lstrip(BOM).strip() for line in lines if _content(line).strip()), "")
     if ";" in sample:
         return "; its columns are separated by ';': only ',' (CSV) and white space (XYZ, TXT, PTS) are read"
