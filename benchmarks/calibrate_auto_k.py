@@ -99,7 +99,7 @@ def residual_table(x: torch.Tensor):
 
 def pick(table, slack: float) -> int:
     floor, _, high = table
-    fits = [s for s, v in zip(SIZES, high) if v <= slack * floor and s in AUTO_K_CANDIDATES]
+    fits = [s for s, v in zip(SIZES, high, strict=True) if v <= slack * floor and s in AUTO_K_CANDIDATES]
     return max(fits) if fits else AUTO_K_CANDIDATES[0]
 
 
@@ -131,7 +131,7 @@ def cost(quick: bool) -> None:
         x = sphere(n, generator=g).points
         x = x + 0.01 * torch.randn(x.shape, generator=g)
         seconds = []
-        for run in (lambda: rpca_denoise(x, 16), lambda: rpca_denoise(x, "auto", iterations="auto")):
+        for run in (lambda x=x: rpca_denoise(x, 16), lambda x=x: rpca_denoise(x, "auto", iterations="auto")):
             run()  # warm
             start = time.perf_counter()
             run()

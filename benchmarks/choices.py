@@ -66,7 +66,7 @@ def main() -> None:
     )
     for n in (100_000, 1_000_000):
         x = sphere(n)
-        full = {s: timed(lambda s=s: rpca_denoise(x, 16, eigen_solver=s), 3) for s in ("eigh", "closed_form")}
+        full = {s: timed(lambda s=s, x=x: rpca_denoise(x, 16, eigen_solver=s), 3) for s in ("eigh", "closed_form")}
         lines.append(
             f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | {full['eigh'] / full['closed_form']:.2f} |"
         )
@@ -88,7 +88,9 @@ def main() -> None:
                         error = angles(smallest_eigenpair(cov, solver)[1], vectors[..., 0])
                         well.append(error[defined])
                         every.append(error)
-                p2m = lambda p: 1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).total)  # noqa: E731
+                p2m = lambda p, mesh=mesh: (
+                    1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).total)
+                )  # noqa: E731
                 with torch.no_grad():
                     outputs = [
                         rpca_denoise(noisy, 16).points,

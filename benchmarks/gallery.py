@@ -113,7 +113,7 @@ def figure(panels, view, path: Path, title: str, size: float) -> None:
     fig, axes = plt.subplots(
         1, len(panels), figsize=(3.3 * len(panels) + 0.8, 3.6), layout="constrained", squeeze=False
     )
-    for ax, (name, points, distances) in zip(axes[0], panels):
+    for ax, (name, points, distances) in zip(axes[0], panels, strict=True):
         drawn = draw_cloud(ax, points, distances, SCALE, (elevation, azimuth), size=size, centre=centre, extent=extent)
         ax.set_title(f"{name}\nmean squared distance {1e4 * np.mean(distances**2):.2f} x 1e-4", fontsize=9)
     bar = fig.colorbar(drawn, ax=axes[0].tolist(), shrink=0.85, pad=0.01)

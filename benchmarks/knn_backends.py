@@ -47,7 +47,7 @@ def main() -> None:
                 times[backend] = None  # quadratic: minutes, not informative
                 continue
             repeats = 1 if batch * n >= 262144 else (3 if args.quick else 5)
-            times[backend] = timed(lambda: knn(x, 16, backend=backend), repeats)
+            times[backend] = timed(lambda x=x, backend=backend: knn(x, 16, backend=backend), repeats)
         best = min((t, b) for b, t in times.items() if t is not None)[1]
         rows.append((batch, n, times, best))
         cells = "  ".join(f"{b}={t * 1e3:9.1f} ms" if t is not None else f"{b}=      n/a" for b, t in times.items())

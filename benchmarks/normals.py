@@ -75,7 +75,7 @@ def main() -> None:
             ).float()
             row = {"mesh": name, "points": n}
             for method, fn in {**methods, **orienters}.items():
-                seconds = timed(lambda fn=fn: fn(noisy), 3)
+                seconds = timed(lambda fn=fn, noisy=noisy: fn(noisy), 3)
                 normals = fn(noisy)
                 error = angles(normals, true)
                 row[method] = (

@@ -60,7 +60,7 @@ def main() -> None:
         for fraction in (0.01, 0.05, 0.2):
             points, is_outlier = uniform_outliers(noisy, fraction, generator=g)
 
-            def p2m(p):
+            def p2m(p, mesh=mesh):
                 return 1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).point_to_face)
 
             result = {}

@@ -435,7 +435,7 @@ def targets(rows) -> list:
     lines = []
     if mesh:
         wins = [value[(*c, PRESET)]["second"] <= value[(*c, JET_ORACLE)]["second"] for c in mesh]
-        unseen = [w for c, w in zip(mesh, wins) if c[1] not in TRAINING_MESHES]
+        unseen = [w for c, w in zip(mesh, wins, strict=True) if c[1] not in TRAINING_MESHES]
         ratio = [
             value[(*c, PRESET)]["second"] / value[(*c, PRESET_ORACLE)]["second"]
             for c in mesh
@@ -467,7 +467,7 @@ def sharp_against_auto(value, cases) -> list:
     if not both:
         return []
     ratio = np.array([value[(*c, SHARP)]["second"] / value[(*c, PRESET)]["second"] for c in both])
-    worst = sorted(zip(ratio, both), reverse=True)[:3]
+    worst = sorted(zip(ratio, both, strict=True), reverse=True)[:3]
     cost = [value[(*c, SHARP)]["seconds"] / max(value[(*c, PRESET)]["seconds"], 1e-9) for c in both]
     mesh = [c for c in both if c[0].startswith("meshes") and (*c, JET_ORACLE) in value]
     wins = [c for c in mesh if value[(*c, SHARP)]["second"] <= value[(*c, JET_ORACLE)]["second"]]
@@ -596,11 +596,11 @@ def plot(rows, setting: str, series, title: str, path: Path, relative_to: str | 
     from matplotlib.ticker import FormatStrFormatter, LogLocator
 
     fig, axes = plt.subplots(1, len(PLOT_GROUPS), figsize=(4.4 * len(PLOT_GROUPS), 4.6), layout="constrained")
-    for ax, (panel, group) in zip(axes, PLOT_GROUPS):
+    for ax, (panel, group) in zip(axes, PLOT_GROUPS, strict=True):
         mine = [r for r in rows if r["group"] == group and r["setting"] == setting]
         noises = sorted({r["noise"] for r in mine})
 
-        def mean(method):
+        def mean(method, mine=mine, noises=noises):
             return np.array(
                 [
                     np.mean([r["second"] for r in mine if r["method"] == method and r["noise"] == n] or [np.nan])

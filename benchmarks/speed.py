@@ -221,8 +221,8 @@ def main() -> None:
                 continue
             x = x.to(device)
             row = {"shape": shape, "n": n}
-            row["rpca_denoise"] = timed(lambda: rpca_denoise(x, 16), repeats)
-            row["recompute_knn=False"] = timed(lambda: rpca_denoise(x, 16, recompute_knn=False), repeats)
+            row["rpca_denoise"] = timed(lambda x=x: rpca_denoise(x, 16), repeats)
+            row["recompute_knn=False"] = timed(lambda x=x: rpca_denoise(x, 16, recompute_knn=False), repeats)
             if device.type == "cpu":
                 row["stages"] = stage_times(x)
                 row["peers"] = peers(x, repeats)

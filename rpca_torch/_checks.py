@@ -9,14 +9,13 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Sequence
-from typing import Union
 
 import numpy as np
 import torch
 
 from ._types import WEIGHTINGS
 
-LengthsLike = Union[torch.Tensor, Sequence[int], None]
+LengthsLike = torch.Tensor | Sequence[int] | None
 
 
 def check_points(x: torch.Tensor, name: str = "x") -> None:

@@ -1,4 +1,6 @@
-"""The choices the public API accepts: each a ``Literal`` type for annotations and, derived from it
+"""The choices the public API accepts, as Literal types and their tuples of names.
+
+The choices the public API accepts: each a ``Literal`` type for annotations and, derived from it
 by ``typing.get_args`` so that the two cannot drift apart, the tuple of names that the checks and
 the command line use.
 """

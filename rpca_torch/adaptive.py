@@ -1,4 +1,6 @@
-"""Neighbourhood sizes chosen from the data (per cloud for k="auto", per point for k="adaptive"),
+"""Neighbourhood sizes and the noise level, estimated from the data.
+
+Neighbourhood sizes chosen from the data (per cloud for k="auto", per point for k="adaptive"),
 and the noise level estimated from the data.
 
 Both come from plain (uniform) PCA of prefixes of the sorted neighbourhoods: the k nearest
@@ -46,9 +48,7 @@ NOISE_NEIGHBOURS = 16
 
 
 def cloud_medians(values: torch.Tensor, cloud: torch.Tensor, num_clouds: int) -> torch.Tensor:
-    """Per cloud (num_clouds,), the median of values (M,) over its rows (cloud (M,) ids); 0 for a
-    cloud without rows.
-    """
+    """Per cloud (num_clouds,), the median of values (M,) over its rows (cloud (M,) ids); 0 for a cloud without rows."""
     medians = values.new_zeros(num_clouds)
     for b in cloud.unique().tolist():
         medians[b] = values[cloud == b].median()
@@ -59,8 +59,9 @@ def prefix_eigenvalues(points: torch.Tensor, neighbours: torch.Tensor, sizes: Se
     """Ascending covariance eigenvalues (M, len(sizes), D) of the first s neighbours, for each s.
 
     Args:
-        points: (P, D) table; neighbours: (M, K) sorted indices, self first, no empty slots
-            among the first max(sizes).
+        points: (P, D) table.
+        neighbours: (M, K) sorted indices, self first, no empty slots among the first max(sizes).
+        sizes: the prefix sizes s, each at most K.
 
     Prefix sums of the coordinates and of their D (D + 1) / 2 distinct products, taken relative
     to the point itself (neighbourhoods are small, so the one-pass covariance keeps its digits).
@@ -82,8 +83,7 @@ def prefix_eigenvalues(points: torch.Tensor, neighbours: torch.Tensor, sizes: Se
 
 
 def candidate_scores(eigenvalues: torch.Tensor, criterion: str) -> torch.Tensor:
-    """Per neighbourhood and candidate (M, C), from the eigenvalues (M, C, D), what
-    :func:`choose_sizes` compares.
+    """Per neighbourhood and candidate (M, C), from the eigenvalues (M, C, D), what :func:`choose_sizes` compares.
 
     - "residual": the plane-fit residual l_0 itself; the chosen size is the largest whose
       residual is still explained by noise (at most RESIDUAL_SLACK times the cloud's median
@@ -110,7 +110,9 @@ def choose_sizes(
     """Per neighbourhood (M,), the chosen candidate size (see :func:`candidate_scores`).
 
     Args:
-        scores: (M, C) from :func:`candidate_scores`; candidates: the C ascending sizes.
+        scores: (M, C) from :func:`candidate_scores`.
+        candidates: the C ascending sizes.
+        criterion: one of K_CRITERIA, as for :func:`candidate_scores`.
         available: (M,) real neighbours of each row (a row never gets more).
         cloud: (M,) cloud id of each row (the "residual" reference is per cloud).
     """
@@ -135,15 +137,18 @@ def choose_cloud_sizes(
     num_clouds: int,
     noisy: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per cloud (num_clouds,), the size k="auto" uses: the largest candidate whose residual quantile
+    """The neighbourhood size k="auto" uses for each cloud, and each cloud's regime.
+
+    Per cloud (num_clouds,), the size k="auto" uses: the largest candidate whose residual quantile
     the cloud's noise floor explains (module constants above); the smallest candidate if none does.
 
     Args:
         eigenvalues: (M, C, D) ascending covariance eigenvalues of each row's first s neighbours
-            for each candidate s (:func:`prefix_eigenvalues`); candidates: the C ascending sizes,
-            AUTO_K_REFERENCE and AUTO_K_ISOTROPY_SIZE among them.
+            for each candidate s (:func:`prefix_eigenvalues`).
+        candidates: the C ascending sizes, AUTO_K_REFERENCE and AUTO_K_ISOTROPY_SIZE among them.
         available: (M,) real neighbours of each row; a cloud's sizes stop at its fewest.
         cloud: (M,) cloud id of each row.
+        num_clouds: B, the number of clouds (ids 0 to B - 1).
         noisy: (num_clouds,) bool, each cloud's regime; None: decide it from these eigenvalues
             (a cloud keeps the regime of its input for every pass).
 
@@ -173,7 +178,7 @@ def choose_cloud_sizes(
         high = rows.kthvalue(rank, dim=0).values  # (C,)
         fits = (high <= (AUTO_K_SLACK_NOISY if bool(noisy[b]) else AUTO_K_SLACK) * floor).tolist()
         most = int(available[mine].min())
-        chosen = [c for c, ok in zip(candidates, fits) if ok and c <= most]
+        chosen = [c for c, ok in zip(candidates, fits, strict=True) if ok and c <= most]
         sizes[b] = max(chosen) if chosen else min(candidates[0], most)
     return sizes, noisy
 
@@ -185,7 +190,9 @@ def truncate(neighbours: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:
 
 
 def noise_scale(points: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per neighbourhood (M,): the point's distance to its plain PCA plane and the neighbourhood's
+    """Each point's distance to its PCA plane and its neighbourhood's radius.
+
+    Per neighbourhood (M,): the point's distance to its plain PCA plane and the neighbourhood's
     radius (distance to its farthest neighbour). The median of the first, over a cloud, times
     MAD_TO_SIGMA, estimates the noise's standard deviation (noise_level).
     """

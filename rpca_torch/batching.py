@@ -94,12 +94,15 @@ def packed_to_padded(
 
 
 def to_padded(x: torch.Tensor, lengths: torch.Tensor | None, batch: torch.Tensor | None):
-    """Any validated layout as a padded batch: (padded (B, N, D), lengths (B,), restore), where
+    """Any validated layout as a padded batch, with the map back.
+
+    Any validated layout as a padded batch: (padded (B, N, D), lengths (B,), restore), where
     ``restore`` maps a padded result (B, N, ...) back to x's layout.
 
     Args:
         x: (N, D) one cloud, (B, N, D) padded, or (N, D) packed with ``batch`` (N,).
         lengths: (B,) for the padded layout, or None (all N).
+        batch: (N,) sorted cloud ids for the packed layout, or None.
     """
     if batch is not None:
         padded, counts = packed_to_padded(x, batch)

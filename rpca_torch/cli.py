@@ -42,6 +42,8 @@ PRESET_OPTIONS = ("k", "iterations", "sharpness_angle")
 
 @dataclass(frozen=True)
 class Job:
+    """One input file and the output it is written to."""
+
     source: Path
     target: Path
 
@@ -57,6 +59,7 @@ class Stopped(KeyboardInterrupt):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line's arguments; their defaults are the module's (one declaration)."""
     parser = argparse.ArgumentParser(
         prog="rpca-denoise",
         description="Denoise point clouds with the robust-PCA filter of Leal Narvaez & Leal Narvaez (GRAPP 2006). "
@@ -214,6 +217,7 @@ class Run:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line on ``argv`` (None: sys.argv); the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     preset = {name: getattr(DenoiseOptions(), name) for name in PRESET_OPTIONS} | PRESETS[args.preset]
@@ -289,7 +293,9 @@ def execute(run: Run, args: argparse.Namespace) -> int:
 def collect_jobs(
     inputs: Sequence[str], output_dir: Path, recursive: bool, fmt: str | None
 ) -> tuple[list[Job], list[tuple[str, str]]]:
-    """The jobs, sorted by input path: each input file with its target, the output folder plus the
+    """The jobs of the inputs, and the inputs that name no usable file.
+
+    The jobs, sorted by input path: each input file with its target, the output folder plus the
     file's path relative to the folder it was found in (a file or glob match: its own folder;
     symbolic links are not followed out of it). A folder's scan skips the output folder. A file
     reached twice is one job, named after the real file where a link and its target are both
@@ -358,7 +364,7 @@ def check_plan(jobs: list[Job], args: argparse.Namespace) -> None:
     by_target: dict[Path, list[Job]] = {}
     for job in jobs:
         by_target.setdefault(job.target.resolve(), []).append(job)
-    for target, same in by_target.items():
+    for same in by_target.values():
         if len(same) > 1:
             raise UsageError(
                 f"{' and '.join(str(j.source) for j in same)} would be written to the same output {same[0].target}; "
@@ -382,7 +388,9 @@ def check_plan(jobs: list[Job], args: argparse.Namespace) -> None:
 
 
 def distributed_environment() -> tuple[int, int, int]:
-    """(rank, world size, local rank) from torchrun's variables, checked: a stale or partial set
+    """This process's place in a distributed run, from torchrun's variables.
+
+    (rank, world size, local rank) from torchrun's variables, checked: a stale or partial set
     (no launcher, MASTER_ADDR missing, a rank outside the world) is a :class:`UsageError`.
     """
     names = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
@@ -391,7 +399,7 @@ def distributed_environment() -> tuple[int, int, int]:
         return 0, 1, 0
     try:
         rank, world, local_rank = (
-            int(raw[n] if raw[n] is not None else default) for n, default in zip(names, ("0", "1", "0"))
+            int(raw[n] if raw[n] is not None else default) for n, default in zip(names, ("0", "1", "0"), strict=True)
         )
     except ValueError:
         raise UsageError(
@@ -410,7 +418,9 @@ def distributed_environment() -> tuple[int, int, int]:
 
 
 def _rendezvous(timeout: float, world: int):
-    """Join the other processes within ``timeout`` seconds; return a process group for the final
+    """Meet the other processes of a distributed run.
+
+    Join the other processes within ``timeout`` seconds; return a process group for the final
     gather of the records, whose timeout allows the processes to finish hours apart.
     """
     import torch.distributed as dist
@@ -431,7 +441,9 @@ def _raise_stopped(signum, frame) -> None:
 
 
 class Report:
-    """The --report file: a JSON line per file as it finishes, flushed, in a temporary beside the
+    """The --report file, written as files finish.
+
+    The --report file: a JSON line per file as it finishes, flushed, in a temporary beside the
     path; :meth:`finish` writes every record in file order and renames it into place.
     """
 
@@ -447,6 +459,7 @@ class Report:
         self.error: str | None = None
 
     def add(self, record: dict) -> None:
+        """Write one file's record as a line, flushed; a write error is kept for :meth:`finish`."""
         if self.error is None:
             try:
                 _write_all(self.file, (json.dumps(record) + "\n").encode())
@@ -454,6 +467,7 @@ class Report:
                 self.error = error.strerror or str(error)
 
     def discard(self) -> None:
+        """Close and remove the temporary, leaving no report (a refused run, or a failed write)."""
         self.file.close()
         self.temporary.unlink(missing_ok=True)
 
@@ -480,7 +494,9 @@ def _write_all(file, data: bytes) -> None:
 
 
 def run_jobs(share: list[Job], args: argparse.Namespace, device: torch.device, add, where: tuple[int, int]) -> None:
-    """Process this process's jobs (``where``: its rank and the world size), passing a record for
+    """Process this process's share of the jobs.
+
+    Process this process's jobs (``where``: its rank and the world size), passing a record for
     each to ``add`` as it finishes.
     """
     inputs = {j.source.resolve() for j in share}
@@ -517,11 +533,13 @@ def run_jobs(share: list[Job], args: argparse.Namespace, device: torch.device, a
 
 
 def read_batches(todo: list[Job], batch_size: int, workers: int, add):
-    """Yield batches of (job, cloud), in order, as files are read (by ``workers`` processes ahead of
+    """Yield batches of (job, cloud) in order, as files are read.
+
+    Yield batches of (job, cloud), in order, as files are read (by ``workers`` processes ahead of
     the filter, or here). A file that cannot be read gets a failed record through ``add``.
     """
     batch = []
-    for job, (cloud, error) in zip(todo, _read_all(todo, workers)):
+    for job, (cloud, error) in zip(todo, _read_all(todo, workers), strict=True):
         if error is not None:
             add(_record(job, "failed", error=error))
             continue
@@ -534,9 +552,11 @@ def read_batches(todo: list[Job], batch_size: int, workers: int, add):
 
 
 def _read_all(todo: list[Job], workers: int):
-    """(cloud, error) for each job in order. With workers, up to 2 files per worker are read ahead.
-    When a reading process dies (killed, out of memory) every read in flight is lost: each is
-    retried alone, and the one that dies again fails ("the process reading this file died").
+    """(cloud, error) for each job in order.
+
+    With workers, up to 2 files per worker are read ahead. When a reading process dies (killed, out of memory) every
+    read in flight is lost: each is retried alone, and the one that dies again fails ("the process reading this file
+    died").
     """
     if not workers:
         yield from (read_job(job) for job in todo)
@@ -609,7 +629,9 @@ def read_job(job: Job):
 
 
 def _process_batch(batch, settings, preview) -> list[dict]:
-    """Denoise and write a batch of (job, cloud), and each file's preview picture (preview: job ->
+    """Denoise and write a batch of files, with their previews.
+
+    Denoise and write a batch of (job, cloud), and each file's preview picture (preview: job ->
     its path, or None); a batch that fails is retried cloud by cloud, so one bad cloud fails only
     its own file.
     """
@@ -623,7 +645,7 @@ def _process_batch(batch, settings, preview) -> list[dict]:
         return [_record(job, "failed", points=len(cloud.points), error=f"{type(error).__name__}: {error}")]
     seconds = (time.perf_counter() - began) / len(batch)
     records = []
-    for (job, cloud), (points, normals, decision) in zip(batch, results):
+    for (job, cloud), (points, normals, decision) in zip(batch, results, strict=True):
         try:
             write_cloud(job.target, cloud, points, normals)
         except Exception as error:
@@ -641,7 +663,9 @@ def _process_batch(batch, settings, preview) -> list[dict]:
 
 
 def _preview_paths(args: argparse.Namespace):
-    """Job -> the path of its --preview picture (the output's path under the preview folder, plus
+    """The function from a job to the path of its --preview picture.
+
+    Job -> the path of its --preview picture (the output's path under the preview folder, plus
     .png), or None without --preview.
     """
     if args.preview is None:
@@ -650,7 +674,9 @@ def _preview_paths(args: argparse.Namespace):
 
 
 def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str) -> None:
-    """The before/after picture (points (N, 3) each), written to a temporary beside ``path`` and
+    """Write a file's before/after picture atomically.
+
+    The before/after picture (points (N, 3) each), written to a temporary beside ``path`` and
     renamed into place, as the outputs are.
     """
     from .render import before_after
@@ -665,21 +691,22 @@ def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str
 
 
 def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
-    """Denoise clouds as one padded batch. Each is moved to its own unit frame in float64 first
-    (bounding-box centre, largest half-width), so float32 computing keeps the precision of
-    coordinates far from the origin, and of any magnitude. Clouds of fewer than 3 points pass
-    through bit for bit.
+    """Denoise clouds as one padded batch.
+
+    Each is moved to its own unit frame in float64 first (bounding-box centre, largest half-width), so float32
+    computing keeps the precision of coordinates far from the origin, and of any magnitude. Clouds of fewer than 3
+    points pass through bit for bit.
     """
     frames = [_unit_frame(c.points) for c in clouds]
     lengths = torch.tensor([len(c.points) for c in clouds])
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
-    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
+    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):
         padded[b, : len(cloud.points)] = torch.as_tensor((cloud.points - centre) / radius, dtype=dtype)
     with _decisions() as decisions:
         res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
-    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames)):
+    for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):
         n = len(cloud.points)
         denoised = cloud.points if n < 3 else points[b, :n] * radius + centre
         if not np.isfinite(denoised).all():
@@ -712,7 +739,9 @@ def _decisions():
 
 
 def _decision_fields(decision: CloudDecision | None, k: int | str, radius: float) -> dict:
-    """A report record's account of what the filter did: the k of its last pass (chosen, or --k),
+    """A report record's account of what the filter did with a file.
+
+    A report record's account of what the filter did: the k of its last pass (chosen, or --k),
     passes, noise sigma in the file's units (the filter saw the cloud scaled by 1 / radius) and
     the correction; for a cloud it passed through (fewer than 3 points) no k, no pass, no noise.
     """
@@ -777,7 +806,9 @@ def _gather_records(records: list[dict], group) -> list[dict]:
 def _summary(
     records: list[dict], seconds: float, world: int, quiet: bool, stopped: int | None, total: int, per_file: bool
 ) -> None:
-    """The summary line and, with per_file (--report), a line per file written (unless quiet), and
+    """Print the run's summary, the failures and an interruption.
+
+    The summary line and, with per_file (--report), a line per file written (unless quiet), and
     always the failed files and an interruption.
     """
     count = {s: sum(r["status"] == s for r in records) for s in ("done", "skipped", "failed")}

@@ -25,6 +25,7 @@ def near_edges(points: torch.Tensor, half_size: float, band: float) -> torch.Ten
 
 
 def main(argv=None) -> int:
+    """Run the demo on ``argv`` (None: sys.argv); the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output-dir", type=Path, default=Path("out/demo"), help="where to write (default: out/demo)")
     parser.add_argument("--points", type=int, default=20_000, help="points on the cube (default: 20000)")

@@ -73,8 +73,9 @@ SHARP_VARIANCE_RINGS = 3
 
 
 class FilterParams(NamedTuple):
-    """The filter's continuous knobs; all ones is the paper's method. Floats, or 0-dim tensors
-    (RPCADenoiser(learnable=True) makes them parameters).
+    """The filter's continuous knobs; all ones is the paper's method.
+
+    Floats, or 0-dim tensors (RPCADenoiser(learnable=True) makes them parameters).
 
     weight_exponent: alpha in the weights w_i proportional to d_i^-alpha.
     shift: p' = p_w + shift * t n.
@@ -90,9 +91,14 @@ class FilterParams(NamedTuple):
     steps: Sequence[Strength] | None = None
 
 
+PAPER_PARAMS = FilterParams()  # frozen: one shared default
+
+
 @dataclass(frozen=True)
 class DenoiseOptions:
-    """Every option of :func:`rpca_denoise` and :class:`rpca_torch.RPCADenoiser`, with its default;
+    """Every option of the filter, with its default.
+
+    Every option of :func:`rpca_denoise` and :class:`rpca_torch.RPCADenoiser`, with its default;
     all defaults together are the paper's method.
 
     The one place an option is declared: adding one is a field here (its default, its line below)
@@ -149,7 +155,7 @@ class DenoiseOptions:
     k_candidates: Sequence[int] | None = None
     k_criterion: KCriterion = "residual"
     sharpness_angle: float | None = None
-    params: FilterParams = FilterParams()
+    params: FilterParams = PAPER_PARAMS
 
 
 OPTION_NAMES = tuple(f.name for f in fields(DenoiseOptions))
@@ -170,8 +176,10 @@ class RPCAResult(NamedTuple):
 
 @dataclass(frozen=True)
 class CloudDecision:
-    """What :func:`rpca_denoise` did with one filtered cloud. At INFO level the ``rpca_torch``
-    logger gets one record per cloud, its message :meth:`describe` and this as ``record.decision``.
+    """What :func:`rpca_denoise` did with one filtered cloud.
+
+    At INFO level the ``rpca_torch`` logger gets one record per cloud, its message :meth:`describe` and this as
+    ``record.decision``.
 
     cloud, num_clouds: the cloud's index in the batch, and the batch size.
     k: the neighbourhood size of the last pass where k="auto" chose it, else None.
@@ -191,6 +199,7 @@ class CloudDecision:
     bias_correction: bool
 
     def describe(self) -> str:
+        """The decision as one line of text (the log record's message)."""
         size = f"k {self.k} (chosen), " if self.k is not None else ""
         ratio = f", noise ratio {self.noise_ratio:.3f}" if self.noise_ratio is not None else ""
         return (
@@ -207,7 +216,7 @@ def rpca_pass(
     shrink: bool = True,
     eigen_solver: str = "auto",
     chunk_size: int = DEFAULT_CHUNK_SIZE,
-    params: FilterParams = FilterParams(),
+    params: FilterParams = PAPER_PARAMS,
     sharpness_angle: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One pass F of the filter (steps 1-5) over a set of neighbourhoods.
@@ -216,7 +225,10 @@ def rpca_pass(
         points: (P, D) table of points.
         neighbours: (M, k) indices into ``points``, -1 for an empty slot;
             column 0 is the point being filtered, sorted as :func:`knn` returns.
-        weighting, shift, shrink, eigen_solver: as in :func:`rpca_denoise`.
+        weighting: "inverse" or "uniform", as in :class:`DenoiseOptions`.
+        shift: apply the feature-preserving shift (step 4).
+        shrink: apply the shrinkage prevention (step 5).
+        eigen_solver: "auto", "eigh" or "closed_form", as in :class:`DenoiseOptions`.
         chunk_size: neighbourhoods processed at once; bounds the temporaries
             to about 40 * chunk_size * k * D bytes without changing the result.
         params: weight_exponent, shift and shrink strengths (:class:`FilterParams`).
@@ -238,7 +250,7 @@ def rpca_pass(
     ]
     if not pieces:
         return points.new_zeros(0, points.shape[-1]), points.new_zeros(0, points.shape[-1])
-    filtered, normals, variances = (torch.cat(piece) for piece in zip(*pieces))
+    filtered, normals, variances = (torch.cat(piece) for piece in zip(*pieces, strict=True))
     if sharpness_angle is not None:
         return _sharp_update(points, neighbours, normals, variances, sharpness_angle, chunk_size)
     return filtered, normals
@@ -252,7 +264,9 @@ def _sharp_update(
     sharpness_angle: float,
     chunk_size: int,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The sharp variant of steps 4-5: SHARP_NORMAL_ROUNDS rounds of bilateral normal filtering
+    """The sharp variant of steps 4-5.
+
+    The sharp variant of steps 4-5: SHARP_NORMAL_ROUNDS rounds of bilateral normal filtering
     (:func:`filtered_normal`), then each point moved onto the planes of its SHARP_PLANES nearest
     neighbours that share its side of an edge (:func:`planes_projection`). A neighbour counts by
     the agreement of its normal (:func:`normal_agreement`) times how near its plane passes
@@ -262,9 +276,12 @@ def _sharp_update(
     and the cloud is a fixed point.
 
     Args:
-        points: (P, D) table of points; neighbours: (M, k) rows into it, column 0 the point.
+        points: (P, D) table of points.
+        neighbours: (M, k) rows into it, column 0 the point.
         normals: (M, D) the robust fit's unit normals of the M neighbourhoods.
         variances: (M,) the residual variances of those fits (their smallest eigenvalues).
+        sharpness_angle: the normal kernel's angle in degrees, in (0, 90).
+        chunk_size: neighbourhoods processed at once (bounds memory, never the result).
 
     Returns:
         moved points (M, D) and filtered normals (M, D).
@@ -298,7 +315,9 @@ def _sharp_update(
 
 
 def _agreement(points, normal_table, normals, variances, safe, mask, rows: slice, width: int, angle: float):
-    """For the neighbourhoods ``rows`` cut to ``width``: the neighbours' normals (m, width, D) from
+    """The neighbours' normals and weights of the sharp variant's kernels.
+
+    For the neighbourhoods ``rows`` cut to ``width``: the neighbours' normals (m, width, D) from
     ``normal_table`` (P, D), each neighbour's weight (m, width) (normal times plane agreement) and
     the signs (m, width) that orient its normal like the point's.
     """
@@ -391,8 +410,9 @@ def auto_k(
     """The neighbourhood size ``rpca_denoise(x, k="auto")`` gives each cloud's first pass.
 
     Args:
-        x, lengths, batch: as in :func:`rpca_denoise` ((N, D), (B, N, D) with (B,) lengths, or
-            packed (N, D) with (N,) batch).
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``.
+        lengths: (B,) real points of each padded cloud.
+        batch: (N,) sorted cloud id of each point of a packed input.
         k_candidates: the sizes to choose from (default ``AUTO_K_CANDIDATES``).
         knn_backend: as in :func:`rpca_denoise`.
 
@@ -420,7 +440,9 @@ def auto_k(
 
 @dataclass(frozen=True)
 class DenoisePlan:
-    """The validated options of one :func:`rpca_denoise` call: what k means for the search, and
+    """The validated options of one call of the filter.
+
+    The validated options of one :func:`rpca_denoise` call: what k means for the search, and
     every option (``plan.weighting`` and the like read :attr:`options`).
     """
 
@@ -502,7 +524,9 @@ MAX_WEIGHT_EXPONENT = 4.0
 
 
 def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -> float | None:
-    """``angle`` None, or a number of degrees in (0, 90), as a float; the sharp variant replaces the
+    """Check the sharpness angle and what it needs.
+
+    ``angle`` None, or a number of degrees in (0, 90), as a float; the sharp variant replaces the
     shift and the shrinkage prevention, so it needs them as the paper has them.
     """
     if angle is None:
@@ -539,7 +563,9 @@ def _checked_params(params: FilterParams) -> FilterParams:
 
 
 class _Layout(NamedTuple):
-    """A padded batch (B, N, D) laid out for the filter: its filtered rows (the real points of
+    """A padded batch laid out for the filter.
+
+    A padded batch (B, N, D) laid out for the filter: its filtered rows (the real points of
     clouds with at least D points) in the unit frame, in Z-order so that neighbourhoods lie close
     in memory.
     """
@@ -579,7 +605,9 @@ def _search(current: torch.Tensor, layout: _Layout, width: int, backend: str) ->
 
 
 class _Batch:
-    """A validated padded batch (B, N, D) laid out for the filter (:class:`_Layout`), with the
+    """A validated padded batch and the operations the passes need on its rows.
+
+    A validated padded batch (B, N, D) laid out for the filter (:class:`_Layout`), with the
     operations on its M filtered rows that the passes need.
     """
 
@@ -607,7 +635,9 @@ class _Batch:
         return idx
 
     def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: torch.Tensor | None = None):
-        """k="auto": per cloud (B,), the size of the next pass (one of plan.candidates) from the
+        """Choose each cloud's size for the next pass (k="auto").
+
+        k="auto": per cloud (B,), the size of the next pass (one of plan.candidates) from the
         residuals on ``current`` (B N, D) in ``neighbours`` (M, K, K at least the largest size
         measured), and its regime (B,) bool (:func:`rpca_torch.adaptive.choose_cloud_sizes`;
         ``noisy`` None decides it).
@@ -624,14 +654,18 @@ class _Batch:
         return allowed[(allowed[None, :] <= picked[:, None]).sum(1).clamp(min=1) - 1], noisy
 
     def sample_rows(self) -> torch.Tensor:
-        """(S,) indices of about AUTO_K_SAMPLE filtered rows per cloud, every stride-th in Z-order:
+        """A sample of each cloud's filtered rows.
+
+        (S,) indices of about AUTO_K_SAMPLE filtered rows per cloud, every stride-th in Z-order:
         a cloud's statistics need a sample of its rows, not all.
         """
         stride = (self.layout.active_lengths // AUTO_K_SAMPLE + 1)[self.cloud_of_row]
         return ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
 
     def noise_levels(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-        """Per cloud (B,), the estimated noise sigma in x's units: MAD_TO_SIGMA times the median
+        """Each cloud's estimated noise sigma, in the input's units.
+
+        Per cloud (B,), the estimated noise sigma in x's units: MAD_TO_SIGMA times the median
         distance of a sample of rows of ``current`` (B N, D) to the plain PCA plane of their first
         NOISE_NEIGHBOURS ``neighbours`` (M, K, sorted). Where the noise is wider than those
         neighbourhoods the plane fits part of it and the estimate is low: on a unit sphere with
@@ -707,10 +741,12 @@ class _Batch:
 
 @dataclass
 class _PassState:
-    """Where the passes stand. Per row (M,): ratio (the noise ratio, where estimated), running (the
-    row's cloud still iterates), passes (kept so far, for the log); per cloud (B,): sizes (k="auto":
-    the size of the last kept pass, which the bias correction's pass keeps: the bootstrap
-    estimates the bias of the same operator) and noisy (its regime). neighbours: the full search.
+    """Where the passes stand.
+
+    Per row (M,): ratio (the noise ratio, where estimated), running (the row's cloud still iterates), passes (kept so
+    far, for the log); per cloud (B,): sizes (k="auto": the size of the last kept pass, which the bias correction's
+    pass keeps: the bootstrap estimates the bias of the same operator) and noisy (its regime). neighbours: the full
+    search.
     """
 
     current: torch.Tensor
@@ -751,7 +787,9 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
 
 
 def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
-    """The passes before the bias correction: plan.iterations of them, or as iterations="auto" decides
+    """Run the passes before the bias correction.
+
+    The passes before the bias correction: plan.iterations of them, or as iterations="auto" decides
     (with k="auto" by the sizes, :func:`_auto_k_goes_on`; else by the noise ratio, :func:`_ratio_stop`).
     """
     table = batch.layout.table
@@ -806,7 +844,9 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
 
 
 def _auto_k_goes_on(batch: _Batch, plan: DenoisePlan, state: _PassState, auto_iterations: bool) -> bool:
-    """k="auto" before pass 2 onwards: choose the sizes again on the current points and, with
+    """Choose the sizes again before another pass (k="auto"), and which clouds go on.
+
+    k="auto" before pass 2 onwards: choose the sizes again on the current points and, with
     iterations="auto", stop the clouds that need no more passes. False: no cloud goes on.
     """
     sizes, _ = batch.auto_sizes(state.current, state.neighbours, state.noisy)
@@ -822,7 +862,9 @@ def _auto_k_goes_on(batch: _Batch, plan: DenoisePlan, state: _PassState, auto_it
 
 
 def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> bool:
-    """iterations="auto" with an integer k, after pass t: a cloud is done when its noise ratio fell
+    """Stop the clouds that are done or have stalled (iterations="auto", an integer k).
+
+    iterations="auto" with an integer k, after pass t: a cloud is done when its noise ratio fell
     below AUTO_NOISE_RATIO; stalled when it stopped falling while below AUTO_BIAS_RATIO (what is
     left is curvature, not noise), and then that pass is undone; the first pass is always kept
     (undoing it would leave the noisy input). True: every cloud is done.
@@ -841,7 +883,9 @@ def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> b
 def _prefix_eigenvalues(
     current: torch.Tensor, neighbours: torch.Tensor, sizes: Sequence[int], chunk_size: int
 ) -> torch.Tensor:
-    """:func:`prefix_eigenvalues` (M, len(sizes), D) of the rows' neighbourhoods (M, K), chunk by
+    """Prefix eigenvalues of the rows' neighbourhoods, chunk by chunk.
+
+    :func:`prefix_eigenvalues` (M, len(sizes), D) of the rows' neighbourhoods (M, K), chunk by
     chunk; empty slots repeat the point (they add nothing to a prefix of real neighbours).
     """
     safe = torch.where(neighbours >= 0, neighbours, neighbours[:, :1])
@@ -857,8 +901,9 @@ def _prefix_eigenvalues(
 
 
 def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
-    """One INFO record per filtered cloud, carrying its :class:`CloudDecision`. cloud_of_row and
-    corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values.
+    """One INFO record per filtered cloud, carrying its :class:`CloudDecision`.
+
+    cloud_of_row and corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values.
     """
     row_of_cloud = torch.full((batch_size,), -1, dtype=torch.long, device=cloud_of_row.device)
     row_of_cloud.scatter_reduce_(
@@ -879,7 +924,9 @@ def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: tor
 
 
 def _check_representable(points: torch.Tensor, active: torch.Tensor, dtype: torch.dtype) -> None:
-    """Raise where a denoised point (B, N, D) of an active row (B, N) is not finite in ``dtype``: the
+    """Raise where a denoised point is not finite in the output dtype.
+
+    Raise where a denoised point (B, N, D) of an active row (B, N) is not finite in ``dtype``: the
     finite input lay so close to the dtype's largest value that the output left its range.
     """
     overflow = int(((~torch.isfinite(points)).any(-1) & active).sum())

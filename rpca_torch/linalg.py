@@ -65,7 +65,9 @@ def _null_vector(m: torch.Tensor) -> torch.Tensor:
 
 
 def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """A (..., 3, 3) times v (..., 3), written out: the same rounding for any batch size (a batched
+    """A batched 3 x 3 matrix-vector product, written out.
+
+    A (..., 3, 3) times v (..., 3), written out: the same rounding for any batch size (a batched
     matmul may pick another kernel, and so other bits, by the number of matrices).
     """
     return a[..., 0] * v[..., :1] + a[..., 1] * v[..., 1:2] + a[..., 2] * v[..., 2:]
@@ -114,7 +116,9 @@ def eigvalsh3(cov: torch.Tensor) -> torch.Tensor:
 
 
 def _eigenpairs_closed_form(cov: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Ascending eigenvalues (..., 3), the smallest one's eigenvector (..., 3) and the other
+    """The eigen decomposition of symmetric 3 x 3 matrices in closed form.
+
+    Ascending eigenvalues (..., 3), the smallest one's eigenvector (..., 3) and the other
     two eigenvectors (..., 3, 2) of symmetric 3 x 3 matrices.
 
     Scale-normalised first, so no tolerance depends on the coordinates' units. A null vector

@@ -27,12 +27,16 @@ def chamfer_distance(
     batch_reduction: str | None = "mean",
     point_reduction: str = "mean",
 ) -> torch.Tensor:
-    """Squared nearest-neighbour distances x -> y plus y -> x: PyTorch3D's ``chamfer_distance``
+    """The Chamfer distance, with PyTorch3D's arguments.
+
+    Squared nearest-neighbour distances x -> y plus y -> x: PyTorch3D's ``chamfer_distance``
     (its names and reductions; it returns the distance alone, not PyTorch3D's (distance, normals) pair).
 
     Args:
-        x: (N, D) or (B, N, D) points; y: (M, D) or (B, M, D), same D and layout.
-        x_lengths, y_lengths: (B,) real points per padded cloud.
+        x: (N, D) or (B, N, D) points.
+        y: (M, D) or (B, M, D), the same D and layout.
+        x_lengths: (B,) real points per padded cloud of x.
+        y_lengths: (B,) real points per padded cloud of y.
         batch_reduction: "mean" or "sum" over the clouds, or None for (B,).
         point_reduction: "mean" or "sum" over each cloud's points, each direction.
 
@@ -121,7 +125,8 @@ def point_to_mesh_distance(
 
     Args:
         points: (N, 3) the cloud.
-        vertices: (V, 3) and faces: (F, 3) int64, the mesh.
+        vertices: (V, 3) the mesh's vertices.
+        faces: (F, 3) int64 vertex indices of its triangles.
         chunk_pairs: point-triangle pairs evaluated at once (about 100 bytes each).
 
     Returns:
@@ -149,10 +154,11 @@ def point_to_mesh_distance(
 
 
 def _nearest_face_squared(points, vertices, faces, corners, centres, radii, chunk_pairs) -> torch.Tensor:
-    """Per point, the exact squared distance to the nearest triangle. The search is
-    point-cloud-utils' AABB tree where installed (15x faster than the widening search: 0.12 s
-    against 1.8 s for 50K points and 69K faces, the same distances to 1e-17), the distance itself
-    this module's, so that it is differentiable in the points.
+    """Per point, the exact squared distance to the nearest triangle.
+
+    The search is point-cloud-utils' AABB tree where installed (15x faster than the widening search: 0.12 s against 1.8
+    s for 50K points and 69K faces, the same distances to 1e-17), the distance itself this module's, so that it is
+    differentiable in the points.
     """
     if importlib.util.find_spec("point_cloud_utils") is None:
         return _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_query=True)
@@ -182,7 +188,7 @@ def _nearest_squared(points, corners, centres, radii, chunk_pairs, point_is_quer
             points,
             centres[members],
             radii[members].amax(),
-            lambda q, c: _distances(points[q][:, None], corners[members[c]]),
+            lambda q, c, members=members: _distances(points[q][:, None], corners[members[c]]),
             chunk_pairs,
         )
         best = torch.minimum(best, found)
@@ -229,9 +235,10 @@ def sharp_edges(vertices: torch.Tensor, faces: torch.Tensor, angle: float = 30.0
     """The segments (E, 2, 3) where two triangles meet at a dihedral angle above ``angle`` degrees.
 
     Args:
-        vertices: (V, 3); faces: (F, 3) vertex indices. Vertices at the same position are merged
-            first (mesh files often split them along creases); an edge of one triangle, or of
-            more than two, is not counted.
+        vertices: (V, 3). Vertices at the same position are merged first (mesh files often split
+            them along creases).
+        faces: (F, 3) vertex indices; an edge of one triangle, or of more than two, is not counted.
+        angle: the smallest dihedral angle, in degrees, of an edge counted as sharp.
     """
     positions, merged = torch.unique(vertices, dim=0, return_inverse=True)
     tri = merged[faces]  # (F, 3)
@@ -290,7 +297,9 @@ def enclosed_measure(points: torch.Tensor) -> float:
 
 
 def shrinkage(points: torch.Tensor, reference: torch.Tensor) -> float:
-    """The paper's shrinkage measure: relative error |A(points) - A(reference)| / A(reference),
+    """The paper's shrinkage measure: the relative error of the enclosed area or volume.
+
+    The paper's shrinkage measure: relative error |A(points) - A(reference)| / A(reference),
     A the enclosed area or volume (:func:`enclosed_measure`).
     """
     true = enclosed_measure(reference)

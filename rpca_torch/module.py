@@ -96,7 +96,9 @@ class RPCADenoiser(nn.Module):
 
     @classmethod
     def preset(cls, name: str = "auto", **overrides) -> RPCADenoiser:
-        """A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
+        """A named configuration of the filter.
+
+        A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
         (the paper's method with k and the number of passes chosen per cloud from the data:
         docs/auto_k.md) or "sharp" (k chosen the same way, two passes of the sharp variant:
         docs/edges.md); keyword arguments override its settings.
@@ -123,7 +125,9 @@ class RPCADenoiser(nn.Module):
         lengths: torch.Tensor | None = None,
         batch: torch.Tensor | None = None,
     ) -> torch.Tensor | RPCAResult:
-        """Denoised points, x's shape (with ``return_normals``: an :class:`rpca_torch.RPCAResult` of
+        """Denoise x.
+
+        Denoised points, x's shape (with ``return_normals``: an :class:`rpca_torch.RPCAResult` of
         points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts.
         """
         _refuse_graph_capture()

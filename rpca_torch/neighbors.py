@@ -38,6 +38,7 @@ CPU_BRUTE_MAX_POINTS = 256
 
 
 def has_torch_cluster() -> bool:
+    """Whether the optional torch-cluster backend is installed."""
     return importlib.util.find_spec("torch_cluster") is not None
 
 
@@ -207,7 +208,9 @@ def _knn_brute(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool) -> torch.Tensor:
-    """One cKDTree over all clouds, moved apart along the first axis further than any is wide,
+    """Neighbours of a batch of clouds from one cKDTree.
+
+    One cKDTree over all clouds, moved apart along the first axis further than any is wide,
     so that each point's own cloud comes first; neighbours from other clouds are dropped.
     """
     from scipy.spatial import cKDTree
@@ -244,7 +247,9 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
 
 
 def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> np.ndarray | None:
-    """Shift (M,) along the first axis for each point, placing the clouds one after another
+    """Shifts that place the clouds one after another along the first axis.
+
+    Shift (M,) along the first axis for each point, placing the clouds one after another
     with gaps larger than the widest cloud's diameter; None if the clouds' diameters differ by
     more than 1000x (the largest gap would cost the smallest cloud too much precision) or all
     clouds are single repeated points (no scale to size a gap by).
@@ -339,8 +344,10 @@ def knn_points(
     """The K nearest points of p2 to each point of p1, with PyTorch3D's ``knn_points`` conventions.
 
     Args:
-        p1: (B, P1, D) queries; p2: (B, P2, D) reference points; any D >= 1.
-        lengths1, lengths2: (B,) real points per padded cloud (None: all).
+        p1: (B, P1, D) queries; any D >= 1.
+        p2: (B, P2, D) reference points.
+        lengths1: (B,) real points per padded cloud of p1 (None: all).
+        lengths2: (B,) real points per padded cloud of p2 (None: all).
         norm: 2 (squared Euclidean distances) or 1 (L1 distances).
         K: neighbours per query, >= 1.
         return_nn: also gather the neighbours' coordinates.
@@ -369,7 +376,7 @@ def knn_points(
     batch_size, rows = p1.shape[:2]
     idx = torch.zeros(batch_size, rows, K, dtype=torch.long, device=p1.device)
     found = torch.zeros(batch_size, rows, K, dtype=torch.bool, device=p1.device)
-    for b, (l1, l2) in enumerate(zip(lengths1.tolist(), lengths2.tolist())):
+    for b, (l1, l2) in enumerate(zip(lengths1.tolist(), lengths2.tolist(), strict=True)):
         kk = min(K, l2)
         if l1 and kk:
             idx[b, :l1, :kk] = _nearest_of(p1[b, :l1].detach(), p2[b, :l2].detach(), kk, norm)
@@ -382,7 +389,9 @@ def knn_points(
 
 
 def _nearest_of(queries: torch.Tensor, points: torch.Tensor, k: int, norm: int) -> torch.Tensor:
-    """Indices (Q, k) of the k nearest of points (P, D) to each query (Q, D), by distance: scipy's
+    """The k nearest points of a set to each query.
+
+    Indices (Q, k) of the k nearest of points (P, D) to each query (Q, D), by distance: scipy's
     cKDTree on the CPU, chunked exact distances elsewhere.
     """
     if queries.device.type == "cpu":

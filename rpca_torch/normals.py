@@ -42,9 +42,10 @@ def estimate_normals(
     Args:
         x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``.
         k: neighbourhood size (>= 3), the point itself included.
-        lengths: (B,) real points of each padded cloud. batch: (N,) sorted cloud ids.
-        orient: None: the eigenvector's own sign (arbitrary); "viewpoint": towards ``viewpoint``
-            (D,), the origin by default (Open3D's ``orient_normals_towards_camera_location``);
+        lengths: (B,) real points of each padded cloud.
+        batch: (N,) sorted cloud ids of a packed input.
+        orient: None: the eigenvector's own sign (arbitrary); "viewpoint": towards ``viewpoint``,
+            the origin by default (Open3D's ``orient_normals_towards_camera_location``);
             "disambiguate": towards the side holding most of the neighbours (PyTorch3D's
             ``disambiguate_directions``); "mst": consistent over each cloud, propagated along a
             minimum spanning tree of the kNN graph weighted by 1 - |n_i . n_j| from the point of
@@ -53,6 +54,7 @@ def estimate_normals(
             MST_GUIDE_SCALE * k neighbours, whose signs each normal then follows; on a closed
             surface that is outward.
         robust: the paper's 1/d weights; False: plain PCA.
+        viewpoint: (D,) the point normals face with orient="viewpoint" (None: the origin).
         knn_backend: as in :func:`rpca_torch.knn`.
 
     Returns:
@@ -122,9 +124,10 @@ def _disambiguated(
 def _propagated(
     x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str
 ) -> torch.Tensor:
-    """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i . n_j|
-    (plus a tiny share of the distance, which breaks the ties of flat regions), walked breadth
-    first from the point of largest first coordinate, whose normal is turned to +x.
+    """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i .
+
+    n_j| (plus a tiny share of the distance, which breaks the ties of flat regions), walked breadth first from the
+    point of largest first coordinate, whose normal is turned to +x.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree

@@ -43,6 +43,7 @@ def outlier_scores(
         k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses all of them).
         lengths: (B,) real points of each padded cloud.
         batch: (N,) sorted cloud id of each point of a packed input.
+        knn_backend: as in :func:`rpca_torch.knn`.
 
     Returns:
         (N,) or (B, N) scores, x's layout without D; padding rows score 0.
@@ -99,11 +100,18 @@ def remove_outliers(
     batch: torch.Tensor | None = None,
     knn_backend: str = "auto",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The points of x whose :func:`outlier_scores` is at most ``threshold`` (a finite number,
+    """Remove the points whose outlier score is above a threshold.
+
+    The points of x whose :func:`outlier_scores` is at most ``threshold`` (a finite number,
     robust standard deviations), and the keep mask.
 
     Args:
-        x, k, lengths, batch: as for :func:`outlier_scores`.
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``.
+        k: neighbourhood size, an integer >= 3.
+        threshold: the largest score kept, in robust standard deviations.
+        lengths: (B,) real points of each padded cloud.
+        batch: (N,) sorted cloud id of each point of a packed input.
+        knn_backend: as in :func:`rpca_torch.knn`.
 
     Returns:
         (kept (M, D), keep): keep is (N,) bool, or (B, N) for a padded batch (padding rows

@@ -1,4 +1,6 @@
-"""The paper's experiments, redone with measurable outcomes (used by tests/test_paper.py and
+"""The paper's experiments, redone with measurable outcomes.
+
+The paper's experiments, redone with measurable outcomes (used by tests/test_paper.py and
 notebooks/paper_reproduction.ipynb).
 
 Setups are ours where the paper gives none; each function states its own.
@@ -26,7 +28,9 @@ PAPER = {
 
 
 def outlier_points(seed: int, inliers: int = 20) -> torch.Tensor:
-    """Figure 1: ``inliers`` points on the segment y = 0, x in [-1, 1] (noise 0.02), and three
+    """Figure 1's data: points on a segment and three outliers.
+
+    Figure 1: ``inliers`` points on the segment y = 0, x in [-1, 1] (noise 0.02), and three
     outliers above its right end; (inliers + 3, 2) float64.
     """
     g = torch.Generator().manual_seed(seed)
@@ -37,7 +41,9 @@ def outlier_points(seed: int, inliers: int = 20) -> torch.Tensor:
 
 
 def outlier_experiment(seeds: int = 200, inliers: int = 20) -> dict[str, float]:
-    """Figure 1: mean angle error (degrees) of the line's normal fitted to all 23 points, by plain
+    """Figure 1: the error of the line's normal, by plain PCA and by the robust weights.
+
+    Figure 1: mean angle error (degrees) of the line's normal fitted to all 23 points, by plain
     PCA ("uniform") and by the paper's robust weights ("inverse").
     """
     truth = torch.tensor([0.0, 1.0], dtype=torch.float64)
@@ -53,7 +59,9 @@ def outlier_experiment(seeds: int = 200, inliers: int = 20) -> dict[str, float]:
 
 
 def curve_area(points: torch.Tensor, order: torch.Tensor) -> float:
-    """Area between an open 2-D curve, its points (N, 2) taken in ``order``, and the chord joining
+    """The area between an open 2-D curve and its chord.
+
+    Area between an open 2-D curve, its points (N, 2) taken in ``order``, and the chord joining
     its ends (shoelace formula): for y = x^2 on [-1, 1], the region below y = 1, area 4/3.
     """
     q = points[order].double()
@@ -62,7 +70,9 @@ def curve_area(points: torch.Tensor, order: torch.Tensor) -> float:
 
 
 def parabola_experiment(k: int = 45, n: int = 200, sigma: float = 0.03, seeds: int = 20) -> dict[str, float]:
-    """Figures 3 and 4: the parabola y = x^2, ``n`` points uniform in x on [-1, 1], noise ``sigma``
+    """Figures 3 and 4: shrinkage and bias on a noisy parabola.
+
+    Figures 3 and 4: the parabola y = x^2, ``n`` points uniform in x on [-1, 1], noise ``sigma``
     along the normals, one neighbourhood of ``k`` points covering k / n of the curve.
 
     Returns the relative area error (:func:`curve_area`) without and with shrinkage prevention
@@ -109,7 +119,9 @@ CUBE_METHODS = {
 
 
 def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
-    """Figure 5: the cube [-1, 1]^3, ``n`` points, noise along the normals with sigma = ``noise``
+    """Figure 5's data: a noisy cube.
+
+    Figure 5: the cube [-1, 1]^3, ``n`` points, noise along the normals with sigma = ``noise``
     times the average |z| of the points (2/3 here), our reading of the paper's "5 % of the average
     z"; sigma = 0.033, 1.7 % of the edge. Returns the shape and the noisy points.
     """
@@ -122,7 +134,9 @@ def cube_points(seed: int, n: int = 20_000, noise: float = 0.05):
 def cube_experiment(
     n: int = 20_000, noise: float = 0.05, k: int = 16, seeds: int = 2, band: float = 0.05
 ) -> dict[str, dict[str, float]]:
-    """Figure 5: distance to the cube and normal error (degrees), over all points and over the
+    """Figure 5: the errors near the cube's edges and over all of it, for each method.
+
+    Figure 5: distance to the cube and normal error (degrees), over all points and over the
     points within ``band`` of an edge (of two faces), for the paper's defaults against plain PCA
     and the sharp variant (whose preset chooses its own k).
     """
@@ -138,4 +152,4 @@ def cube_experiment(
                 [dist.mean().item(), dist[edge].mean().item(), angle.mean().item(), angle[edge].mean().item()]
             )
     keys = ("distance", "distance_near_edges", "normal_error", "normal_error_near_edges")
-    return {name: dict(zip(keys, np.mean(values, 0).tolist())) for name, values in rows.items()}
+    return {name: dict(zip(keys, np.mean(values, 0).tolist(), strict=True)) for name, values in rows.items()}

@@ -1,4 +1,6 @@
-"""Pictures of point clouds with matplotlib (the ``viz`` extra): an orthographic view drawn far to
+"""Pictures of point clouds with matplotlib (the ``viz`` extra).
+
+Pictures of point clouds with matplotlib (the ``viz`` extra): an orthographic view drawn far to
 near, so the front of a surface hides its back, each point coloured by a value on a shared scale.
 
 Used by the command line's ``--preview`` and by the gallery (benchmarks/gallery.py).
@@ -17,7 +19,9 @@ COLOUR_MAP = "viridis"
 
 
 def view_matrix(elevation: float, azimuth: float) -> np.ndarray:
-    """(3, 3) rotation to camera axes (right, up, towards the viewer) for a camera at ``elevation``
+    """The rotation to a camera's axes.
+
+    (3, 3) rotation to camera axes (right, up, towards the viewer) for a camera at ``elevation``
     and ``azimuth`` degrees (matplotlib's convention: z up).
     """
     e, a = math.radians(elevation), math.radians(azimuth)
@@ -32,7 +36,9 @@ def even_sample(count: int, most: int = MAX_DRAWN_POINTS) -> np.ndarray:
 
 
 def point_size(count: int) -> float:
-    """Marker area (points^2) for a picture of ``count`` points about 3 inches wide: sparse clouds
+    """The marker area for a picture of a cloud.
+
+    Marker area (points^2) for a picture of ``count`` points about 3 inches wide: sparse clouds
     get larger dots, so that their surface still reads.
     """
     return float(min(4.0, max(0.3, 15_000 / max(count, 1))))
@@ -79,7 +85,9 @@ def draw_cloud(
 def before_after(
     path: Path, before: np.ndarray, after: np.ndarray, title: str, view: tuple[float, float] = (20.0, 35.0)
 ) -> None:
-    """A small PNG of a cloud before (N, 3) and after (N, 3) denoising, both coloured by how far each
+    """Write a small before/after PNG of a cloud.
+
+    A small PNG of a cloud before (N, 3) and after (N, 3) denoising, both coloured by how far each
     point moved (one scale, the 99th percentile at the top), framed alike.
     """
     import matplotlib
@@ -94,7 +102,7 @@ def before_after(
     centre = (before.max(0) + before.min(0)) / 2
     extent = float(np.abs((before - centre) @ view_matrix(*view).T)[:, :2].max()) * 1.02
     fig, axes = plt.subplots(1, 2, figsize=(8, 4.3), layout="constrained")
-    for ax, points, name in zip(axes, (before, after), ("before", "after")):
+    for ax, points, name in zip(axes, (before, after), ("before", "after"), strict=True):
         drawn = draw_cloud(
             ax, points, moved, (0.0, top or 1.0), view, size=point_size(len(points)), centre=centre, extent=extent
         )
@@ -107,9 +115,7 @@ def before_after(
 
 
 def is_blank(path: Path, share: float = 0.01) -> bool:
-    """Whether a PNG is (nearly) one colour: fewer than ``share`` of its pixels differ from the
-    most common colour.
-    """
+    """Whether a PNG is (nearly) one colour: fewer than ``share`` of its pixels differ from the most common colour."""
     import matplotlib.image
 
     pixels = matplotlib.image.imread(str(path))[..., :3].reshape(-1, 3)

@@ -7,11 +7,10 @@ which keeps float32 exact for clouds far from the origin.
 from __future__ import annotations
 
 import math
-from typing import Union
 
 import torch
 
-Strength = Union[float, torch.Tensor]  # a float, or a 0-dim tensor when learned
+Strength = float | torch.Tensor  # a float, or a 0-dim tensor when learned
 
 # A distance to the mean below this fraction of the neighbourhood's mean
 # distance counts as this fraction: it bounds a weight to a finite multiple of
@@ -67,6 +66,7 @@ def feature_shift(weighted_mean: torch.Tensor, normal: torch.Tensor, strength: S
     Args:
         weighted_mean: (..., D) p_w - m.
         normal: (..., D) unit normals n.
+        strength: the shift's factor (a float or a 0-dim tensor).
 
     Returns:
         (..., D) p' - m.
@@ -155,7 +155,8 @@ def filtered_normal(neighbour_normals: torch.Tensor, psi: torch.Tensor, signs: t
 
     Args:
         neighbour_normals: (..., k, D) unit normals n_j of the neighbours.
-        psi, signs: (..., k) from :func:`normal_agreement`.
+        psi: (..., k) the neighbours' agreement weights, from :func:`normal_agreement`.
+        signs: (..., k) the signs that turn each n_j towards the point's own normal, from there too.
 
     Returns:
         (..., D) unit normals; zero where no neighbour agrees (every psi_j 0).

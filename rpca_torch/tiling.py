@@ -84,7 +84,9 @@ def _refuse_untileable(o: DenoiseOptions) -> None:
 
 
 def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseOptions):
-    """The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``_iterate``
+    """Run the passes and the bias correction tile by tile.
+
+    The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``_iterate``
     with a fixed k and iteration count) on the Z-ordered table (N, D), tile by tile: the
     filtered table and the last pass's normals.
     """
@@ -108,7 +110,9 @@ def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseO
 
 
 def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool):
-    """One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods unless
+    """One pass F tile by tile.
+
+    One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods unless
     ``reuse`` gives them; with ``keep``, also returns each tile's neighbourhoods (N k int64 in all).
     """
     filtered = torch.empty_like(table)

@@ -66,6 +66,7 @@ class RPCADenoise(_Transform):
         self.node_types = None if node_types is None else list(node_types)
 
     def __call__(self, data: Any) -> Any:
+        """Denoise a tensor, a Data or Batch (each cloud alone) or the chosen node types of a HeteroData."""
         if isinstance(data, torch.Tensor):
             return rpca_denoise(data, self.k, **self.kwargs).points
         return super().__call__(data)

@@ -105,7 +105,7 @@ def reference_pass(
             w = w / w.sum()
         pw = (w[:, None] * q).sum(0)
         cov = np.zeros((q.shape[1], q.shape[1]))
-        for wi, qi in zip(w, q):
+        for wi, qi in zip(w, q, strict=True):
             cov += wi * np.outer(qi - pw, qi - pw)
         _, vecs = np.linalg.eigh(cov)
         n = vecs[:, 0]

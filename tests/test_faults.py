@@ -413,7 +413,7 @@ def test_text_layout_is_kept_byte_for_byte_except_coordinates(tmp_path):
         before = (tmp_path / name).read_bytes().split(b"\n")
         after = (tmp_path / "out" / name).read_bytes().split(b"\n")
         assert len(before) == len(after)
-        for old, new in zip(before, after):
+        for old, new in zip(before, after, strict=True):
             assert after_coordinates(old, name) == after_coordinates(new, name)
     assert (tmp_path / "out" / "bom.xyz").read_bytes().startswith(b"\xef\xbb\xbf")
     assert len(read_cloud(tmp_path / "out" / "bom.xyz").points) == 100
@@ -458,7 +458,7 @@ def test_ascii_ply_keeps_the_text_of_every_other_value(tmp_path):
     assert run(tmp_path / "hand.ply", "-o", tmp_path / "out") == EXIT_OK
     before, after = ((d / "hand.ply").read_bytes().split(b"\r\n") for d in (tmp_path, tmp_path / "out"))
     assert before[:11] == after[:11] and before[111:] == after[111:]  # header, face, ending
-    for old, new in zip(before[11:111], after[11:111]):
+    for old, new in zip(before[11:111], after[11:111], strict=True):
         assert old.split(b" ")[-3:] == new.split(b" ")[-3:]  # "   0.1": the value and its spacing
         assert np.allclose([float(v) for v in new.split()[:3]], [float(v) for v in old.split()[:3]], atol=0.2)
     out = read_cloud(tmp_path / "out" / "hand.ply").points

@@ -76,7 +76,8 @@ def test_every_option_is_declared_once_and_reaches_the_filter(cloud, monkeypatch
         assert f"{name}={value!r}" in repr(module), name
         seen = {}
         monkeypatch.setattr(
-            "rpca_torch.module.rpca_denoise", lambda x, **options: seen.update(options) or rpca_denoise(x, **options)
+            "rpca_torch.module.rpca_denoise",
+            lambda x, seen=seen, **options: seen.update(options) or rpca_denoise(x, **options),
         )
         module(cloud)
         assert seen[name] == value and set(seen) == set(OPTION_NAMES) | {"lengths", "batch"}, name

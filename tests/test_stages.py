@@ -11,8 +11,8 @@ def test_weighted_mean_cov_matches_explicit_sum(generator):
     weights = weights / weights.sum(-1, keepdim=True)
     mean, cov = weighted_mean_cov(points, weights)
     for b in range(5):
-        mu = sum(w * p for w, p in zip(weights[b], points[b]))
-        c = sum(w * torch.outer(p - mu, p - mu) for w, p in zip(weights[b], points[b]))
+        mu = sum(w * p for w, p in zip(weights[b], points[b], strict=True))
+        c = sum(w * torch.outer(p - mu, p - mu) for w, p in zip(weights[b], points[b], strict=True))
         torch.testing.assert_close(mean[b], mu)
         torch.testing.assert_close(cov[b], c)
 

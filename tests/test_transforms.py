@@ -27,7 +27,7 @@ def test_in_a_dataloader(generator):
     loader = torch.utils.data.DataLoader(
         [SimpleNamespace(pos=c) for c in clouds], batch_size=None, collate_fn=RPCADenoise(k=6)
     )
-    for cloud, sample in zip(clouds, loader):
+    for cloud, sample in zip(clouds, loader, strict=True):
         assert torch.equal(sample.pos, rpca_denoise(cloud, 6).points)
 
 
@@ -59,7 +59,7 @@ def test_pyg_batch_keeps_clouds_apart(generator):
     ]
     batch = Batch.from_data_list([Data(pos=c) for c in clouds])
     out = RPCADenoise(k=8)(batch)
-    for cloud, denoised in zip(clouds, out.pos.split(300)):
+    for cloud, denoised in zip(clouds, out.pos.split(300), strict=True):
         torch.testing.assert_close(denoised, rpca_denoise(cloud, 8).points, rtol=0, atol=1e-6)
 
 
@@ -75,7 +75,7 @@ def test_is_a_pyg_transform_that_composes_and_runs_in_workers(generator):
     clouds = [unit_sphere(200, generator, torch.float32) for _ in range(4)]
     transform = Compose([NormalizeScale(), RPCADenoise(k=8, normals=True)])
     dataset = [transform(Data(pos=c)) for c in clouds]
-    for cloud, sample in zip(clouds, dataset):
+    for cloud, sample in zip(clouds, dataset, strict=True):
         assert torch.equal(sample.pos, rpca_denoise(NormalizeScale()(Data(pos=cloud)).pos, 8).points)
     loaded = list(DataLoader(dataset, batch_size=2, num_workers=2))
     assert len(loaded) == 2 and loaded[0].pos.shape == (400, 3) and loaded[0].normal.shape == (400, 3)

@@ -29,7 +29,9 @@ def needs_conversion(cloud: PointCloudFile, path: Path) -> bool:
 
 
 def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
-    """Write points (N, 3), the cloud's attributes and, if given, normals (N, 3) (replacing any
+    """Write a cloud in another format than it was read in, with its attributes.
+
+    Write points (N, 3), the cloud's attributes and, if given, normals (N, 3) (replacing any
     attributes nx ny nz) in the format of ``path``'s extension.
     """
     attributes = attributes_of(cloud)
@@ -87,7 +89,7 @@ def _npz_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
                 f"the archive's array {name!r} of shape {array.shape} is not one value per point; only .npz can store it"
             )
         if name == "normals" and array.shape == (count, 3):
-            attributes.update(zip(NORMAL_NAMES, array.T))
+            attributes.update(zip(NORMAL_NAMES, array.T, strict=True))
         elif array.ndim == 1:
             attributes[name] = array
         else:

@@ -21,7 +21,7 @@ import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,7 +29,7 @@ from plyfile import PlyData, PlyElement
 
 from .text import TextTableError, read_table, write_table
 
-PathLike = Union[str, Path]
+PathLike = str | Path
 FORMATS = {
     ".ply": "ply",
     ".xyz": "text",
@@ -90,7 +90,9 @@ def read_cloud(path: PathLike) -> PointCloudFile:
 
 
 def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None = None) -> None:
-    """Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
+    """Write a cloud with new points (and normals), atomically.
+
+    Write ``cloud`` with new points (N, 3) (and normals (N, 3) if given) to ``path``, in the
     format its extension names, atomically. Another format than the cloud's gets its per-point
     attributes too, or a :class:`CloudFileError` saying which one it cannot hold.
     """
@@ -136,6 +138,7 @@ _TEMPORARY_NAME = re.compile(r"(.*)\.[A-Za-z0-9_]{8}\.tmp(\.[^.]*)?")
 
 def remove_stale_temporaries(paths: Sequence[PathLike]) -> list[Path]:
     """Remove the temporaries that killed writes of ``paths`` left beside them; return them.
+
     Each folder is listed once, however many of the paths it holds.
     """
     wanted: dict[Path, set] = {}
@@ -157,7 +160,9 @@ def remove_stale_temporaries(paths: Sequence[PathLike]) -> list[Path]:
 
 
 def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.ndarray:
-    """``values`` as ``dtype`` for a file: integers rounded, and refused (never wrapped) outside
+    """Convert values to a file's dtype without wrapping or overflow.
+
+    ``values`` as ``dtype`` for a file: integers rounded, and refused (never wrapped) outside
     the type's range; floats refused where they overflow it.
     """
     dtype = np.dtype(dtype)
@@ -183,7 +188,9 @@ def store(values: np.ndarray, dtype: np.dtype, what: str = "coordinates") -> np.
 
 @dataclass
 class PlySource:
-    """A PLY file as read: plyfile's data and, for an ASCII file, its body lines (bytes, line
+    """A PLY file as read, with an ASCII file's body lines.
+
+    A PLY file as read: plyfile's data and, for an ASCII file, its body lines (bytes, line
     endings included), so that writing it back changes only the coordinates' text.
     """
 
@@ -237,7 +244,9 @@ def _write_ply(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: n
 
 
 def _write_ascii_in_place(path: Path, source: PlySource, points: np.ndarray, normals: np.ndarray | None) -> bool:
-    """Write an ASCII PLY with only the text of x y z (and of existing nx ny nz) changed, each
+    """Write an ASCII PLY changing only the text of the coordinates (and normals).
+
+    Write an ASCII PLY with only the text of x y z (and of existing nx ny nz) changed, each
     value printed as the shortest text of its property's type; False where the layout is not the
     plain one line per element that this needs (the caller then writes through plyfile).
     """
@@ -307,7 +316,9 @@ def _check_real(dtype: np.dtype) -> None:
 
 
 def _write_npy(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: np.ndarray | None) -> None:
-    """Columns 4 on unchanged; normals appended as three more columns (an NPY names no columns,
+    """An NPY array with new points, and normals as three more columns.
+
+    Columns 4 on unchanged; normals appended as three more columns (an NPY names no columns,
     so none is taken for normals), an integer array becoming float64 to hold them.
     """
     array = cloud.source

@@ -1,4 +1,6 @@
-"""Seeded noise models: Gaussian along the normals (the paper), isotropic Gaussian in the unit
+"""Seeded noise models and the PU-Net protocol's unit sphere.
+
+Seeded noise models: Gaussian along the normals (the paper), isotropic Gaussian in the unit
 sphere (the PU-Net protocol), and uniformly scattered outliers.
 """
 
@@ -21,7 +23,9 @@ def gaussian_noise(points: torch.Tensor, sigma: float, generator: torch.Generato
 def normal_noise(
     points: torch.Tensor, normals: torch.Tensor, sigma: float, generator: torch.Generator | None = None
 ) -> torch.Tensor:
-    """Points (N, D) moved along their unit normals (N, D) by Gaussian offsets of deviation ``sigma``,
+    """Gaussian noise along the normals: the paper's noise model.
+
+    Points (N, D) moved along their unit normals (N, D) by Gaussian offsets of deviation ``sigma``,
     the paper's noise model.
     """
     offset = torch.randn(points.shape[:-1], generator=generator, dtype=points.dtype).to(points.device)
@@ -29,7 +33,9 @@ def normal_noise(
 
 
 def unit_sphere(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Points (N, D) moved and scaled into the unit sphere as in the PU-Net protocol (bounding-box
+    """Points moved and scaled into the unit sphere (the PU-Net protocol).
+
+    Points (N, D) moved and scaled into the unit sphere as in the PU-Net protocol (bounding-box
     centre to the origin, farthest point to distance 1); also the centre and the scale.
     """
     centre = (points.amax(0) + points.amin(0)) / 2
@@ -40,7 +46,9 @@ def unit_sphere(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
 def uniform_outliers(
     points: torch.Tensor, fraction: float, generator: torch.Generator | None = None, margin: float = 0.1
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Points (N, D) with round(fraction N) outliers appended, uniform in the bounding box grown by
+    """Points with uniformly scattered outliers appended.
+
+    Points (N, D) with round(fraction N) outliers appended, uniform in the bounding box grown by
     ``margin`` times its diagonal; also the mask (N + n_out,) that is True for the outliers.
     """
     count = int(round(fraction * len(points)))

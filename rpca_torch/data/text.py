@@ -98,7 +98,7 @@ def write_table(path: Path, table: TextTable, points: np.ndarray, normals: np.nd
     """Write ``table`` to ``path`` with new points (M, 3) and, if given, normals (M, 3)."""
     lines = list(table.lines)
     named = _normal_columns(table)
-    for row, (number, (start, end)) in enumerate(zip(table.data, table.spans)):
+    for row, (number, (start, end)) in enumerate(zip(table.data, table.spans, strict=True)):
         line = lines[number]
         separator = "," if table.delimiter else _FIRST_THREE[None].match(line, int(line.startswith(BOM))).group(2)
         line = line[:start] + separator.join(repr(float(v)) for v in points[row]) + line[end:]
@@ -114,7 +114,9 @@ def write_table(path: Path, table: TextTable, points: np.ndarray, normals: np.nd
 
 
 def write_new_table(path: Path, points: np.ndarray, attributes: dict) -> None:
-    """A new text table: x y z and the (M,) ``attributes`` as columns, named in a header row
+    """A new text table of points and their attributes.
+
+    A new text table: x y z and the (M,) ``attributes`` as columns, named in a header row
     (CSV), a ``# x y z ...`` comment (XYZ, TXT) or after the point count (PTS).
     """
     csv_file = path.suffix.lower() == ".csv"
@@ -124,22 +126,23 @@ def write_new_table(path: Path, points: np.ndarray, attributes: dict) -> None:
     if csv_file:
         writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(names)
-        for row in zip(*columns):
+        for row in zip(*columns, strict=True):
             writer.writerow([_text(v) for v in row])
     else:
         if path.suffix.lower() == ".pts":
             buffer.write(f"{len(points)}\n")
         if attributes:
             buffer.write("# " + " ".join(names) + "\n")
-        for row in zip(*columns):
+        for row in zip(*columns, strict=True):
             buffer.write(" ".join(_text(v) for v in row) + "\n")
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(buffer.getvalue())
 
 
 def table_attributes(table: TextTable) -> dict:
-    """Columns 4 on, by header name (``column4``... where unnamed): numbers as int64 or float64
-    arrays where every value parses, else the text.
+    """Columns 4 on, by header name (``column4`` and on where unnamed).
+
+    Numbers as int64 or float64 arrays where every value parses, else the text.
     """
     extra = [table.fields(row)[3:] for row in range(len(table.data))]
     names = (
@@ -168,7 +171,9 @@ def _text(value) -> str:
 
 
 def _normals(table: TextTable) -> np.ndarray | None:
-    """Normals as read: the columns a header names nx ny nz or, without names, columns 4-6 when
+    """The normals a text table holds, if any.
+
+    Normals as read: the columns a header names nx ny nz or, without names, columns 4-6 when
     they are unit vectors (x y z nx ny nz files). Only the named ones are replaced on writing.
     """
     named = _normal_columns(table)
@@ -195,7 +200,7 @@ def _with_normals(line: str, delimiter: str | None, separator: str, named: list[
     if named is None:
         return content.rstrip() + separator + separator.join(normals) + ending
     fields = _split(content.strip(), delimiter)
-    for column, value in zip(named, normals):
+    for column, value in zip(named, normals, strict=True):
         fields[column] = value
     if delimiter:
         buffer = io.StringIO()
