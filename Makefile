@@ -27,6 +27,7 @@ demo: $(VENV)/.base
 
 test: $(VENV)/.test
 	$(PY) -m ruff check rpca_torch tests benchmarks
+	$(PY) -m ruff format --check rpca_torch tests benchmarks
 	$(PY) -m pytest
 
 # Every generated doc, from scratch (hours on 2 cores: quality.py alone about 95 min). The peers

@@ -60,7 +60,8 @@ def main() -> None:
     lines = [
         "# Adaptive neighbourhood sizes (`python benchmarks/adaptive_k.py`)",
         "",
-        "Point-to-mesh distance x 1e4 (mean over the 5 meshes, 10K points), the paper's two passes; in brackets the mean chosen k.",
+        "Point-to-mesh distance x 1e4 (mean over the 5 meshes, 10K points), the paper's two passes; in brackets the "
+        "mean chosen k.",
         "",
         "| method | 1 % | 2 % | 3 % |",
         "|---|---:|---:|---:|",

@@ -58,7 +58,8 @@ def main() -> None:
                 for key, value in (("paper", error[(1, 1.0)]), ("no correction", error[(1, 0.0)]), ("auto", auto)):
                     regrets[key].append(value / error[best] - 1)
                 print(
-                    f"{name:<6} {n:>6} sigma {sigma:.4f}  rho {[round(r, 3) for r in rhos]}  best {best} {error[best]:.3f}  "
+                    f"{name:<6} {n:>6} sigma {sigma:.4f}  rho {[round(r, 3) for r in rhos]}  best {best} "
+                    f"{error[best]:.3f}  "
                     f"paper {error[(1, 1.0)]:.3f}  auto {auto:.3f}",
                     flush=True,
                 )

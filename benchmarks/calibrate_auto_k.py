@@ -154,7 +154,8 @@ def main() -> None:
             )
     for label, rows in results.items():
         print(
-            f"\n{label}, {len(rows)} cases; rule (ordinary slack, isotropy threshold): geometric-mean error over the oracle, "
+            f"\n{label}, {len(rows)} cases; rule (ordinary slack, isotropy threshold): geometric-mean error over the "
+            "oracle, "
             "worst over the paper's defaults, cases > 1.05 x the paper"
         )
         ranked = []

@@ -62,13 +62,15 @@ def main() -> None:
         "|---|---:|---:|---:|",
     ]
     lines.append(
-        f"| solve alone, 10^6 covariances | {solve['eigh']:.3f} s | {solve['closed_form']:.3f} s | {solve['eigh'] / solve['closed_form']:.1f} |"
+        f"| solve alone, 10^6 covariances | {solve['eigh']:.3f} s | {solve['closed_form']:.3f} s | "
+        f"{solve['eigh'] / solve['closed_form']:.1f} |"
     )
     for n in (100_000, 1_000_000):
         x = sphere(n)
         full = {s: timed(lambda s=s, x=x: rpca_denoise(x, 16, eigen_solver=s), 3) for s in ("eigh", "closed_form")}
         lines.append(
-            f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | {full['eigh'] / full['closed_form']:.2f} |"
+            f"| whole filter, {n:,} points | {full['eigh']:.3f} s | {full['closed_form']:.3f} s | "
+            f"{full['eigh'] / full['closed_form']:.2f} |"
         )
         print(lines[-1], flush=True)
     errors = {"eigh": ([], []), "closed_form": ([], [])}  # (well defined, all)
@@ -88,9 +90,10 @@ def main() -> None:
                         error = angles(smallest_eigenpair(cov, solver)[1], vectors[..., 0])
                         well.append(error[defined])
                         every.append(error)
-                p2m = lambda p, mesh=mesh: (
-                    1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).total)
-                )  # noqa: E731
+
+                def p2m(p, mesh=mesh):
+                    return 1e4 * float(point_to_mesh_distance(p.double(), mesh.vertices, mesh.faces).total)
+
                 with torch.no_grad():
                     outputs = [
                         rpca_denoise(noisy, 16).points,
@@ -115,7 +118,8 @@ def main() -> None:
     lines += [
         "## recompute_knn (k = 16): point-to-mesh x 1e4, mean over the 5 meshes",
         "",
-        "| points | noise | paper defaults | recompute_knn=False | preset('auto') | preset('auto', recompute_knn=False) |",
+        "| points | noise | paper defaults | recompute_knn=False | preset('auto') | preset('auto', "
+        "recompute_knn=False) |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for n in (10_000, 50_000):

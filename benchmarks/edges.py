@@ -335,8 +335,8 @@ plane through the plain mean of a neighbourhood that may straddle an edge, give 
 
 Two passes matter: the second filters normals estimated on already-smoothed points (one pass at 2 % noise
 is worse than preset('auto') on every shape we tried). The constants (20 degrees, 4 rounds, 64 planes, 20
-sigmas over 3 rings, 2 passes) were set on 20K samples of the cube, the octahedron, fandisk, Icosahedron and the bunny at
-1, 2 and 3 % noise. 64 planes replaced 32 after the quality benchmark showed 32 losing to preset('auto') at
+sigmas over 3 rings, 2 passes) were set on 20K samples of the cube, the octahedron, fandisk, Icosahedron and the
+bunny at 1, 2 and 3 % noise. 64 planes replaced 32 after the quality benchmark showed 32 losing to preset('auto') at
 3 % on its 50K meshes (on the 20K set, 64 gives 16 % less error overall, up to 50 % more on the bunny and
 Icosahedron at 1 %); the 3 rings and 20 sigmas replaced p's own fit and 10 sigmas to make the noiseless
 cube and octahedron fixed points, for 1 % more error overall and 3 % less near edges on that set. The
@@ -346,7 +346,8 @@ Pointfilter and PU-Net clouds were not looked at for any of them.
 )
 
 COLUMNS = (
-    "| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near edges, at the nearest surface point "
+    "| method | noise | k | P2S all | P2S near edges | near edges within sigma | normal error near edges | near "
+    "edges, at the nearest surface point "
     "| on faces |"
 )
 
@@ -357,19 +358,26 @@ def render(rows, cases, args, seconds) -> str:
     lines = [
         f"# Sharp edges (`{cmd}`, {took} on {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__})",
         "",
-        "P2S: mean squared distance to the true surface x 1e4, over all points and over those whose clean position is within "
-        f"{BAND_SPACINGS} point spacings of a sharp edge (faces meeting at more than {EDGE_ANGLE:.0f} degrees); within sigma: the "
-        "share of those near-edge points that end within one noise sigma of the surface; normal error: mean unoriented angle "
-        "(degrees) against the true normal at the clean position (near edges, on faces) and at the surface point nearest the "
-        "output (near edges). Each method first at the settings that need no ground truth (k: '-' where the method sets its "
-        "own), then, marked oracle, at the k that minimises its near-edge error on a second noise draw, scored against the "
+        "P2S: mean squared distance to the true surface x 1e4, over all points and over those whose clean position is "
+        "within "
+        f"{BAND_SPACINGS} point spacings of a sharp edge (faces meeting at more than {EDGE_ANGLE:.0f} degrees); "
+        "within sigma: the "
+        "share of those near-edge points that end within one noise sigma of the surface; normal error: mean "
+        "unoriented angle "
+        "(degrees) against the true normal at the clean position (near edges, on faces) and at the surface point "
+        "nearest the "
+        "output (near edges). Each method first at the settings that need no ground truth (k: '-' where the method "
+        "sets its "
+        "own), then, marked oracle, at the k that minimises its near-edge error on a second noise draw, scored "
+        "against the "
         "truth. See the docstring of benchmarks/edges.py.",
         "",
     ]
     lines += targets(rows) + DESIGN
     for case in dict((c.shape, c) for c in cases).values():
         lines += [
-            f"## {case.shape} ({int(case.near.sum())} of {len(case.clean)} points near an edge; spacing {case.spacing:.4f})",
+            f"## {case.shape} ({int(case.near.sum())} of {len(case.clean)} points near an edge; spacing "
+            f"{case.spacing:.4f})",
             "",
             COLUMNS,
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -386,7 +394,8 @@ def table_row(r: dict) -> str:
 
     name = r["method"] + (" (oracle)" if r["table"] == "oracle" else "")
     return (
-        f"| {name} | {r['sigma']:.2%} | {r['k'] if r['k'] is not None else '-'} | {number('all')} | {number('edge')} | {number('within', 2)} | "
+        f"| {name} | {r['sigma']:.2%} | {r['k'] if r['k'] is not None else '-'} | {number('all')} | {number('edge')} "
+        f"| {number('within', 2)} | "
         f"{number('normal_edge', 1)} | {number('normal_edge_nearest', 1)} | {number('normal_face', 1)} |"
     )
 

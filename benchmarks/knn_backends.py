@@ -56,8 +56,10 @@ def main() -> None:
     lines = [
         "# k-NN backends on CPU",
         "",
-        f"`python benchmarks/knn_backends.py{' --quick' if args.quick else ''}`; {platform.processor() or platform.machine()}, "
-        f"{torch.get_num_threads()} torch threads, torch {torch.__version__}; k = 16, float32, points on the unit sphere; "
+        f"`python benchmarks/knn_backends.py{' --quick' if args.quick else ''}`; "
+        f"{platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} torch threads, torch {torch.__version__}; k = 16, float32, points on the unit "
+        "sphere; "
         "median wall time of the full `knn()` call (search, sorting, self-first fix).",
         "",
         "| clouds B | points per cloud N | " + " | ".join(f"{b} (ms)" for b in backends) + " | fastest |",
@@ -71,7 +73,8 @@ def main() -> None:
         '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to',
         "1024 points (it wins on batches of many small clouds; on single clouds of 512-1024 points it ties with",
         "cKDTree); without it brute force up to 256 points; cKDTree for everything larger, where it is about 2x",
-        "faster than torch-cluster. Brute force grows quadratically and is only a fallback beyond a few hundred points.",
+        "faster than torch-cluster. Brute force grows quadratically and is only a fallback beyond a few hundred "
+        "points.",
     ]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines) + "\n")

@@ -94,7 +94,8 @@ def main() -> None:
     lines = [
         "# Outlier removal (`python benchmarks/outliers.py`)",
         "",
-        "Mean over the 5 meshes; precision / recall of the removed points, and the inliers' point-to-mesh distance x 1e4",
+        "Mean over the 5 meshes; precision / recall of the removed points, and the inliers' point-to-mesh distance x "
+        "1e4",
         "after denoising (paper defaults). See the docstring of benchmarks/outliers.py for the protocol.",
         "",
         "| outliers | " + " | ".join(methods) + " |",

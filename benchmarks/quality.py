@@ -1,4 +1,4 @@
-"""Denoising quality of rpca_torch and its peers on real shapes: the benchmark tables of the README and docs/benchmarks.md.
+"""Denoising quality of rpca_torch and its peers on real shapes: the tables of the README and docs/benchmarks.md.
 
     python benchmarks/quality.py [--quick] [--reuse | --plots-only] [--output docs/quality.md]
 
@@ -285,7 +285,8 @@ def main() -> None:
     parser.add_argument(
         "--reuse",
         action="store_true",
-        help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) instead of running them again",
+        help="take the rows of methods already in OUTPUT's .json (same inputs: the seeds are fixed) "
+        "instead of running them again",
     )
     parser.add_argument(
         "--plots-only", action="store_true", help="redraw the pictures from OUTPUT's .json and stop (seconds)"
@@ -312,7 +313,8 @@ def main() -> None:
                 row = previous[key] if key in previous else run_method(case, fn, k_grid)
                 rows.append({**row, "method": name, "setting": setting})
         print(
-            f"{case['group']:<40} {case['name']:<22} {case['noise']:.3f}  done at {time.perf_counter() - start_all:7.1f} s",
+            f"{case['group']:<40} {case['name']:<22} {case['noise']:.3f}  done at "
+            f"{time.perf_counter() - start_all:7.1f} s",
             flush=True,
         )
     pcl.close()
@@ -327,7 +329,7 @@ def main() -> None:
 
 
 def render(rows, names: dict, args, total, reused) -> str:
-    """docs/quality.md: the no-ground-truth table, the targets, the Score-Denoise table, the oracle table, the groups."""
+    """docs/quality.md: the no-ground-truth table, targets, the Score-Denoise table, the oracle table, the groups."""
     cmd = "python benchmarks/quality.py" + (" --quick" if args.quick else "")
     if reused == len(rows):  # a re-rendering: its minute says nothing of the benchmark's cost
         when = [
@@ -343,7 +345,8 @@ def render(rows, names: dict, args, total, reused) -> str:
             "",
             *(
                 [
-                    f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time counts only the others.",
+                    f"This run reused {reused} of the {len(rows)} rows from an earlier run (`--reuse`); its time "
+                    "counts only the others.",
                     "",
                 ]
                 if reused
@@ -370,7 +373,8 @@ def render(rows, names: dict, args, total, reused) -> str:
         "",
         "![P2M and P2S against the noise level: ours and the peers at their documented settings](quality.png)",
         "",
-        "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level (table above).",
+        "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level "
+        "(table above).",
     ]
     lines += ["", "## Targets (issue 11)", "", *targets(rows)]
     mesh_groups = [g for g in by_group if g.startswith("meshes")]
@@ -443,9 +447,11 @@ def targets(rows) -> list:
         ]
         lines += [
             f"- preset('auto'), no k given, at or below CGAL jet's oracle-k P2M: {sum(wins)} of {len(mesh)} mesh cases "
-            f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes its calibration never saw (not {', '.join(TRAINING_MESHES)}): "
+            f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes its calibration never saw (not "
+            f"{', '.join(TRAINING_MESHES)}): "
             f"{sum(unseen)} of {len(unseen)}.",
-            f"- preset('auto') over our own oracle-k preset, P2M, mean ratio over the mesh cases: {np.mean(ratio):.3f} (target <= 1.10).",
+            "- preset('auto') over our own oracle-k preset, P2M, mean ratio over the mesh cases: "
+            f"{np.mean(ratio):.3f} (target <= 1.10).",
         ]
     every = [c for c in cases if (*c, PRESET) in value and (*c, PAPER) in value]
     worse = sorted(((value[(*c, PRESET)]["second"] / value[(*c, PAPER)]["second"], c) for c in every), reverse=True)
@@ -456,7 +462,8 @@ def targets(rows) -> list:
     )
     cost = [value[(*c, PRESET)]["seconds"] / max(value[(*c, PAPER)]["seconds"], 1e-9) for c in every]
     lines.append(
-        f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest {max(cost):.1f}x (target <= 2x)."
+        f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest "
+        f"{max(cost):.1f}x (target <= 2x)."
     )
     return lines + sharp_against_auto(value, cases)
 
@@ -473,10 +480,13 @@ def sharp_against_auto(value, cases) -> list:
     wins = [c for c in mesh if value[(*c, SHARP)]["second"] <= value[(*c, JET_ORACLE)]["second"]]
     unseen = [c for c in mesh if c[1] not in TRAINING_MESHES]
     return [
-        f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; on the "
+        f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; "
+        "on the "
         f"meshes preset('auto')'s calibration never saw: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
-        f"- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean {np.exp(np.log(ratio).mean()):.2f}, "
-        f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; worst: "
+        "- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean "
+        f"{np.exp(np.log(ratio).mean()):.2f}, "
+        f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; "
+        "worst: "
         + "; ".join(f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {r:.2f}" for r, c in worst)
         + f". Time: median {np.median(cost):.1f}x preset('auto')'s.",
     ]

@@ -206,7 +206,8 @@ def main() -> None:
     repeats = 1 if args.quick else 3
     sizes = [10_000, 100_000] if args.quick else [10_000, 100_000, 1_000_000]
     report = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+        f"torch {torch.__version__} ({torch.get_num_threads()} threads)",
         "device": str(device),
     }
     if device.type == "cuda":
@@ -283,7 +284,8 @@ def render(report: dict, args) -> str:
             ratio = f"{row['rpca_denoise'] / o3d:.2f}" if o3d else "n/a"
             cells = " | ".join(fmt(row["peers"][p]) for p in peer_names)
             lines.append(
-                f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | {cells} | {ratio} |"
+                f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | "
+                f"{cells} | {ratio} |"
             )
         lines += [
             "",

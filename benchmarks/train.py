@@ -101,7 +101,8 @@ def main() -> None:
         pass
     table = evaluate(methods, shapes(TEST))
     lines = [
-        f"# The learned filter (`python benchmarks/train.py --steps {args.steps}`, {(time.perf_counter() - start) / 60:.0f} min)",
+        f"# The learned filter (`python benchmarks/train.py --steps {args.steps}`, "
+        f"{(time.perf_counter() - start) / 60:.0f} min)",
         "",
         "Trained on "
         + ", ".join(TRAIN)

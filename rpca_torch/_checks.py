@@ -74,7 +74,8 @@ def check_strength(value, name: str, low: float = -math.inf, high: float = math.
     if isinstance(value, torch.Tensor):
         if value.dim() != 0 or not value.is_floating_point():
             raise TypeError(
-                f"{name} must be a number or a 0-dim floating tensor, got a {value.dtype} tensor of shape {tuple(value.shape)}"
+                f"{name} must be a number or a 0-dim floating tensor, got a {value.dtype} tensor of shape "
+                f"{tuple(value.shape)}"
             )
         number = float(value.detach())
     elif isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_)):

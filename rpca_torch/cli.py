@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(colours, intensity, classification, ...) is carried through unchanged, also by --format where the "
         "new format can hold it (a file it cannot hold fails with the reason).",
         epilog="Exit status: 0 all files written or skipped, 1 some files failed, 2 bad command line or refused plan, "
-        "128+N stopped by signal N. Under torchrun (RANK/WORLD_SIZE set) each process takes a disjoint share of the files.",
+        "128+N stopped by signal N. Under torchrun (RANK/WORLD_SIZE set) each process takes a disjoint share of the "
+        "files.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument(
@@ -376,7 +377,8 @@ def check_plan(jobs: list[Job], args: argparse.Namespace) -> None:
         if clash is not None:
             role = "input" if report == clash.source.resolve() else "output"
             raise UsageError(
-                f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose another path"
+                f"--report {args.report} is the {role} {clash.source if role == 'input' else clash.target}; choose "
+                "another path"
             )
         if report.is_dir():
             raise UsageError(f"--report {args.report} is a folder; give a file path")
@@ -429,7 +431,8 @@ def _rendezvous(timeout: float, world: int):
         dist.init_process_group("gloo", timeout=timedelta(seconds=timeout))
     except Exception as error:
         raise UsageError(
-            f"could not reach the other {world - 1} process(es) at {os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} "
+            f"could not reach the other {world - 1} process(es) at "
+            f"{os.environ['MASTER_ADDR']}:{os.environ['MASTER_PORT']} "
             f"within {timeout:g} s ({type(error).__name__}); stale RANK/WORLD_SIZE in the environment? "
             "Unset them, or start the command under torchrun"
         ) from None
@@ -821,7 +824,8 @@ def _summary(
         )
     if not quiet:
         print(
-            f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in {seconds:.1f} s{where}",
+            f"{count['done']} done, {count['skipped']} skipped, {count['failed']} failed; {points:,} points in "
+            f"{seconds:.1f} s{where}",
             file=sys.stderr,
         )
         for r in records if per_file else ():

@@ -203,7 +203,8 @@ class CloudDecision:
         size = f"k {self.k} (chosen), " if self.k is not None else ""
         ratio = f", noise ratio {self.noise_ratio:.3f}" if self.noise_ratio is not None else ""
         return (
-            f"cloud {self.cloud} of {self.num_clouds}: {size}{self.passes} pass(es){ratio}, noise sigma {self.noise:.3g}, "
+            f"cloud {self.cloud} of {self.num_clouds}: {size}{self.passes} pass(es){ratio}, noise sigma "
+            f"{self.noise:.3g}, "
             f"bias correction {'applied' if self.bias_correction else 'not applied'}"
         )
 
@@ -423,7 +424,8 @@ def auto_k(
     >>> g = torch.Generator().manual_seed(0)
     >>> x = torch.randn(4000, 3, generator=g)
     >>> x = x / x.norm(dim=-1, keepdim=True)
-    >>> int(auto_k(x + 0.01 * torch.randn(4000, 3, generator=g))) > int(auto_k(x + 0.001 * torch.randn(4000, 3, generator=g)))
+    >>> noisy, quiet = x + 0.01 * torch.randn(4000, 3, generator=g), x + 0.001 * torch.randn(4000, 3, generator=g)
+    >>> int(auto_k(noisy)) > int(auto_k(quiet))
     True
     """
     _checks.check_points(x)

@@ -36,7 +36,11 @@ def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> tuple[torc
 
 
 def resolve_eigen_solver(solver: str, dim: int) -> str:
-    """``"auto"`` means the closed form for 3 x 3 matrices (3.3x faster than eigh on CPU, the whole filter 1.4x: docs/choices.md), eigh otherwise."""
+    """The solver ``solver`` names for D x D matrices.
+
+    ``"auto"`` means the closed form for 3 x 3 matrices (3.3x faster than eigh on CPU, the whole filter 1.4x:
+    docs/choices.md), eigh otherwise.
+    """
     if solver == "auto":
         return "closed_form" if dim == 3 else "eigh"
     if solver == "closed_form" and dim != 3:

@@ -68,8 +68,9 @@ class RPCADenoiser(nn.Module):
         RPCADenoiser(k=8, weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto')
         >>> den(torch.rand(2, 100, 3)).shape
         torch.Size([2, 100, 3])
-        >>> RPCADenoiser.preset("auto")
-        RPCADenoiser(k='auto', weighting='inverse', shift=True, shrink=True, bias_correction=True, knn_backend='auto', iterations='auto')
+        >>> auto = RPCADenoiser.preset("auto")
+        >>> auto.k, auto.iterations
+        ('auto', 'auto')
     """
 
     def __init__(self, k: int | str = 16, *, learnable: bool = False, return_normals: bool = False, **options) -> None:
@@ -86,7 +87,8 @@ class RPCADenoiser(nn.Module):
                 raise ValueError("learnable=True needs an integer number of iterations (one step size each)")
             if self.sharpness_angle is not None:
                 raise ValueError(
-                    "learnable=True learns the shift and shrink strengths, which sharpness_angle replaces: use one or the other"
+                    "learnable=True learns the shift and shrink strengths, which sharpness_angle replaces: use one or "
+                    "the other"
                 )
             self.weight_exponent = nn.Parameter(torch.tensor(1.0))
             self.shift_strength = nn.Parameter(torch.tensor(1.0))

@@ -62,7 +62,8 @@ def estimate_normals(
         points, identical points). Differentiable as :func:`rpca_torch.rpca_denoise`'s normals;
         the orientation's sign flips are constants.
 
-    >>> n = estimate_normals(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]), k=4, orient="viewpoint", viewpoint=[0, 0, 5])
+    >>> square = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    >>> n = estimate_normals(square, k=4, orient="viewpoint", viewpoint=[0, 0, 5])
     >>> n[:, 2].tolist()
     [1.0, 1.0, 1.0, 1.0]
     """

@@ -76,7 +76,8 @@ class RPCADenoise(_Transform):
         if hasattr(data, "node_types") and hasattr(data, "edge_types"):  # HeteroData
             if self.node_types is None:
                 raise TypeError(
-                    f"RPCADenoise on HeteroData needs node_types=[...], the node types whose pos to denoise; this one has {data.node_types}"
+                    "RPCADenoise on HeteroData needs node_types=[...], the node types whose pos to denoise; this one "
+                    f"has {data.node_types}"
                 )
             for node_type in self.node_types:
                 self._denoise_store(data[node_type])

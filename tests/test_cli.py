@@ -108,8 +108,8 @@ def test_report_says_what_the_filter_did_per_file(tmp_path, capsys):
     }
     err = capsys.readouterr().err
     assert (
-        f"a.xyz: 5,000 points, noise sigma ~ {small['noise']:.3g}, k {small['k']}, {small['passes']} pass(es), bias correction applied"
-        in err
+        f"a.xyz: 5,000 points, noise sigma ~ {small['noise']:.3g}, k {small['k']}, {small['passes']} pass(es), bias "
+        "correction applied" in err
     )
     assert (
         main([str(folder / "a.xyz"), "-o", str(tmp_path / "o2"), "--report", str(tmp_path / "r2.json"), "--k", "12"])

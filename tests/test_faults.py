@@ -450,8 +450,10 @@ def test_ascii_ply_keeps_the_text_of_every_other_value(tmp_path):
     p = noisy_sphere_array(100)
     with open(tmp_path / "hand.ply", "w", newline="") as f:
         f.write(
-            "ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float y\r\n"
-            "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n"
+            "ply\r\nformat ascii 1.0\r\ncomment hand-made\r\nelement vertex 100\r\nproperty float x\r\nproperty float "
+            "y\r\n"
+            "property float z\r\nproperty float intensity\r\nelement face 1\r\nproperty list uchar int "
+            "vertex_indices\r\nend_header\r\n"
         )
         f.writelines(f"{r[0]:.5f}  {r[1]:.5f} {r[2]:.5f}   0.1\r\n" for r in p)
         f.write("3 0 1 2\r\n")

@@ -82,7 +82,7 @@ def test_every_option_it_takes_gives_the_untiled_result(cloud, options):
     [("bias_correction", "auto"), ("iterations", "auto"), ("sharpness_angle", 20.0), ("knn_backend", "brute")],
 )
 def test_options_a_tile_cannot_run_exactly_are_refused_with_the_reason(name, value):
-    """A8: e.g. the tiled run cannot apply the noise-aware rule, so it refuses instead of running the full correction."""
+    """A8: e.g. the tiled run cannot apply the noise-aware rule, so it refuses instead of running the correction."""
     with pytest.raises(ValueError, match=f"cannot take {name}="):
         rpca_denoise_tiled(torch.rand(100, 3), **{name: value})
 

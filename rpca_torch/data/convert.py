@@ -43,7 +43,8 @@ def write_converted(path: Path, cloud: PointCloudFile, points: np.ndarray, norma
         text = [name for name, values in attributes.items() if values.dtype.kind not in "biuf"]
         if text:
             raise CloudFileError(
-                f"the attribute(s) {', '.join(text)} hold text, which {path.suffix} cannot store; write .csv, .xyz or .txt"
+                f"the attribute(s) {', '.join(text)} hold text, which {path.suffix} cannot store; write .csv, .xyz or "
+                ".txt"
             )
     _NEW_WRITERS[kind](path, points, attributes)
 
@@ -86,7 +87,8 @@ def _npz_attributes(cloud: PointCloudFile) -> dict[str, np.ndarray]:
             continue
         if array.ndim == 0 or array.shape[0] != count or array.ndim > 2:
             raise CloudFileError(
-                f"the archive's array {name!r} of shape {array.shape} is not one value per point; only .npz can store it"
+                f"the archive's array {name!r} of shape {array.shape} is not one value per point; only .npz can store "
+                "it"
             )
         if name == "normals" and array.shape == (count, 3):
             attributes.update(zip(NORMAL_NAMES, array.T, strict=True))

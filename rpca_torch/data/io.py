@@ -346,7 +346,8 @@ def _read_npz(path: Path) -> PointCloudFile:
     key = next((k for k in _NPZ_KEYS if k in arrays), None)
     if key is None:
         raise CloudFileError(
-            f"no points array in the archive: expected one of {', '.join(_NPZ_KEYS)}, found {', '.join(arrays) or 'none'}"
+            f"no points array in the archive: expected one of {', '.join(_NPZ_KEYS)}, found "
+            f"{', '.join(arrays) or 'none'}"
         )
     points = arrays[key]
     if points.ndim != 2 or points.shape[1] < 3:
@@ -368,7 +369,8 @@ def _write_npz(path: Path, cloud: PointCloudFile, points: np.ndarray, normals: n
         existing = arrays.get("normals")
         if existing is not None and existing.shape != (len(points), 3):
             raise CloudFileError(
-                f"the archive's 'normals' array has shape {existing.shape}, not one normal per point; refusing to replace it"
+                f"the archive's 'normals' array has shape {existing.shape}, not one normal per point; refusing to "
+                "replace it"
             )
         arrays["normals"] = normals.astype(original.dtype if original.dtype.kind == "f" else np.float64)
     with open(path, "wb") as f:
