@@ -277,30 +277,16 @@ def main() -> None:
 
 def case_rows(case: Case, table: dict, oracle: bool, started: float) -> list:
     """The rows of every method on ``case``: at its no-ground-truth setting and, with ``oracle``, at its oracle k."""
+
+    def row(name, run, which, k):
+        scores = score(case, *run(case.noisy, k))
+        return dict(shape=case.shape, sigma=case.sigma, method=name, table=which, k=k, **scores)
+
     rows = []
     for name, (run, default_k, grid) in table.items():
-        rows.append(
-            dict(
-                shape=case.shape,
-                sigma=case.sigma,
-                method=name,
-                table="defaults",
-                k=default_k,
-                **score(case, *run(case.noisy, default_k)),
-            )
-        )
+        rows.append(row(name, run, "defaults", default_k))
         if oracle and grid:
-            k = oracle_k(case, run, grid)
-            rows.append(
-                dict(
-                    shape=case.shape,
-                    sigma=case.sigma,
-                    method=name,
-                    table="oracle",
-                    k=k,
-                    **score(case, *run(case.noisy, k)),
-                )
-            )
+            rows.append(row(name, run, "oracle", oracle_k(case, run, grid)))
     print(f"{case.shape} {case.sigma:.2%} done at {time.perf_counter() - started:.0f} s", flush=True)
     return rows
 

@@ -59,7 +59,7 @@ class Stopped(KeyboardInterrupt):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line's arguments; their defaults are the module's (one declaration)."""
+    """The command line's arguments, in three groups: the filter, the outputs, the run."""
     parser = argparse.ArgumentParser(
         prog="rpca-denoise",
         description="Denoise point clouds with the robust-PCA filter of Leal Narvaez & Leal Narvaez (GRAPP 2006). "
@@ -81,27 +81,36 @@ def build_parser() -> argparse.ArgumentParser:
         "-o", "--output-dir", required=True, type=Path, default=argparse.SUPPRESS, help="folder for the denoised files"
     )
     parser.add_argument("-r", "--recursive", action="store_true", help="search folders recursively")
-    parser.add_argument(
+    _filter_arguments(parser.add_argument_group("the filter (defaults: rpca_torch.DenoiseOptions, the paper's method)"))
+    _output_arguments(parser.add_argument_group("outputs"))
+    _run_arguments(parser.add_argument_group("the run"))
+    return parser
+
+
+def _filter_arguments(group) -> None:
+    """The preset and the options of the filter; defaults from :class:`DenoiseOptions`."""
+    defaults = DenoiseOptions()
+    group.add_argument(
         "--preset",
         choices=sorted(PRESETS),
         default="paper",
         help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
         "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--k",
         type=_size,
         default=argparse.SUPPRESS,
         help="neighbourhood size, or auto: chosen per cloud from its residuals "
         "(default: the preset's, 16 for paper; a cloud of fewer points uses all of them)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--iterations",
         type=_size,
         default=argparse.SUPPRESS,
         help="passes before the bias correction, or auto (default: the preset's, 1 for paper)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--sharpness-angle",
         type=float,
         default=argparse.SUPPRESS,
@@ -109,49 +118,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep edges whose faces meet at more than about this angle, in (0, 90) (default: the preset's, "
         "20 for sharp, none otherwise)",
     )
-    parser.add_argument(
-        "--weighting", choices=WEIGHTINGS, default="inverse", help="robust 1/d weights or uniform (classic PCA)"
+    group.add_argument(
+        "--weighting",
+        choices=WEIGHTINGS,
+        default=defaults.weighting,
+        help="robust 1/d weights or uniform (classic PCA)",
     )
-    parser.add_argument("--no-shift", action="store_true", help="turn off the feature-preserving shift")
-    parser.add_argument("--no-shrink", action="store_true", help="turn off the shrinkage prevention")
-    parser.add_argument(
+    group.add_argument("--no-shift", action="store_true", help="turn off the feature-preserving shift")
+    group.add_argument("--no-shrink", action="store_true", help="turn off the shrinkage prevention")
+    group.add_argument(
         "--no-bias-correction", action="store_true", help="one pass instead of the bootstrap correction 2F(P) - F(F(P))"
     )
-    parser.add_argument("--knn-backend", choices=KNN_BACKENDS, default="auto", help="neighbour search")
-    parser.add_argument(
-        "--device",
-        default="cpu",
-        type=_device,
-        help="cpu, cuda, cuda:N or mps (under torchrun, cuda means cuda:LOCAL_RANK)",
-    )
-    parser.add_argument(
-        "--dtype",
-        choices=("float32", "float64"),
-        default="float32",
-        help="compute precision (each file is moved to its own unit frame in float64 first, "
-        "so float32 keeps the file's precision at any scale)",
-    )
-    parser.add_argument(
-        "--batch-size",
-        type=int,
-        default=1,
-        help="clouds denoised together as one padded batch (a failing batch is retried cloud by cloud)",
-    )
-    parser.add_argument(
-        "--workers",
-        type=int,
-        default=0,
-        help="processes reading files ahead of the filter (0: read in the main process)",
-    )
-    parser.add_argument(
+    group.add_argument("--knn-backend", choices=KNN_BACKENDS, default=defaults.knn_backend, help="neighbour search")
+
+
+def _output_arguments(group) -> None:
+    """What is written, and where."""
+    group.add_argument(
         "--normals",
         action="store_true",
         help="also write the estimated normals: into fields named nx ny nz, else as three new ones",
     )
-    parser.add_argument(
+    group.add_argument(
         "--format", choices=sorted({s.lstrip(".") for s in FORMATS}), help="output format (default: the input's)"
     )
-    existing = parser.add_mutually_exclusive_group()
+    existing = group.add_mutually_exclusive_group()
     existing.add_argument(
         "--skip-existing", action="store_true", help="leave outputs that already exist (resume an interrupted run)"
     )
@@ -160,28 +151,56 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="replace existing outputs; also allows writing into an input's own folder (never over an input)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--report",
         type=Path,
         help="write a JSON line per file (path, output, status, points, seconds, error, and what the "
         "filter did: k, passes, noise, bias_correction) as files finish, and print a line per file at the end",
     )
-    parser.add_argument(
+    group.add_argument(
         "--preview",
         type=Path,
         metavar="DIR",
         help="also write a before/after PNG per file into DIR (named after the output, plus .png; needs matplotlib)",
     )
-    parser.add_argument(
+
+
+def _run_arguments(group) -> None:
+    """Where and how the filter runs."""
+    group.add_argument(
+        "--device",
+        default="cpu",
+        type=_device,
+        help="cpu, cuda, cuda:N or mps (under torchrun, cuda means cuda:LOCAL_RANK)",
+    )
+    group.add_argument(
+        "--dtype",
+        choices=("float32", "float64"),
+        default="float32",
+        help="compute precision (each file is moved to its own unit frame in float64 first, "
+        "so float32 keeps the file's precision at any scale)",
+    )
+    group.add_argument(
+        "--batch-size",
+        type=int,
+        default=1,
+        help="clouds denoised together as one padded batch (a failing batch is retried cloud by cloud)",
+    )
+    group.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="processes reading files ahead of the filter (0: read in the main process)",
+    )
+    group.add_argument(
         "--rendezvous-timeout",
         type=float,
         default=120.0,
         help="seconds to wait for the other processes of a distributed run",
     )
-    parser.add_argument(
+    group.add_argument(
         "-q", "--quiet", action="store_true", help="no progress bar and no summary line; failures are still listed"
     )
-    return parser
 
 
 def _size(text: str) -> int | str:
