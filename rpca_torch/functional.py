@@ -32,6 +32,7 @@ from .adaptive import (
     truncate,
 )
 from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
+from .interop import is_pointclouds
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .stages import (
@@ -369,7 +370,8 @@ def rpca_denoise(
     Args:
         x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds
             with ``batch``; D is 2 or 3. float16/bfloat16 are computed in
-            float32 and returned in their own dtype.
+            float32 and returned in their own dtype. Or a PyTorch3D ``Pointclouds``
+            (:func:`rpca_torch.interop.is_pointclouds`), its own layout.
         k: neighbourhood size, an integer >= 3, "auto" or "adaptive" (:class:`DenoiseOptions`).
         lengths: (B,) number of real points of each padded cloud; padding
             rows are returned unchanged.
@@ -381,7 +383,8 @@ def rpca_denoise(
         :class:`RPCAResult` with ``points`` (x's shape, dtype, device) and
         ``normals`` (same shape). Clouds of fewer than D points pass through
         unchanged with zero normals. Gradients flow to ``x`` (and to tensor
-        params); neighbourhoods and the "auto" decisions are constants.
+        params); neighbourhoods and the "auto" decisions are constants. For a
+        ``Pointclouds``, ``x.update_padded(points, normals)``: a new one.
 
     >>> x = torch.randn(500, 3, generator=torch.Generator().manual_seed(0))
     >>> x = x / x.norm(dim=-1, keepdim=True)
@@ -389,6 +392,11 @@ def rpca_denoise(
     >>> res.points.shape, res.normals.shape
     (torch.Size([500, 3]), torch.Size([500, 3]))
     """
+    if is_pointclouds(x):
+        if lengths is not None or batch is not None:
+            raise ValueError("a Pointclouds holds its own layout: pass neither lengths nor batch with it")
+        result = rpca_denoise(x.points_padded(), k, x.num_points_per_cloud(), **options)
+        return x.update_padded(result.points, result.normals)
     _checks.check_points(x)
     plan = DenoisePlan.validated(k=k, **options)
     lengths = _checks.check_lengths(lengths, x)

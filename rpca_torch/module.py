@@ -15,6 +15,7 @@ from .functional import (
     RPCAResult,
     rpca_denoise,
 )
+from .interop import is_pointclouds
 
 # Named configurations; docs/auto_k.md says how "auto" was chosen. The command line's --preset reads them too.
 PRESETS = {
@@ -130,14 +131,18 @@ class RPCADenoiser(nn.Module):
         """Denoise x.
 
         Denoised points, x's shape (with ``return_normals``: an :class:`rpca_torch.RPCAResult` of
-        points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts.
+        points and normals); see :func:`rpca_torch.rpca_denoise` for the layouts. A PyTorch3D
+        ``Pointclouds`` comes back as one, with the new points and normals.
         """
         _refuse_graph_capture()
         params = self.filter_params()
-        if self.learnable:  # computed in x's dtype
-            params = FilterParams(*(p.to(x.dtype) for p in params[:4]), [s.to(x.dtype) for s in params.steps])
+        if self.learnable:  # computed in the points' dtype
+            dtype = x.points_padded().dtype if is_pointclouds(x) else x.dtype
+            params = FilterParams(*(p.to(dtype) for p in params[:4]), [s.to(dtype) for s in params.steps])
         options = {name: getattr(self, name) for name in OPTION_NAMES}
         result = rpca_denoise(x, lengths=lengths, batch=batch, **{**options, "params": params})
+        if is_pointclouds(x):  # a Pointclouds with the new points and normals
+            return result
         return result if self.return_normals else result.points
 
     def __prepare_scriptable__(self):

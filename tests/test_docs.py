@@ -99,3 +99,16 @@ def test_the_gallery_script_draws_every_picture(tmp_path):
     assert not [name for name in pictures if is_blank(tmp_path / name)]
     page = (tmp_path / "gallery.md").read_text()
     assert all(f"({name})" in page for name in pictures)
+
+
+def test_the_interop_snippets_run():
+    """docs/coming_from.md's Python blocks that name what they need (``# needs: module``) run."""
+    import importlib.util
+
+    blocks = re.findall(r"```python\n# needs: (\w+)\n(.*?)```", (ROOT / "docs" / "coming_from.md").read_text(), flags=re.S)
+    assert [needs for needs, _ in blocks] == ["torch_geometric", "open3d"]
+    for needs, code in blocks:
+        if needs == "open3d" and importlib.util.find_spec("open3d") is None:
+            continue  # not in the test extra (it needs libusb); the test runs it where Open3D is installed
+        require_module(needs)
+        exec(compile(code, f"coming_from.md ({needs})", "exec"), {})
