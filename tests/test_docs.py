@@ -105,7 +105,9 @@ def test_the_interop_snippets_run():
     """docs/coming_from.md's Python blocks that name what they need (``# needs: module``) run."""
     import importlib.util
 
-    blocks = re.findall(r"```python\n# needs: (\w+)\n(.*?)```", (ROOT / "docs" / "coming_from.md").read_text(), flags=re.S)
+    blocks = re.findall(
+        r"```python\n# needs: (\w+)\n(.*?)```", (ROOT / "docs" / "coming_from.md").read_text(), flags=re.S
+    )
     assert [needs for needs, _ in blocks] == ["torch_geometric", "open3d"]
     for needs, code in blocks:
         if needs == "open3d" and importlib.util.find_spec("open3d") is None:
