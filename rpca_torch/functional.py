@@ -349,6 +349,9 @@ def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, so
         return mean + fitted, normal * has_extent[:, None], variance
 
 
+# One opaque call for torch.compile: the validation, the neighbour search and the data-dependent
+# decisions run eagerly (with autograd) while the user's model around the layer compiles.
+@torch.compiler.disable
 def rpca_denoise(
     x: torch.Tensor,
     k: int | str = 16,
