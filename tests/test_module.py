@@ -123,6 +123,14 @@ def test_compiled_equals_eager(cloud):
     torch.testing.assert_close(compiled(cloud), den(cloud), rtol=1e-5, atol=1e-5)
 
 
+def test_compile_sees_the_filter_as_one_opaque_call(cloud):
+    """Dynamo does not trace into the filter (it would break the graph at every data-dependent step)."""
+    model = torch.nn.Sequential(RPCADenoiser(k=12), torch.nn.Linear(3, 4), torch.nn.ReLU())
+    explained = torch._dynamo.explain(model)(cloud)
+    assert explained.graph_count == 1 and explained.graph_break_count == 0, explained.break_reasons
+    torch._dynamo.reset()
+
+
 class TestGraphCapture:
     """A11: captures that would freeze the example's neighbourhoods refuse with the reason."""
 
