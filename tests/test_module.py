@@ -125,8 +125,16 @@ def test_compiled_equals_eager(cloud):
 
 def test_compile_sees_the_filter_as_one_opaque_call(cloud):
     """Dynamo does not trace into the filter (it would break the graph at every data-dependent step)."""
-    model = torch.nn.Sequential(RPCADenoiser(k=12), torch.nn.Linear(3, 4), torch.nn.ReLU())
-    explained = torch._dynamo.explain(model)(cloud)
+
+    class Head(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.denoise, self.linear = RPCADenoiser(k=12), torch.nn.Linear(3, 4)
+
+        def forward(self, x):
+            return self.linear(self.denoise(x)).relu().amax(0)
+
+    explained = torch._dynamo.explain(Head())(cloud)
     assert explained.graph_count == 1 and explained.graph_break_count == 0, explained.break_reasons
     torch._dynamo.reset()
 
