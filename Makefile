@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 # The CPU wheel on this machine's disk; a bare "torch" would pull a multi-GB CUDA build.
 TORCH := torch==2.13.0
 
-.PHONY: demo test docs bench-knn clean
+.PHONY: demo test docs site bench-knn clean
 
 # torch first, then the package, so that pip never resolves torch on its own.
 $(VENV)/.base: pyproject.toml
@@ -36,9 +36,14 @@ DOC_SCRIPTS := train quality edges gallery speed choices knn_backends normals ou
 docs: $(VENV)/.test
 	$(PIP) install --quiet -e '.[viz,test,cluster,bench]'
 	for script in $(DOC_SCRIPTS); do $(PY) benchmarks/$$script.py || exit 1; done
+	$(PY) -m mkdocs build --strict
+
+# The documentation site alone (site/): the pages as they are and the API reference from the docstrings.
+site: $(VENV)/.test
+	$(PY) -m mkdocs build --strict
 
 bench-knn: $(VENV)/.test
 	$(PY) benchmarks/knn_backends.py
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out site

@@ -7,7 +7,7 @@ import math
 from collections.abc import Sequence
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, fields, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch.profiler import record_function
@@ -357,7 +357,7 @@ def rpca_denoise(
     k: int | str = 16,
     lengths: torch.Tensor | None = None,
     batch: torch.Tensor | None = None,
-    **options,
+    **options: Any,
 ) -> RPCAResult:
     """Denoise point clouds with the robust-PCA filter of Leal Narváez & Leal Narváez (GRAPP 2006).
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -74,7 +76,9 @@ class RPCADenoiser(nn.Module):
         ('auto', 'auto')
     """
 
-    def __init__(self, k: int | str = 16, *, learnable: bool = False, return_normals: bool = False, **options) -> None:
+    def __init__(
+        self, k: int | str = 16, *, learnable: bool = False, return_normals: bool = False, **options: Any
+    ) -> None:
         super().__init__()
         if learnable and "params" in options:
             raise ValueError("learnable=True makes the strengths parameters: pass no params with it")

@@ -10,6 +10,8 @@ the order of exact distance ties), while the search memory is that of one tile.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -20,7 +22,7 @@ from .neighbors import self_first, spatial_order
 
 
 @torch.no_grad()
-def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1_000_000, **options) -> RPCAResult:
+def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1_000_000, **options: Any) -> RPCAResult:
     """:func:`rpca_torch.rpca_denoise` on one large cloud x (N, D), tile by tile.
 
     The neighbour search is scipy's cKDTree on the CPU (the filter itself runs

@@ -114,3 +114,27 @@ def test_the_interop_snippets_run():
             continue  # not in the test extra (it needs libusb); the test runs it where Open3D is installed
         require_module(needs)
         exec(compile(code, f"coming_from.md ({needs})", "exec"), {})
+
+
+def test_the_documentation_site_builds_without_a_warning(tmp_path):
+    """mkdocs (strict: any warning fails) renders every page and the API reference from the docstrings."""
+    import subprocess
+    import sys
+
+    require_module("mkdocs")
+    require_module("mkdocstrings")
+    build = [
+        sys.executable,
+        "-m",
+        "mkdocs",
+        "build",
+        "--strict",
+        "-f",
+        str(ROOT / "mkdocs.yml"),
+        "-d",
+        str(tmp_path / "site"),
+    ]
+    done = subprocess.run(build, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    reference = (tmp_path / "site" / "reference" / "index.html").read_text()
+    assert all(name in reference for name in ("rpca_denoise", "RPCADenoiser", "DenoiseOptions", "estimate_normals"))
