@@ -1,14 +1,13 @@
 """The choices the public API accepts, as Literal types and their tuples of names.
 
-The choices the public API accepts: each a ``Literal`` type for annotations and, derived from it
-by ``typing.get_args`` so that the two cannot drift apart, the tuple of names that the checks and
-the command line use.
+Each is a ``Literal`` type for annotations and, derived from it by ``typing.get_args`` so that the
+two cannot drift apart, the tuple of names that the checks and the command line use.
 """
 
 from typing import Literal, get_args
 
 Weighting = Literal["inverse", "uniform"]
-KnnBackend = Literal["auto", "brute", "kdtree", "torch_cluster"]
+KnnBackend = Literal["auto", "brute", "kdtree", "torch_cluster", "grid"]
 EigenSolver = Literal["auto", "eigh", "closed_form"]
 KCriterion = Literal["residual", "eigenentropy", "surface_variation"]
 

@@ -27,6 +27,7 @@ import torch
 from . import _checks
 from ._types import KNN_BACKENDS
 from .batching import cloud_frame, compute_dtype, full_lengths, lengths_to_mask, segment_starts, to_padded
+from .grid import knn_grid
 
 # Pairwise distances held at once by the brute-force search (elements, not bytes).
 BRUTE_CHUNK_ELEMENTS = 1 << 24
@@ -35,6 +36,10 @@ BRUTE_CHUNK_ELEMENTS = 1 << 24
 # benchmarks/knn_backends.py, see docs/knn_backends.md.
 CPU_TORCH_CLUSTER_MAX_POINTS = 1024
 CPU_BRUTE_MAX_POINTS = 256
+# On CUDA without torch-cluster, the cloud size from which the O(N k) grid search replaces the
+# O(N^2) brute force. An estimate, not a measurement: no GPU was lent to this project (a GPU run
+# of benchmarks/knn_backends.py through .ci/gpu_check.sh measures the crossover).
+CUDA_GRID_MIN_POINTS = 200_000
 
 
 def has_torch_cluster() -> bool:
@@ -45,15 +50,18 @@ def has_torch_cluster() -> bool:
 def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
     """The backend that ``backend`` means for a batch on ``device`` whose largest cloud has ``max_points``.
 
-    ``"auto"``: on CUDA, torch-cluster when installed, else brute force. On
-    CPU, for clouds of up to 1024 points torch-cluster when installed (about
+    ``"auto"``: on CUDA, torch-cluster when installed, else brute force up to
+    CUDA_GRID_MIN_POINTS points and the grid search beyond. On CPU, for clouds
+    of up to 1024 points torch-cluster when installed (about
     2x faster than cKDTree on batches of small clouds), else brute force up to
     256 points; beyond, scipy's cKDTree, 2x faster than torch-cluster from
     16K points on (docs/knn_backends.md).
     """
     if backend == "auto":
         if device.type == "cuda":
-            return "torch_cluster" if has_torch_cluster() else "brute"
+            if has_torch_cluster():
+                return "torch_cluster"
+            return "grid" if max_points >= CUDA_GRID_MIN_POINTS else "brute"
         if max_points <= CPU_TORCH_CLUSTER_MAX_POINTS and has_torch_cluster():
             return "torch_cluster"
         return "brute" if max_points <= CPU_BRUTE_MAX_POINTS else "kdtree"
@@ -82,7 +90,7 @@ def knn(
         k: number of neighbours, >= 1, the point itself included.
         lengths: (B,) number of real points in each padded cloud.
         batch: (N,) sorted cloud id of each point of a packed input.
-        backend: "auto", "brute", "kdtree" or "torch_cluster".
+        backend: "auto", "brute", "kdtree", "torch_cluster" or "grid" (:mod:`rpca_torch.grid`).
 
     Returns:
         (N, k) or (B, N, k) int64 indices, sorted by distance; -1 in the slots
@@ -128,11 +136,13 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_o
         idx = _knn_brute(x, lengths, width)
     elif backend == "kdtree":
         idx = _knn_kdtree(x, lengths, width, z_ordered)
+    elif backend == "grid":
+        idx = knn_grid(x, lengths, width)
     else:
         idx = _knn_torch_cluster(x, lengths, width)
     if backend == "torch_cluster" and x.device.type != "cpu":
         idx = _sort_by_distance(x, idx)  # the CPU search returns sorted rows; the CUDA order is not documented
-    if backend != "brute":
+    if backend not in ("brute", "grid"):  # those two put the point itself first already
         idx = self_first(idx)
     if width < k:
         idx = torch.nn.functional.pad(idx, (0, k - width), value=-1)

@@ -3,7 +3,7 @@ import torch
 from helpers import require_module
 
 
-@pytest.fixture(params=["brute", "kdtree", "torch_cluster"])
+@pytest.fixture(params=["brute", "kdtree", "torch_cluster", "grid"])
 def backend(request):
     """Every k-NN backend; torch_cluster only where installed (required under CI)."""
     if request.param == "torch_cluster":

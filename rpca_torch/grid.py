@@ -1,0 +1,290 @@
+"""Exact k nearest neighbours in pure torch, O(N k) on any device: a uniform grid of cells.
+
+Points are sorted by (cloud, cell); each query looks at the (2r + 1)^D cells around its own. A
+point outside that block is farther than r cell widths from the query (the query lies inside its
+own cell), so the k found are exact once the k-th lies within r widths; a query whose k-th does
+not is searched again with r the k-th distance found, in widths, rounded up (the true k-th
+distance is at most that), and a query whose block would outgrow its cloud's occupied cells is
+searched against the whole cloud by brute force. The cell width comes from the data: sized so
+that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR k points on a surface (the occupancy of a first grid
+rescales it). Memory is bounded by GRID_CHUNK_ELEMENTS candidate distances at once.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .batching import lengths_to_mask, segment_starts
+
+# Points an occupied cell should hold, per neighbour sought: with k / 2 per cell, the k-th neighbour
+# of a point on a surface lies within about one cell width, inside the first block.
+CELL_POINTS_PER_NEIGHBOUR = 0.5
+# Candidate distances (queries x candidates) held at once.
+GRID_CHUNK_ELEMENTS = 1 << 24
+# A first grid's occupancy rescales the width by (CELL_POINTS / occupancy)^(1 / SURFACE_DIM): the
+# points of a scan lie on a surface, so a cell's count grows with the square of its width.
+SURFACE_DIM = 2
+
+
+def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
+    """The k nearest neighbours of every real point of a padded batch, self first.
+
+    Args:
+        x: (B, N, D) padded clouds, each in a frame where its coordinates are O(1).
+        lengths: (B,) real points of each cloud.
+        k: neighbours per point, at most the largest cloud's size.
+
+    Returns:
+        (B, N, k) int64 indices within each cloud, sorted by distance, -1 where a cloud has fewer
+        than k points and in padding rows.
+    """
+    batch_size, num_points, dim = x.shape
+    valid = lengths_to_mask(lengths, num_points)
+    points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
+    grid = _Grid(points, cloud, lengths, k)
+    found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
+    todo = torch.arange(len(points), device=x.device)
+    rings = torch.ones(len(points), dtype=torch.long, device=x.device)
+    while len(todo):
+        wide = grid.block_cells(rings[todo]) > grid.occupied[cloud[todo]]
+        if bool(wide.any()):  # a block larger than the cloud's occupied cells: the whole cloud
+            found[todo[wide]] = grid.brute(todo[wide])
+            todo = todo[~wide]
+        if not len(todo):
+            break
+        if len(todo) == len(points) and bool((rings == 1).all()):  # the first ring: cell by cell
+            idx, kth = grid.first_ring()
+        else:
+            idx, kth = grid.search(todo, rings[todo])
+        ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
+        # exact: the k-th lies nearer than the block's boundary, or the block held the whole (smaller
+        # than k) cloud
+        reach = ring * width + margin
+        proven = (kth <= reach * (1 - 1e-5)) | ((idx >= 0).sum(1) == lengths[cloud[todo]])
+        found[todo[proven]] = idx[proven]
+        # the k-th found bounds the true k-th distance: one more search that reaches it is exact;
+        # with fewer than k found, the ring doubles
+        wanted = torch.ceil((kth - margin) / width).clamp(0, 1 << 20).long()
+        wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
+        rings[todo] = torch.maximum(ring + 1, wanted)
+        todo = todo[~proven]
+    idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
+    starts = segment_starts(lengths)
+    idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
+    return idx
+
+
+class _Grid:
+    """The real points (M, D) of a batch sorted by (cloud, cell), and the cell lookups of a search."""
+
+    def __init__(self, points: torch.Tensor, cloud: torch.Tensor, lengths: torch.Tensor, k: int) -> None:
+        self.points, self.cloud, self.k = points, cloud, k
+        self.dim = points.shape[-1]
+        batch_size = len(lengths)
+        inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
+        self.lowest = torch.full((batch_size, self.dim), inf, dtype=points.dtype, device=points.device)
+        self.lowest = self.lowest.index_reduce(0, cloud, points, "amin")
+        highest = torch.full_like(self.lowest, -inf).index_reduce(0, cloud, points, "amax")
+        extent = (highest - self.lowest).clamp_min(0).amax(-1)  # (B,)
+        # a first width from the cloud's box, then rescaled twice by the occupancy it gives
+        count = lengths.to(points.dtype).clamp_min(1)
+        cell_points = max(1.0, CELL_POINTS_PER_NEIGHBOUR * k)
+        self.width = (extent / (count / cell_points) ** (1 / self.dim)).clamp_min(torch.finfo(points.dtype).tiny)
+        self.width = torch.where(extent > 0, self.width, 1.0)
+        for _ in range(2):
+            self._sort()
+            occupancy = count / self.occupied.to(points.dtype)
+            self.width = self.width * (cell_points / occupancy).clamp(0.05, 20.0) ** (1 / SURFACE_DIM)
+            self.width = torch.where(extent > 0, self.width, 1.0)
+        self._sort()
+
+    def _sort(self) -> None:
+        """Cell coordinates of every point, the points' order by (cloud, cell) and each cell's run."""
+        self.cells = torch.floor((self.points - self.lowest[self.cloud]) / self.width[self.cloud, None]).long()
+        self.cell_max = self.cells.amax(0)  # (D,) every cloud's cells lie in [0, cell_max]
+        self.keys, self.order = torch.sort(self._key(self.cloud, self.cells), stable=True)
+        self.unique, self.counts = torch.unique_consecutive(self.keys, return_counts=True)
+        self.starts = segment_starts(self.counts)
+        self.occupied = torch.bincount(self.cloud[self.order[self.starts]], minlength=len(self.width))
+
+    def _key(self, cloud: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+        """One int64 per (cloud, cell) for cells (..., D) in [0, cell_max]; -1 for a cell outside."""
+        inside = ((cells >= 0) & (cells <= self.cell_max)).all(-1)
+        cells = torch.minimum(cells.clamp_min(0), self.cell_max)
+        key = cloud
+        for axis in range(self.dim):
+            key = key * (self.cell_max[axis] + 1) + cells[..., axis]
+        return torch.where(inside, key, -1)
+
+    def margin(self, rows: torch.Tensor) -> torch.Tensor:
+        """Each point's (R,) distance to the nearest face of its own cell."""
+        cloud = self.cloud[rows]
+        inside = (self.points[rows] - self.lowest[cloud]) / self.width[cloud, None] - self.cells[rows]
+        return torch.minimum(inside, 1 - inside).clamp_min(0).amin(-1) * self.width[cloud]
+
+    def block_cells(self, rings: torch.Tensor) -> torch.Tensor:
+        """Cells in the (2r + 1)^D block of each ring r (R,)."""
+        return (2 * rings + 1) ** self.dim
+
+    def first_ring(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`search` of every point in the block of ring 1, computed cell by cell.
+
+        The points of a cell share their candidates, so each cell's are looked up and gathered once.
+
+        Returns:
+            indices (M, k) into the points and the k-th distances (M,), in the points' order.
+        """
+        first = self.order[self.starts]  # a point of each occupied cell
+        steps = torch.arange(-1, 2, device=first.device)
+        offsets = torch.cartesian_prod(*[steps] * self.dim).view(-1, self.dim)
+        counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (U, C)
+        totals = counts.sum(1)
+        idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=first.device)
+        kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=first.device)
+        by_cost = torch.argsort(self.counts * totals)
+        most_queries = torch.cummax(self.counts[by_cost], 0).values
+        most_candidates = torch.cummax(totals[by_cost].clamp_min(1), 0).values
+        begin = 0
+        while begin < len(by_cost):
+            # cells in ascending cost: a chunk's padded size grows with its end
+            sizes = (
+                torch.arange(1, len(by_cost) - begin + 1, device=first.device)
+                * most_queries[begin:]
+                * most_candidates[begin:]
+            )
+            stop = begin + max(1, int((sizes <= GRID_CHUNK_ELEMENTS).sum()))
+            cells = by_cost[begin:stop]
+            queries, candidates, inside = self._cell_rows(cells, counts[cells], starts[cells])
+            # padding slots read a point at infinity; direct differences (not |a|^2 + |b|^2 - 2ab),
+            # exact as the brute-force search is
+            far = torch.where(inside[..., None], self.points[candidates], float("inf"))
+            dist = torch.cdist(self.points[queries], far, compute_mode="donot_use_mm_for_euclid_dist")
+            # self first, even among duplicates: each cell's own points sit in its block's middle cell
+            own = counts[cells, : offsets.shape[0] // 2].sum(1)[:, None] + torch.arange(
+                queries.shape[1], device=first.device
+            )
+            rows = torch.arange(len(cells), device=first.device)[:, None].expand_as(own)
+            cols = torch.arange(queries.shape[1], device=first.device).expand_as(own)
+            dist[rows, cols, own.clamp(max=dist.shape[-1] - 1)] = -1.0
+            take = min(self.k, dist.shape[-1])
+            dist, pick = torch.topk(dist, take, dim=-1, largest=False, sorted=True)
+            found = torch.gather(candidates[:, None].expand(-1, queries.shape[1], -1), 2, pick)
+            found = torch.where(torch.isinf(dist), -1, found)
+            real = torch.arange(queries.shape[1], device=first.device) < self.counts[cells, None]  # (U, Q)
+            idx[queries[real], :take] = found[real]
+            kth[queries[real]] = dist[real][:, -1].clamp_min(0) if take == self.k else float("inf")
+            begin = stop
+        return idx, kth
+
+    def _block(
+        self, cloud: torch.Tensor, cells: torch.Tensor, offsets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cells at ``offsets`` (C, D) from the rows' (cloud (R,), cell (R, D)).
+
+        Returns:
+            each one's point count (R, C), 0 where no point is, and first sorted position (R, C).
+        """
+        keys = self._key(cloud[:, None], cells[:, None] + offsets)  # (R, C)
+        where = torch.searchsorted(self.unique, keys).clamp(max=len(self.unique) - 1)
+        present = (keys >= 0) & (self.unique[where] == keys)
+        return torch.where(present, self.counts[where], 0), self.starts[where]
+
+    def _cell_rows(self, cells: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor):
+        """The points and candidates of occupied cells (U,), from their blocks' counts and starts (U, C).
+
+        Returns:
+            the cells' own points (U, Q), padded by repeating the last, the candidates (U, W) and
+            which candidate slots are real (U, W).
+        """
+        own = self.starts[cells, None] + torch.arange(int(self.counts[cells].max()), device=cells.device)
+        queries = self.order[torch.minimum(own, (self.starts[cells] + self.counts[cells] - 1)[:, None])]
+        candidates, inside = self._slots(counts, starts)
+        return queries, candidates, inside
+
+    def _slots(self, counts: torch.Tensor, starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The points (R, W) of the cells given by counts and starts (R, C), row by row.
+
+        Returns:
+            the points, and which of the W slots hold one (rows with fewer are padded).
+        """
+        width = max(int(counts.sum(1).max()), 1)
+        ends = torch.cumsum(counts, 1)  # (R, C)
+        slot = torch.arange(width, device=counts.device).expand(len(counts), -1).contiguous()
+        cell = torch.searchsorted(ends, slot, right=True)  # the cell each slot reads
+        inside = cell < counts.shape[1]
+        cell = cell.clamp(max=counts.shape[1] - 1)
+        position = torch.gather(starts, 1, cell) + slot - torch.gather(ends - counts, 1, cell)
+        return self.order[position.clamp(0, len(self.order) - 1)], inside
+
+    def search(self, queries: torch.Tensor, rings: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k nearest among the cells within each query's ring r (Q,).
+
+        Returns:
+            indices (Q, k) into the points (-1 where fewer were found) and the k-th distance (Q,),
+            inf where fewer were found.
+        """
+        idx = torch.empty((len(queries), self.k), dtype=torch.long, device=queries.device)
+        kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
+        for ring in rings.unique().tolist():
+            rows = (rings == ring).nonzero()[:, 0]
+            steps = torch.arange(-ring, ring + 1, device=queries.device)
+            offsets = torch.cartesian_prod(*[steps] * self.dim).view(-1, self.dim)
+            idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], offsets)
+        return idx, kth
+
+    def _nearest_in_blocks(self, queries: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`search` for queries (Q,) sharing one block of cell offsets (C, D).
+
+        Queries go by chunks of similar candidate counts, at most GRID_CHUNK_ELEMENTS distances.
+        """
+        counts, starts = self._block(self.cloud[queries], self.cells[queries], offsets)  # (Q, C)
+        by_count = torch.argsort(counts.sum(1))
+        totals = counts.sum(1)[by_count].clamp_min(1)
+        idx = torch.empty((len(queries), self.k), dtype=torch.long, device=queries.device)
+        kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
+        begin = 0
+        while begin < len(queries):
+            # the rows are in ascending candidate count: the chunk's widest is its last
+            sizes = torch.arange(1, len(queries) - begin + 1, device=queries.device) * totals[begin:]
+            stop = begin + max(1, int((sizes <= GRID_CHUNK_ELEMENTS).sum()))
+            rows = by_count[begin:stop]
+            idx[rows], kth[rows] = self._top_k(queries[rows], counts[rows], starts[rows])
+            begin = stop
+        return idx, kth
+
+    def _top_k(
+        self, queries: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k nearest of the candidates in the cells given by counts and starts (Q, C)."""
+        candidate, inside = self._slots(counts, starts)
+        width = candidate.shape[1]
+        dist = (self.points[candidate] - self.points[queries, None]).square().sum(-1)
+        dist = torch.where(candidate == queries[:, None], -1.0, dist)  # self first, even among duplicates
+        dist = torch.where(inside, dist, float("inf"))  # slots past a row's candidates
+        take = min(self.k, width)
+        dist, pick = torch.topk(dist, take, dim=1, largest=False, sorted=True)
+        idx = torch.where(torch.isinf(dist), -1, torch.gather(candidate, 1, pick))
+        if take < self.k:
+            idx = torch.nn.functional.pad(idx, (0, self.k - take), value=-1)
+            dist = torch.nn.functional.pad(dist, (0, self.k - take), value=float("inf"))
+        return idx, dist[:, -1].clamp_min(0).sqrt()
+
+    def brute(self, queries: torch.Tensor) -> torch.Tensor:
+        """The k nearest of each query (Q,) among all the points of its cloud: (Q, k)."""
+        out = torch.full((len(queries), self.k), -1, dtype=torch.long, device=queries.device)
+        for b in self.cloud[queries].unique().tolist():
+            mine = self.cloud[queries] == b
+            members = (self.cloud == b).nonzero()[:, 0]
+            step = max(1, GRID_CHUNK_ELEMENTS // max(1, len(members)))
+            rows = queries[mine]
+            for begin in range(0, len(rows), step):
+                chunk = rows[begin : begin + step]
+                dist = (self.points[members][None] - self.points[chunk, None]).square().sum(-1)
+                dist = torch.where(members[None] == chunk[:, None], -1.0, dist)
+                take = min(self.k, len(members))
+                pick = torch.topk(dist, take, dim=1, largest=False, sorted=True).indices
+                part = members[pick]
+                if take < self.k:
+                    part = torch.nn.functional.pad(part, (0, self.k - take), value=-1)
+                out[mine.nonzero()[:, 0][begin : begin + step]] = part
+        return out

@@ -1,0 +1,80 @@
+"""The grid search (knn backend "grid") against cKDTree: the same neighbours, up to the order of
+exact distance ties, on real and on hostile clouds, through every path (first ring, wider rings,
+the brute-force fallback) and any chunking."""
+
+import numpy as np
+import pytest
+import torch
+from helpers import data_path, noisy_unit_sphere
+from scipy.spatial import cKDTree
+
+import rpca_torch.grid as grid
+from rpca_torch import knn
+
+
+def assert_same_as_kdtree(x: torch.Tensor, k: int, device: torch.device) -> None:
+    idx = knn(x.to(device), k, backend="grid").cpu()
+    kk = min(k, len(x))
+    reference = cKDTree(x.double().numpy()).query(x.double().numpy(), kk)[0].reshape(len(x), kk)
+    assert torch.equal(idx[:, 0], torch.arange(len(x)))  # the point itself first
+    assert (idx[:, kk:] == -1).all() and (idx[:, :kk] >= 0).all()
+    found = (x[idx[:, :kk]].double() - x[:, None].double()).norm(dim=-1).numpy()
+    scale = float(x.abs().max())
+    np.testing.assert_allclose(np.sort(found, 1), np.sort(reference, 1), rtol=0, atol=1e-6 * scale)
+
+
+def lidar_like(n: int, generator: torch.Generator) -> torch.Tensor:
+    """A ground scan from one sensor: density falling with the fourth power of the range."""
+    r = 50.0 * torch.rand(n, generator=generator, dtype=torch.float64) ** 4
+    angle = 2 * torch.pi * torch.rand(n, generator=generator, dtype=torch.float64)
+    height = 0.02 * torch.randn(n, generator=generator, dtype=torch.float64)
+    return torch.stack([r * angle.cos(), r * angle.sin(), height], 1).float()
+
+
+@pytest.mark.parametrize("k", [1, 16, 64])
+def test_noisy_sphere(k, device):
+    assert_same_as_kdtree(noisy_unit_sphere(5000, 0.01)[1], k, device)
+
+
+def test_real_clouds(device):
+    noisy = torch.from_numpy(np.load(data_path("pointfilter", "fandisk_100K_0.005.npy"))).float()[:30_000]
+    assert_same_as_kdtree(noisy, 16, device)
+    punet = np.loadtxt(data_path("punet_mc5k", "chair.xyz"))[:, :3]
+    assert_same_as_kdtree(torch.from_numpy(punet).float(), 16, device)
+
+
+def test_strongly_non_uniform_and_far_outliers(generator, device):
+    assert_same_as_kdtree(lidar_like(8000, generator), 16, device)
+    sphere = noisy_unit_sphere(3000, 0.01)[1]
+    assert_same_as_kdtree(torch.cat([sphere, torch.tensor([[40.0, 40, 40], [-30.0, 0, 5]])]), 16, device)
+
+
+def test_duplicates_2d_and_tiny_clouds(generator, device):
+    sphere = noisy_unit_sphere(500, 0.01)[1]
+    assert_same_as_kdtree(torch.cat([sphere, torch.zeros(300, 3), sphere[:50]]), 16, device)
+    assert_same_as_kdtree(torch.rand(2000, 2, generator=generator), 8, device)
+    assert_same_as_kdtree(torch.rand(7, 3, generator=generator), 16, device)
+
+
+def test_every_path_and_any_chunking_give_the_same(monkeypatch, generator):
+    """Tiny cells send most queries to wider rings and some to the brute-force fallback; tiny
+    chunks split every step; the neighbours do not change."""
+    x = lidar_like(3000, generator)
+    expected = knn(x, 12, backend="kdtree")
+    for cell_points, chunk in ((0.01, 1 << 24), (0.5, 500), (20.0, 1 << 24)):
+        monkeypatch.setattr(grid, "CELL_POINTS_PER_NEIGHBOUR", cell_points)
+        monkeypatch.setattr(grid, "GRID_CHUNK_ELEMENTS", chunk)
+        found = knn(x, 12, backend="grid")
+        same = (x[found] - x[:, None]).norm(dim=-1) == (x[expected] - x[:, None]).norm(dim=-1)
+        assert same.all(), (cell_points, chunk)
+
+
+def test_a_padded_batch_equals_each_cloud_alone(generator, device):
+    clouds = [noisy_unit_sphere(n, 0.01, seed=n)[1] for n in (2000, 300, 5)]
+    padded = torch.zeros(3, 2000, 3)
+    for b, c in enumerate(clouds):
+        padded[b, : len(c)] = c
+    idx = knn(padded.to(device), 10, lengths=torch.tensor([2000, 300, 5], device=device), backend="grid").cpu()
+    for b, c in enumerate(clouds):
+        alone = knn(c, 10, backend="grid")
+        assert torch.equal(idx[b, : len(c)], alone) and (idx[b, len(c) :] == -1).all()
