@@ -33,18 +33,29 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=Path("docs/knn_backends.md"))
     args = parser.parse_args()
 
-    backends = ["brute", "kdtree"] + (["torch_cluster"] if has_torch_cluster() else [])
-    cases = [(1, 256), (1, 512), (1, 1024), (1, 4096), (1, 16384), (1, 65536), (256, 256), (256, 2048), (16, 4096)]
+    backends = ["brute", "kdtree", "grid"] + (["torch_cluster"] if has_torch_cluster() else [])
+    cases = [
+        (1, 256),
+        (1, 512),
+        (1, 1024),
+        (1, 4096),
+        (1, 10_000),
+        (1, 16384),
+        (1, 65536),
+        (256, 256),
+        (256, 2048),
+        (16, 4096),
+    ]
     if not args.quick:
-        cases += [(1, 262144), (1, 1_000_000)]
+        cases += [(1, 262144), (1, 1_000_000), (1, 4_000_000), (1, 10_000_000)]
     generator = torch.Generator().manual_seed(0)
     rows = []
     for batch, n in cases:
         x = sphere(batch, n, generator)
         times = {}
         for backend in backends:
-            if backend == "brute" and batch * n * n > 4e10:
-                times[backend] = None  # quadratic: minutes, not informative
+            if backend == "brute" and batch * n * n > 4e10 or backend == "torch_cluster" and n > 1_000_000:
+                times[backend] = None  # quadratic (brute) or minutes (torch-cluster at 10^7): not informative
                 continue
             repeats = 1 if batch * n >= 262144 else (3 if args.quick else 5)
             times[backend] = timed(lambda x=x, backend=backend: knn(x, 16, backend=backend), repeats)
@@ -68,7 +79,21 @@ def main() -> None:
     for batch, n, times, best in rows:
         cells = " | ".join(f"{times[b] * 1e3:.1f}" if times[b] is not None else "n/a" for b in backends)
         lines.append(f"| {batch} | {n} | {cells} | {best} |")
+    single = {n: times for batch, n, times, _ in rows if batch == 1 and n >= 10_000}
+    smallest = min(single)
+    lines += ["", f"Time per point against N = {smallest} (single clouds; flat is linear):", ""]
+    for backend in ("kdtree", "grid"):
+        ratios = ", ".join(
+            f"{n}: {single[n][backend] / n / (single[smallest][backend] / smallest):.2f}" for n in sorted(single)
+        )
+        lines.append(f"- {backend}: {ratios}")
+    if 1_000_000 in single:
+        lines.append(f"- grid / kdtree at 10^6 points: {single[1_000_000]['grid'] / single[1_000_000]['kdtree']:.2f}")
     lines += [
+        "",
+        "The grid search (`rpca_torch/grid.py`) is pure torch and runs on any device; on this CPU it is slower",
+        "than cKDTree and `auto` does not pick it here; on CUDA without torch-cluster `auto` takes it from",
+        "CUDA_GRID_MIN_POINTS points, an estimate until a GPU run measures the crossover.",
         "",
         '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to',
         "1024 points (it wins on batches of many small clouds; on single clouds of 512-1024 points it ties with",

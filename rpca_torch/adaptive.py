@@ -1,7 +1,6 @@
 """Neighbourhood sizes and the noise level, estimated from the data.
 
-Neighbourhood sizes chosen from the data (per cloud for k="auto", per point for k="adaptive"),
-and the noise level estimated from the data.
+The sizes are per cloud for k="auto" and per point for k="adaptive".
 
 Both come from plain (uniform) PCA of prefixes of the sorted neighbourhoods: the k nearest
 neighbours of a point, sorted by distance, contain its k' nearest for every k' < k, so all

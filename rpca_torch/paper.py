@@ -1,7 +1,6 @@
 """The paper's experiments, redone with measurable outcomes.
 
-The paper's experiments, redone with measurable outcomes (used by tests/test_paper.py and
-notebooks/paper_reproduction.ipynb).
+Used by tests/test_paper.py and notebooks/paper_reproduction.ipynb.
 
 Setups are ours where the paper gives none; each function states its own.
 Noise is Gaussian along the true normals, as in the paper.

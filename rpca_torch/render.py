@@ -1,7 +1,7 @@
 """Pictures of point clouds with matplotlib (the ``viz`` extra).
 
-Pictures of point clouds with matplotlib (the ``viz`` extra): an orthographic view drawn far to
-near, so the front of a surface hides its back, each point coloured by a value on a shared scale.
+An orthographic view drawn far to near, so the front of a surface hides its back, each point
+coloured by a value on a shared scale.
 
 Used by the command line's ``--preview`` and by the gallery (benchmarks/gallery.py).
 """

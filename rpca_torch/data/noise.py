@@ -1,7 +1,7 @@
 """Seeded noise models and the PU-Net protocol's unit sphere.
 
-Seeded noise models: Gaussian along the normals (the paper), isotropic Gaussian in the unit
-sphere (the PU-Net protocol), and uniformly scattered outliers.
+Gaussian noise along the normals (the paper), isotropic Gaussian noise in the unit sphere (the
+PU-Net protocol), and uniformly scattered outliers.
 """
 
 from __future__ import annotations
