@@ -16,7 +16,7 @@ import platform
 from pathlib import Path
 
 import torch
-from _common import timed
+from _common import ROOT, timed
 
 from rpca_torch import data, knn
 from rpca_torch.neighbors import has_torch_cluster
@@ -30,7 +30,7 @@ def sphere(batch, n, generator):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
-    parser.add_argument("--output", type=Path, default=Path("docs/knn_backends.md"))
+    parser.add_argument("--output", type=Path, default=ROOT / "docs" / "knn_backends.md")
     args = parser.parse_args()
 
     backends = ["brute", "kdtree", "grid"] + (["torch_cluster"] if has_torch_cluster() else [])
