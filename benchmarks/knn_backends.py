@@ -31,9 +31,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "knn_backends.md")
+    parser.add_argument("--device", default="cpu", help="cpu, or cuda (kdtree left out: it is CPU only)")
     args = parser.parse_args()
 
     backends = ["brute", "kdtree", "grid"] + (["torch_cluster"] if has_torch_cluster() else [])
+    if args.device != "cpu":
+        backends.remove("kdtree")
     cases = [
         (1, 256),
         (1, 512),
@@ -48,10 +51,12 @@ def main() -> None:
     ]
     if not args.quick:
         cases += [(1, 262144), (1, 1_000_000), (1, 4_000_000), (1, 10_000_000)]
+    elif args.device != "cpu":  # where grid should overtake brute force on a GPU (CUDA_GRID_MIN_POINTS)
+        cases += [(1, 262144), (1, 1_000_000)]
     generator = torch.Generator().manual_seed(0)
     rows = []
     for batch, n in cases:
-        x = sphere(batch, n, generator)
+        x = sphere(batch, n, generator).to(args.device)
         times = {}
         for backend in backends:
             if backend == "brute" and batch * n * n > 4e10 or backend == "torch_cluster" and n > 1_000_000:
@@ -65,7 +70,7 @@ def main() -> None:
         print(f"B={batch:<3} N={n:<8} {cells}  fastest: {best}", flush=True)
 
     lines = [
-        "# k-NN backends on CPU",
+        f"# k-NN backends on {'CPU' if args.device == 'cpu' else args.device}",
         "",
         f"`python benchmarks/knn_backends.py{' --quick' if args.quick else ''}`; "
         f"{platform.processor() or platform.machine()}, "
@@ -82,12 +87,12 @@ def main() -> None:
     single = {n: times for batch, n, times, _ in rows if batch == 1 and n >= 10_000}
     smallest = min(single)
     lines += ["", f"Time per point against N = {smallest} (single clouds; flat is linear):", ""]
-    for backend in ("kdtree", "grid"):
+    for backend in [b for b in ("kdtree", "grid") if b in backends]:
         ratios = ", ".join(
             f"{n}: {single[n][backend] / n / (single[smallest][backend] / smallest):.2f}" for n in sorted(single)
         )
         lines.append(f"- {backend}: {ratios}")
-    if 1_000_000 in single:
+    if 1_000_000 in single and "kdtree" in backends:
         lines.append(f"- grid / kdtree at 10^6 points: {single[1_000_000]['grid'] / single[1_000_000]['kdtree']:.2f}")
     lines += [
         "",
