@@ -36,6 +36,10 @@ BRUTE_CHUNK_ELEMENTS = 1 << 24
 # benchmarks/knn_backends.py, see docs/knn_backends.md.
 CPU_TORCH_CLUSTER_MAX_POINTS = 1024
 CPU_BRUTE_MAX_POINTS = 256
+# cKDTree queries of fewer points run in one thread: starting the workers costs more than they
+# save (2048 points, k = 16: 3.4 ms in one thread against 4.8 ms with all, this 2-core CPU; the
+# threads win from about 8192 points).
+KDTREE_THREADS_MIN_POINTS = 8192
 # On CUDA without torch-cluster, the cloud size from which the O(N k) grid search replaces the
 # O(N^2) brute force. An estimate, not a measurement: no GPU was lent to this project (a GPU run
 # of benchmarks/knn_backends.py through .ci/gpu_check.sh measures the crossover).
@@ -239,7 +243,8 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
     # Queries run in Z-order: 3x faster on large clouds than in random order.
     queries = None if z_ordered else (spatial_order(x.detach().cpu(), lengths.cpu()).numpy() + starts[:, None])[valid]
     tree = cKDTree(points)
-    found = tree.query(points if queries is None else points[queries], k=min(k, len(points)), workers=-1)[1]
+    workers = -1 if len(points) >= KDTREE_THREADS_MIN_POINTS else 1
+    found = tree.query(points if queries is None else points[queries], k=min(k, len(points)), workers=workers)[1]
     packed = found.reshape(len(points), -1)
     if queries is not None:
         packed = np.empty_like(packed)
