@@ -1,13 +1,14 @@
 """Exact k nearest neighbours in pure torch, O(N k) on any device: a uniform grid of cells.
 
 Points are sorted by (cloud, cell); each query looks at the (2r + 1)^D cells around its own. A
-point outside that block is farther than r cell widths from the query (the query lies inside its
-own cell), so the k found are exact once the k-th lies within r widths; a query whose k-th does
-not is searched again with r the k-th distance found, in widths, rounded up (the true k-th
-distance is at most that), and a query whose block would outgrow its cloud's occupied cells is
-searched against the whole cloud by brute force. The cell width comes from the data: sized so
-that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR k points on a surface (the occupancy of a first grid
-rescales it). Memory is bounded by GRID_CHUNK_ELEMENTS candidate distances at once.
+point outside that block is farther from the query than r cell widths plus the query's distance to
+the faces of its own cell, so the k found are exact once the k-th is nearer than that; a query
+whose k-th is not is searched again with a ring that reaches the k-th distance found (the true
+k-th distance is at most that), and a query whose block would outgrow its cloud's occupied cells
+is searched against the whole cloud by brute force. The cell width comes from the data: sized so
+that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR * k points of a surface (the occupancy
+of a first grid rescales it). Memory is bounded by GRID_CHUNK_ELEMENTS candidate distances at once.
+In a batch the cells are per cloud, so clouds never mix.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from .batching import lengths_to_mask, segment_starts
 CELL_POINTS_PER_NEIGHBOUR = 0.5
 # Candidate distances (queries x candidates) held at once.
 GRID_CHUNK_ELEMENTS = 1 << 24
-# A first grid's occupancy rescales the width by (CELL_POINTS / occupancy)^(1 / SURFACE_DIM): the
+# A first grid's occupancy rescales the width by (wanted / occupancy)^(1 / SURFACE_DIM): the
 # points of a scan lie on a surface, so a cell's count grows with the square of its width.
 SURFACE_DIM = 2
 
@@ -57,8 +58,8 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
         else:
             idx, kth = grid.search(todo, rings[todo])
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
-        # exact: the k-th lies nearer than the block's boundary, or the block held the whole (smaller
-        # than k) cloud
+        # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
+        # of the cell assignment), or the block held the whole (smaller than k) cloud
         reach = ring * width + margin
         proven = (kth <= reach * (1 - 1e-5)) | ((idx >= 0).sum(1) == lengths[cloud[todo]])
         found[todo[proven]] = idx[proven]
@@ -82,9 +83,10 @@ class _Grid:
         self.dim = points.shape[-1]
         batch_size = len(lengths)
         inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
+        rows = cloud[:, None].expand(-1, self.dim)
         self.lowest = torch.full((batch_size, self.dim), inf, dtype=points.dtype, device=points.device)
-        self.lowest = self.lowest.index_reduce(0, cloud, points, "amin")
-        highest = torch.full_like(self.lowest, -inf).index_reduce(0, cloud, points, "amax")
+        self.lowest = self.lowest.scatter_reduce(0, rows, points, "amin")
+        highest = torch.full_like(self.lowest, -inf).scatter_reduce(0, rows, points, "amax")
         extent = (highest - self.lowest).clamp_min(0).amax(-1)  # (B,)
         # a first width from the cloud's box, then rescaled twice by the occupancy it gives
         count = lengths.to(points.dtype).clamp_min(1)
