@@ -8,7 +8,7 @@
 2. Peers on the same points: Open3D estimate_normals (KNN 16), CGAL
    jet_smooth_point_set (k = 16), PCL MovingLeastSquares (order 2, through
    Debian's python3-pcl in /usr/bin/python3), scipy cKDTree's query alone,
-   torch-cluster's knn alone. A peer that is not installed is reported so.
+   torch-cluster's knn alone, and rpca_torch's grid search. A peer that is not installed is reported so.
 3. 256 clouds of 2048 points as one padded batch against a Python loop.
 4. loss.backward() time over forward time (1e5 points, and the batch).
 5. Linear growth: time per point at 1e6 over time per point at 1e4.
@@ -34,11 +34,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _common import DATA, PEAK_MB_SOURCE, ROOT, synchronize, timed
+from _common import DATA, PEAK_MB_SOURCE, ROOT, method_style, synchronize, timed
 from _common import noisy_sphere as sphere
 from torch.profiler import ProfilerActivity, profile
 
-from rpca_torch import rpca_denoise
+from rpca_torch import knn, rpca_denoise
 
 STAGES = ("rpca_torch.knn", "rpca_torch.statistics", "rpca_torch.eigen", "rpca_torch.stages")
 
@@ -165,7 +165,56 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
         )
     except ImportError:
         out["torch_cluster.knn"] = None
+    out["rpca_torch.knn grid"] = timed(lambda: knn(x, 16, backend="grid"), repeats)
     return out
+
+
+# docs/scaling.png: (panel title, the series: row names, styled by _common.method_style).
+SCALING_PANELS = (
+    (
+        "the filter (both passes) and the peers",
+        [
+            "rpca_denoise",
+            "recompute_knn=False",
+            "Open3D estimate_normals",
+            "CGAL jet_smooth_point_set",
+            "PCL MovingLeastSquares",
+        ],
+    ),
+    ("neighbour searches, k = 16", ["rpca_torch.knn grid", "cKDTree build + query", "torch_cluster.knn"]),
+)
+
+
+def scaling_plot(report: dict, path: Path) -> None:
+    """Time per point against N (log axes) for the sphere rows of a run, from its report."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter, LogLocator
+
+    rows = [r for r in report["single"] if r["shape"] == "sphere"]
+    fig, axes = plt.subplots(1, len(SCALING_PANELS), figsize=(11, 4.4), layout="constrained")
+    for ax, (title, series) in zip(axes, SCALING_PANELS, strict=True):
+        for name in series:
+            values = [(r["n"], {**r, **r.get("peers", {})}.get(name)) for r in rows]
+            values = [(n, t) for n, t in values if t is not None]
+            if values:
+                n, t = zip(*values, strict=True)
+                ax.plot(n, [1e6 * ti / ni for ti, ni in zip(t, n, strict=True)], label=name, **method_style(name))
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(FormatStrFormatter(""))
+        ax.set_xlabel("points N")
+        ax.set_ylabel("microseconds per point")
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Time per point on a noisy sphere ({report['machine']}; {report['device']})", fontsize=10)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def batch_vs_loop(repeats: int, device: str) -> dict:
@@ -201,7 +250,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="N up to 1e5, one run per figure: under 3 minutes")
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "speed.md")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--plot-only", action="store_true", help="redraw docs/scaling.png from OUTPUT's .json and stop")
     args = parser.parse_args()
+    if args.plot_only:
+        scaling_plot(json.loads(args.output.with_suffix(".json").read_text()), args.output.with_name("scaling.png"))
+        return
     device = torch.device(args.device)
     repeats = 1 if args.quick else 3
     sizes = [10_000, 100_000] if args.quick else [10_000, 100_000, 1_000_000]
@@ -255,7 +308,9 @@ def main() -> None:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.with_suffix(".json").write_text(json.dumps(report, indent=1, default=str))
     args.output.write_text(render(report, args))
-    print(f"wrote {args.output} and {args.output.with_suffix('.json')}")
+    if device.type == "cpu":
+        scaling_plot(report, args.output.with_name("scaling.png"))
+    print(f"wrote {args.output}, {args.output.with_suffix('.json')} and scaling.png")
 
 
 def render(report: dict, args) -> str:
@@ -268,6 +323,8 @@ def render(report: dict, args) -> str:
         f"# Speed (`{cmd}`)",
         "",
         f"Machine: {report['machine']}; device: {report['device']}. k = 16, float32.",
+        "",
+        "![time per point against N: the filter, the peers and the neighbour searches](scaling.png)",
         "",
     ]
     single = report["single"]
