@@ -65,8 +65,9 @@ def test_every_path_and_any_chunking_give_the_same(monkeypatch, generator):
         monkeypatch.setattr(grid, "CELL_POINTS_PER_NEIGHBOUR", cell_points)
         monkeypatch.setattr(grid, "GRID_CHUNK_ELEMENTS", chunk)
         found = knn(x, 12, backend="grid")
-        same = (x[found] - x[:, None]).norm(dim=-1) == (x[expected] - x[:, None]).norm(dim=-1)
-        assert same.all(), (cell_points, chunk)
+        distances = [(x[i].double() - x[:, None].double()).norm(dim=-1).sort(1).values for i in (found, expected)]
+        # equal up to float32 rounding: a near-tie at the k-th place may be broken either way
+        torch.testing.assert_close(*distances, rtol=0, atol=1e-6 * float(x.abs().max()), msg=str((cell_points, chunk)))
 
 
 def test_a_padded_batch_equals_each_cloud_alone(generator, device):

@@ -37,7 +37,16 @@ class TestAgainstReference:
         lengths = torch.tensor([80, 5, 0], device=device)
         idx = knn(x, 8, lengths=lengths, backend=backend)
         ref = knn(x, 8, lengths=lengths, backend="brute")
-        assert idx.device == x.device and torch.equal(idx, ref)
+        assert idx.device == x.device
+        if backend != "grid":
+            assert torch.equal(idx, ref)
+            return
+        # the grid measures distances in its own frame: equal neighbours up to float32 near-ties
+        assert torch.equal(idx < 0, ref < 0) and torch.equal(idx[..., 0], ref[..., 0])
+        for b in range(2):
+            n = int(lengths[b])
+            dist = [(x[b, i[b, :n].clamp(min=0)] - x[b, :n, None]).norm(dim=-1) for i in (idx, ref)]
+            torch.testing.assert_close(dist[0], dist[1], rtol=0, atol=1e-6)
 
 
 class TestBatchedKdtree:
