@@ -792,11 +792,29 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
         if plan.bias_correction == "auto":
             beta = batch.on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
             current = current + beta * (current - second)
-        elif isinstance(plan.params.bias, float) and plan.params.bias == 1.0:
-            current = 2.0 * current - second
         else:
-            current = current + plan.params.bias * (current - second)
+            current = bias_corrected(current, second, plan.params.bias)
     return batch.restore(x, current, normals)
+
+
+def stepped(current: torch.Tensor, filtered: torch.Tensor, step: Strength) -> torch.Tensor:
+    """Current (..., D) moved a step towards a pass's output filtered (..., D).
+
+    current + step (filtered - current); filtered itself for the paper's step 1 (its bits).
+    """
+    if isinstance(step, float) and step == 1.0:
+        return filtered
+    return current + step * (filtered - current)
+
+
+def bias_corrected(current: torch.Tensor, second: torch.Tensor, bias: Strength) -> torch.Tensor:
+    """The bootstrap correction of current (..., D) by the second pass's output second (..., D).
+
+    current + bias (current - second); for bias 1 the paper's 2 P1 - F(P1), written as such (its bits).
+    """
+    if isinstance(bias, float) and bias == 1.0:
+        return 2.0 * current - second
+    return current + bias * (current - second)
 
 
 def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
@@ -831,9 +849,7 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
         last = _PassState(**vars(state)) if ratio_stops else None  # what a stalled pass returns to
         state.passes = state.passes + state.running
         filtered, normals = batch.filter_pass(state.current, batch.sized(state.neighbours, state.sizes))
-        step = 1.0 if plan.params.steps is None else plan.params.steps[t]
-        if not (isinstance(step, float) and step == 1.0):
-            filtered = state.current + step * (filtered - state.current)
+        filtered = stepped(state.current, filtered, 1.0 if plan.params.steps is None else plan.params.steps[t])
         if auto_iterations:  # clouds already done keep their state
             moving = batch.row_mask(state.running)
             filtered, normals = (

@@ -17,7 +17,7 @@ import torch
 
 from . import _checks
 from .batching import cloud_frame, compute_dtype
-from .functional import DenoiseOptions, DenoisePlan, RPCAResult, rpca_pass
+from .functional import DenoiseOptions, DenoisePlan, RPCAResult, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
 
 
@@ -100,14 +100,10 @@ def _tiled_passes(table: torch.Tensor, k: int, max_tile_points: int, o: DenoiseO
         keep = not o.recompute_knn and neighbours is None and (t < o.iterations - 1 or bool(o.bias_correction))
         filtered, normals, found = _tiled_pass(current, tiles, k, switches, neighbours, keep)
         neighbours = neighbours if found is None else found
-        step = 1.0 if o.params.steps is None else o.params.steps[t]
-        current = filtered if isinstance(step, float) and step == 1.0 else current + step * (filtered - current)
+        current = stepped(current, filtered, 1.0 if o.params.steps is None else o.params.steps[t])
     if o.bias_correction:
         second, normals, _ = _tiled_pass(current, tiles, k, switches, neighbours, False)
-        bias = o.params.bias
-        current = (
-            2.0 * current - second if isinstance(bias, float) and bias == 1.0 else current + bias * (current - second)
-        )
+        current = bias_corrected(current, second, o.params.bias)
     return current, normals
 
 
