@@ -33,7 +33,7 @@ from quality import CGAL_JET_K, pca_normals, pointfilter_clouds, unit_frame
 from rpca_torch import RPCADenoiser
 from rpca_torch.data import load_points
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
-from rpca_torch.render import draw_cloud, point_size, view_matrix
+from rpca_torch.render import draw_cloud, framing, point_size
 
 SIGMA = 0.02
 SCALE = (0.0, 2.5 * SIGMA)  # the colour scale of every picture: distance to the surface
@@ -108,8 +108,7 @@ def figure(panels, view, path: Path, title: str, size: float) -> None:
     elevation, azimuth, up = view
     panels = [(name, points[:, UP[up]], distances) for name, points, distances in panels]
     every = np.concatenate([p for _, p, _ in panels])
-    centre = (every.max(0) + every.min(0)) / 2
-    extent = float(np.abs((every - centre) @ view_matrix(elevation, azimuth).T)[:, :2].max()) * 1.02
+    centre, extent = framing(every, (elevation, azimuth))
     fig, axes = plt.subplots(
         1, len(panels), figsize=(3.3 * len(panels) + 0.8, 3.6), layout="constrained", squeeze=False
     )

@@ -35,6 +35,15 @@ def even_sample(count: int, most: int = MAX_DRAWN_POINTS) -> np.ndarray:
     return np.arange(count) if count <= most else np.linspace(0, count - 1, most).round().astype(np.int64)
 
 
+def framing(points: np.ndarray, view: tuple[float, float]) -> tuple[np.ndarray, float]:
+    """The centre (3,) and half-width of a view of points (N, 3) that holds them all, 2 % to spare.
+
+    Pass both to :func:`draw_cloud` so that pictures of the same points line up.
+    """
+    centre = (points.max(0) + points.min(0)) / 2
+    return centre, float(np.abs((points - centre) @ view_matrix(*view).T)[:, :2].max()) * 1.02
+
+
 def point_size(count: int) -> float:
     """The marker area for a picture of a cloud.
 
@@ -99,8 +108,7 @@ def before_after(
     before, after = before[pick], after[pick]
     moved = np.linalg.norm(after - before, axis=1)
     top = float(np.quantile(moved, 0.99)) if len(moved) else 0.0
-    centre = (before.max(0) + before.min(0)) / 2
-    extent = float(np.abs((before - centre) @ view_matrix(*view).T)[:, :2].max()) * 1.02
+    centre, extent = framing(before, view)
     fig, axes = plt.subplots(1, 2, figsize=(8, 4.3), layout="constrained")
     for ax, points, name in zip(axes, (before, after), ("before", "after"), strict=True):
         drawn = draw_cloud(
