@@ -168,13 +168,9 @@ class _Grid:
             rows = torch.arange(len(cells), device=first.device)[:, None].expand_as(own)
             cols = torch.arange(queries.shape[1], device=first.device).expand_as(own)
             dist[rows, cols, own.clamp(max=dist.shape[-1] - 1)] = -1.0
-            take = min(self.k, dist.shape[-1])
-            dist, pick = torch.topk(dist, take, dim=-1, largest=False, sorted=True)
-            found = torch.gather(candidates[:, None].expand(-1, queries.shape[1], -1), 2, pick)
-            found = torch.where(torch.isinf(dist), -1, found)
+            found, last = self._nearest(dist, candidates[:, None].expand(-1, queries.shape[1], -1))
             real = torch.arange(queries.shape[1], device=first.device) < self.counts[cells, None]  # (U, Q)
-            idx[queries[real], :take] = found[real]
-            kth[queries[real]] = dist[real][:, -1].clamp_min(0) if take == self.k else float("inf")
+            idx[queries[real]], kth[queries[real]] = found[real], last[real]
             begin = stop
         return idx, kth
 
@@ -254,22 +250,29 @@ class _Grid:
             begin = stop
         return idx, kth
 
+    def _nearest(self, dist: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k smallest of distances dist (..., W) to candidates (..., W), self marked -1.
+
+        Returns:
+            their candidates (..., k), sorted, -1 where fewer are real (inf), and the k-th
+            distance (...,), inf where fewer.
+        """
+        take = min(self.k, dist.shape[-1])
+        dist, pick = torch.topk(dist, take, dim=-1, largest=False, sorted=True)
+        idx = torch.where(torch.isinf(dist), -1, torch.gather(candidates, -1, pick))
+        kth = dist[..., -1].clamp_min(0) if take == self.k else torch.full_like(dist[..., 0], float("inf"))
+        return torch.nn.functional.pad(idx, (0, self.k - take), value=-1), kth
+
     def _top_k(
         self, queries: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k nearest of the candidates in the cells given by counts and starts (Q, C)."""
         candidate, inside = self._slots(counts, starts)
-        width = candidate.shape[1]
         dist = (self.points[candidate] - self.points[queries, None]).square().sum(-1)
         dist = torch.where(candidate == queries[:, None], -1.0, dist)  # self first, even among duplicates
         dist = torch.where(inside, dist, float("inf"))  # slots past a row's candidates
-        take = min(self.k, width)
-        dist, pick = torch.topk(dist, take, dim=1, largest=False, sorted=True)
-        idx = torch.where(torch.isinf(dist), -1, torch.gather(candidate, 1, pick))
-        if take < self.k:
-            idx = torch.nn.functional.pad(idx, (0, self.k - take), value=-1)
-            dist = torch.nn.functional.pad(dist, (0, self.k - take), value=float("inf"))
-        return idx, dist[:, -1].clamp_min(0).sqrt()
+        idx, kth = self._nearest(dist, candidate)
+        return idx, kth.sqrt()
 
     def brute(self, queries: torch.Tensor) -> torch.Tensor:
         """The k nearest of each query (Q,) among all the points of its cloud: (Q, k)."""
