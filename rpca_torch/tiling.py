@@ -47,7 +47,7 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
             "(a crop keeps the density, a random subsample would not)"
         )
     plan = DenoisePlan.validated(k=k, **options)
-    _refuse_untileable(plan.options)
+    refuse_untileable(plan.options, "rpca_denoise_tiled")
     max_tile_points = _checks.check_int(max_tile_points, 1, "max_tile_points")
     _checks.check_finite(x, torch.ones(x.shape[0], dtype=torch.bool, device=x.device)[None])
     num_points, dim = x.shape
@@ -68,8 +68,8 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
     return RPCAResult(points, normals[inverse].to(x.dtype))
 
 
-def _refuse_untileable(o: DenoiseOptions) -> None:
-    """Raise ValueError for the validated options (``o``) a tiled run cannot give exactly."""
+def refuse_untileable(o: DenoiseOptions, caller: str) -> None:
+    """Raise ValueError for the validated options (``o``) a tiled run (``caller``) cannot give exactly."""
     refused = {
         "iterations": o.iterations == "auto",
         "bias_correction": o.bias_correction == "auto",
@@ -79,7 +79,7 @@ def _refuse_untileable(o: DenoiseOptions) -> None:
     for name, bad in refused.items():
         if bad:
             raise ValueError(
-                f"rpca_denoise_tiled cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
+                f"{caller} cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
                 "cKDTree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
                 "and other search backends are left to rpca_denoise"
             )
@@ -118,38 +118,65 @@ def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool)
     points = table.cpu().double().numpy() if reuse is None else None
     found = []
     for t, (start, end) in enumerate(tiles):
-        neighbours = _tile_neighbours(points, start, end, k).to(table.device) if reuse is None else reuse[t]
+        if reuse is None:
+            neighbours = exact_neighbours(points[start:end], _box_of(points), k)[0].to(table.device)
+            neighbours = self_first(neighbours, torch.arange(start, end, device=table.device))
+        else:
+            neighbours = reuse[t]
         filtered[start:end], normals[start:end] = rpca_pass(table, neighbours, *switches)
         if keep:
             found.append(neighbours)
     return filtered, normals, found or None
 
 
-def _tile_neighbours(points: np.ndarray, start: int, end: int, k: int) -> torch.Tensor:
-    """Exact k nearest neighbours (end - start, k), as rows of points (N, D), of the rows start:end."""
+def _box_of(points: np.ndarray):
+    """The region function of :func:`exact_neighbours` for points (N, D) all in memory."""
+
+    def region(lowest: np.ndarray, highest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inside = np.flatnonzero(((points >= lowest) & (points <= highest)).all(1))
+        return points[inside], inside
+
+    return region
+
+
+def exact_neighbours(tile: np.ndarray, region, k: int) -> tuple[torch.Tensor, np.ndarray]:
+    """The exact k nearest neighbours of each point of a tile, searched in a halo around it.
+
+    Args:
+        tile: (n, D) float64 points of the tile, n >= 1.
+        region: function (lowest (D,), highest (D,)) -> (points (R, D), ids (R,)): every point of
+            the whole cloud inside that closed box (the tile's own points included), and their ids.
+        k: neighbours per point, at most the whole cloud's size.
+
+    The box is the tile's bounding box grown by a halo h: it holds every point within h of the
+    tile. h starts at twice the tile's own k-th neighbour distance (over a sample) and grows
+    until every point of the tile has its k-th neighbour within h; then no true neighbour can lie
+    outside the box, so the neighbourhoods are those of the whole cloud (up to the order of exact
+    distance ties).
+
+    Returns:
+        (n, k) int64 ids of each point's neighbours, nearest first (self_first is the caller's),
+        and the points (R, D) of the region they were found in.
+    """
     from scipy.spatial import cKDTree
 
-    tile = points[start:end]
-    kk = min(k, len(points))
     lowest, highest = tile.min(0), tile.max(0)
-    halo = _halo_estimate(tile, kk)
+    halo = _halo_estimate(tile, k)
     while True:
-        # the bounding box grown by the halo: it holds every point within the halo of the tile
-        inside = np.flatnonzero(((points >= lowest - halo) & (points <= highest + halo)).all(1))
-        dist, local = cKDTree(points[inside]).query(tile, k=kk, workers=-1)
-        dist, local = dist.reshape(len(tile), kk), local.reshape(len(tile), kk)
+        points, ids = region(lowest - halo, highest + halo)
+        if len(points) < k:  # a sparse corner: widen until the box holds k points at all
+            halo = 2.0 * halo if halo > 0 else 1.0
+            continue
+        dist, local = cKDTree(points).query(tile, k=k, workers=-1)
+        dist, local = dist.reshape(len(tile), k), local.reshape(len(tile), k)
         farthest = dist[:, -1].max()
         if farthest <= halo:  # every k-th neighbour lies within the halo: none is missing
-            break
+            return torch.from_numpy(np.asarray(ids)[local]), points
         halo = farthest  # >= each point's true k-th distance, so the next round is exact
-    idx = self_first(torch.from_numpy(inside[local]), torch.arange(start, end))
-    if kk < k:
-        idx = torch.nn.functional.pad(idx, (0, k - kk), value=-1)
-    return idx
 
 
 def _halo_estimate(tile: np.ndarray, k: int) -> float:
-    """Twice the largest k-th neighbour distance within the tile over a sample of its points."""
+    """Twice the largest k-th neighbour distance within the tile (n, D) over a sample of its points."""
     from scipy.spatial import cKDTree
 
     sample = tile[np.random.default_rng(0).choice(len(tile), min(len(tile), 2048), replace=False)]

@@ -67,8 +67,11 @@ class PointCloudFile:
     source: Any = field(repr=False, default=None)
 
 
-def read_cloud(path: PathLike) -> PointCloudFile:
-    """Read a point-cloud file; raise :class:`CloudFileError` naming the problem."""
+def read_cloud(path: PathLike, allow_empty: bool = False) -> PointCloudFile:
+    """Read a point-cloud file; raise :class:`CloudFileError` naming the problem.
+
+    A file without points is refused unless ``allow_empty`` (a seamless survey's empty tile).
+    """
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
@@ -81,7 +84,7 @@ def read_cloud(path: PathLike) -> PointCloudFile:
         raise CloudFileError(f"cannot read {kind} data: {type(error).__name__}: {error}") from error
     if cloud.points.ndim != 2 or cloud.points.shape[1] != 3:
         raise CloudFileError(f"expected 3 coordinates per point, got an array of shape {cloud.points.shape}")
-    if len(cloud.points) == 0:
+    if len(cloud.points) == 0 and not allow_empty:
         raise CloudFileError("the file holds no points")
     bad = int((~np.isfinite(cloud.points)).any(1).sum())
     if bad:
