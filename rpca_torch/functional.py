@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Sequence
@@ -349,9 +350,27 @@ def _pass_chunk(points, neighbours, complete: bool, weighting, shift, shrink, so
         return mean + fitted, normal * has_extent[:, None], variance
 
 
+def _eager_under_compile(function):
+    """``torch.compiler.disable(function)``, made on the first call.
+
+    torch.compiler.disable imports torch._dynamo, 2.3 s of this CPU, which every import of the
+    package (the command line, each Dask worker) would pay; torch wraps its own functions the same
+    way (torch._disable_dynamo).
+    """
+    disabled = []
+
+    @functools.wraps(function)
+    def eager(*args, **kwargs):
+        if not disabled:
+            disabled.append(torch.compiler.disable(function))
+        return disabled[0](*args, **kwargs)
+
+    return eager
+
+
 # One opaque call for torch.compile: the validation, the neighbour search and the data-dependent
 # decisions run eagerly (with autograd) while the user's model around the layer compiles.
-@torch.compiler.disable
+@_eager_under_compile
 def rpca_denoise(
     x: torch.Tensor,
     k: int | str = 16,
