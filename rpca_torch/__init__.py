@@ -5,6 +5,7 @@ from .module import RPCADenoiser
 from .neighbors import knn, knn_points
 from .normals import estimate_normals
 from .outliers import outlier_scores, remove_outliers
+from .survey import denoise_tiles
 from .tiling import rpca_denoise_tiled
 
 __all__ = [
@@ -16,6 +17,7 @@ __all__ = [
     "RPCADenoiser",
     "RPCAResult",
     "auto_k",
+    "denoise_tiles",
     "estimate_normals",
     "knn",
     "knn_points",

@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     _filter_arguments(parser.add_argument_group("the filter (defaults: rpca_torch.DenoiseOptions, the paper's method)"))
     _output_arguments(parser.add_argument_group("outputs"))
     _run_arguments(parser.add_argument_group("the run"))
+    _survey_arguments(parser.add_argument_group("tiled surveys and clusters"))
     return parser
 
 
@@ -203,6 +204,29 @@ def _run_arguments(group) -> None:
     )
 
 
+def _survey_arguments(group) -> None:
+    """Seamless tiles and the Dask cluster."""
+    group.add_argument(
+        "--seamless",
+        action="store_true",
+        help="the inputs are tiles of one survey: denoise them as one cloud, each tile with a halo of its "
+        "neighbours' points, so no border leaves a seam; each output holds its own tile's points (needs an integer "
+        "--k and --iterations, no --sharpness-angle)",
+    )
+    group.add_argument(
+        "--scheduler",
+        metavar="HOST:PORT",
+        help="run one task per file (per tile and pass with --seamless) on this Dask scheduler; every worker must "
+        "see the inputs, the output folder and the work folder at the same paths (needs rpca-torch[dask])",
+    )
+    group.add_argument(
+        "--work-dir",
+        type=Path,
+        help="--seamless: folder for the passes' intermediate points (about 12-24 bytes per point and pass), removed "
+        "at the end (default: a hidden folder in the output folder)",
+    )
+
+
 def _size(text: str) -> int | str:
     """An integer or "auto" (--k, --iterations)."""
     if text == "auto":
@@ -234,6 +258,7 @@ class Run:
     device: torch.device
     report: Report | None
     group: Any  # the process group of a distributed run, else None
+    client: Any = None  # the distributed.Client of --scheduler, else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -249,12 +274,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--sharpness-angle must be in (0, 90) degrees, got {args.sharpness_angle}")
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
+    if args.seamless:
+        _check_seamless(parser, args)
     try:
         run = plan(args)
     except UsageError as error:
         print(f"rpca-denoise: {error}", file=sys.stderr)
         return EXIT_USAGE
     return execute(run, args)
+
+
+def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, with the reason, what a seamless survey cannot run exactly."""
+    if args.k == "auto" or args.iterations == "auto" or args.sharpness_angle is not None:
+        parser.error(
+            "--seamless needs an integer --k and --iterations and no --sharpness-angle: a choice made per tile (or "
+            "the sharp variant's wider rings) would differ across a border; to see the k that --preset auto picks, "
+            "run it on one tile with --report, then pass that --k"
+        )
+    if args.knn_backend not in ("auto", "kdtree"):
+        parser.error(f"--seamless searches its halos with cKDTree; --knn-backend {args.knn_backend} does not apply")
+    if args.batch_size != 1 or args.workers or args.preview is not None:
+        parser.error("--seamless runs tile by tile in tasks of its own: --batch-size, --workers, --preview don't apply")
 
 
 def plan(args: argparse.Namespace) -> Run:
@@ -270,7 +311,29 @@ def plan(args: argparse.Namespace) -> Run:
             report.discard()
         raise
     device = torch.device(f"cuda:{local_rank}") if args.device == torch.device("cuda") and world > 1 else args.device
-    return Run(jobs, unusable, rank, world, device, report, group)
+    try:
+        client = _dask_client(args.scheduler, args.rendezvous_timeout, world) if args.scheduler else None
+    except UsageError:
+        if report is not None:
+            report.discard()
+        raise
+    return Run(jobs, unusable, rank, world, device, report, group, client)
+
+
+def _dask_client(address: str, timeout: float, world: int):
+    """A client of the Dask scheduler at address (HOST:PORT), or a :class:`UsageError` saying why not."""
+    if world > 1:
+        raise UsageError("--scheduler sends the tasks to a Dask cluster: start one process, not a torchrun")
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UsageError("--scheduler needs Dask's distributed: pip install 'rpca-torch[dask]'") from None
+    try:
+        return Client(address, timeout=f"{timeout}s")
+    except Exception as error:
+        raise UsageError(
+            f"could not reach the Dask scheduler at {address} within {timeout:g} s ({type(error).__name__}: {error})"
+        ) from None
 
 
 def execute(run: Run, args: argparse.Namespace) -> int:
@@ -288,11 +351,16 @@ def execute(run: Run, args: argparse.Namespace) -> int:
         if run.rank == 0:
             for pattern, why in run.unusable:
                 add({"path": pattern, "output": None, "status": "failed", "points": 0, "seconds": 0.0, "error": why})
-        run_jobs(run.jobs[run.rank :: run.world], args, run.device, add, (run.rank, run.world))
+        if args.seamless:
+            run_survey(run, args, add)
+        else:
+            run_jobs(run.jobs[run.rank :: run.world], args, run.device, add, (run.rank, run.world), run.client)
     except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: keep what is done
         stopped = getattr(interrupt, "signum", signal.SIGINT)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if run.client is not None:
+            run.client.close()
     records = _gather_records(records, run.group)
     code = EXIT_FAILED if any(r["status"] == "failed" for r in records) else EXIT_OK
     if run.rank == 0:
@@ -515,25 +583,63 @@ def _write_all(file, data: bytes) -> None:
         view = view[file.write(view) :]
 
 
-def run_jobs(share: list[Job], args: argparse.Namespace, device: torch.device, add, where: tuple[int, int]) -> None:
+def run_jobs(
+    share: list[Job], args: argparse.Namespace, device: torch.device, add, where: tuple[int, int], client=None
+) -> None:
     """Process this process's share of the jobs.
 
     Process this process's jobs (``where``: its rank and the world size), passing a record for
-    each to ``add`` as it finishes.
+    each to ``add`` as it finishes; with a Dask ``client``, one task per file on its cluster.
     """
-    inputs = {j.source.resolve() for j in share}
     todo = []
-    remove_stale_temporaries([job.target for job in share])
-    for job in share:
-        if job.target.resolve() in inputs:
-            add(_record(job, "failed", error="the output would replace an input file"))
-        elif job.target.exists() and args.skip_existing:
-            add(_record(job, "skipped"))
-        elif job.target.exists() and not args.overwrite:
-            add(_record(job, "failed", error="the output exists; pass --skip-existing or --overwrite"))
-        else:
+    for job, record in _existing_outputs(share, args):
+        if record is None:
             todo.append(job)
-    switches = dict(
+        else:
+            add(record)
+    settings = (args.k, device, getattr(torch, args.dtype), _switches(args), args.normals)
+    progress = None if args.quiet else _progress(len(todo), *where)
+    if client is not None:
+        from .survey import DaskExecutor
+
+        tasks = [(job, settings, args.preview, args.output_dir) for job in todo]
+        for job, (records, error) in zip(todo, DaskExecutor(client).map(process_file, tasks), strict=True):
+            for record in records or [_record(job, "failed", error=f"the task failed: {error}")]:
+                add(record)
+            if progress is not None:
+                progress.update()
+    else:
+        preview = _preview_paths(args.preview, args.output_dir)
+        for batch in read_batches(todo, args.batch_size, args.workers, add):
+            for record in _process_batch(batch, settings, preview):
+                add(record)
+            if progress is not None:
+                progress.update(len(batch))
+    if progress is not None:
+        progress.close()
+
+
+def _existing_outputs(jobs: list[Job], args: argparse.Namespace):
+    """Each job with the record that settles it before any work (an output in the way), else None.
+
+    Removes the temporaries that killed runs left beside the outputs first.
+    """
+    inputs = {j.source.resolve() for j in jobs}
+    remove_stale_temporaries([job.target for job in jobs])
+    for job in jobs:
+        if job.target.resolve() in inputs:
+            yield job, _record(job, "failed", error="the output would replace an input file")
+        elif job.target.exists() and args.skip_existing:
+            yield job, _record(job, "skipped")
+        elif job.target.exists() and not args.overwrite:
+            yield job, _record(job, "failed", error="the output exists; pass --skip-existing or --overwrite")
+        else:
+            yield job, None
+
+
+def _switches(args: argparse.Namespace) -> dict:
+    """The filter's options from the command line (besides k)."""
+    return dict(
         weighting=args.weighting,
         shift=not args.no_shift,
         shrink=not args.no_shrink,
@@ -542,16 +648,52 @@ def run_jobs(share: list[Job], args: argparse.Namespace, device: torch.device, a
         iterations=args.iterations,
         sharpness_angle=args.sharpness_angle,
     )
-    settings = (args.k, device, getattr(torch, args.dtype), switches, args.normals)
-    preview = _preview_paths(args)
-    progress = None if args.quiet else _progress(len(todo), *where)
-    for batch in read_batches(todo, args.batch_size, args.workers, add):
-        for record in _process_batch(batch, settings, preview):
-            add(record)
-        if progress is not None:
-            progress.update(len(batch))
+
+
+def process_file(job: Job, settings, preview_dir: Path | None, output_dir: Path) -> list[dict]:
+    """A Dask task: read, denoise and write one file (and its preview); its records."""
+    cloud, error = read_job(job)
+    if error is not None:
+        return [_record(job, "failed", error=error)]
+    return _process_batch([(job, cloud)], settings, _preview_paths(preview_dir, output_dir))
+
+
+def run_survey(run: Run, args: argparse.Namespace, add) -> None:
+    """Denoise the jobs as the tiles of one survey (--seamless), here, over torchrun or on Dask."""
+    from .survey import DaskExecutor, LocalExecutor, TorchrunExecutor, denoise_tiles
+
+    settled = list(_existing_outputs(run.jobs, args))
+    passes = args.iterations + (not args.no_bias_correction)
+    total = len(run.jobs) * (passes + 2) if run.world == 1 else None  # a rank runs an uneven share of each wave
+    progress = None if args.quiet else _progress(total, run.rank, run.world, "task")
+    done = progress.update if progress is not None else lambda: None
+    if run.client is not None:
+        executor = DaskExecutor(run.client, done)
+    elif run.world > 1:
+        executor = TorchrunExecutor(run.group, run.rank, run.world, done)
+    else:
+        executor = LocalExecutor(done)
+    outcomes = denoise_tiles(
+        [(j.source, j.target) for j in run.jobs],
+        args.k,
+        work_dir=args.work_dir or args.output_dir / ".rpca-seamless",
+        dtype=args.dtype,
+        device=str(run.device),
+        normals=args.normals,
+        executor=executor,
+        write=[record is None for _, record in settled],
+        **_switches(args),
+    )
     if progress is not None:
         progress.close()
+    decision = {"k": args.k, "passes": args.iterations, "noise": None, "bias_correction": not args.no_bias_correction}
+    for (job, record), outcome in zip(settled, outcomes, strict=True):
+        if run.rank:
+            continue
+        if record is None:
+            status = "done" if outcome.error is None else "failed"
+            record = {**_record(job, status, outcome.points, outcome.seconds, outcome.error), **decision}
+        add(record)
 
 
 def read_batches(todo: list[Job], batch_size: int, workers: int, add):
@@ -684,15 +826,15 @@ def _process_batch(batch, settings, preview) -> list[dict]:
     return records
 
 
-def _preview_paths(args: argparse.Namespace):
+def _preview_paths(preview_dir: Path | None, output_dir: Path):
     """The function from a job to the path of its --preview picture.
 
     Job -> the path of its --preview picture (the output's path under the preview folder, plus
     .png), or None without --preview.
     """
-    if args.preview is None:
+    if preview_dir is None:
         return lambda job: None
-    return lambda job: args.preview / job.target.relative_to(args.output_dir).with_name(job.target.name + ".png")
+    return lambda job: preview_dir / job.target.relative_to(output_dir).with_name(job.target.name + ".png")
 
 
 def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str) -> None:
@@ -803,11 +945,11 @@ def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error:
     }
 
 
-def _progress(total: int, rank: int, world: int):
+def _progress(total: int | None, rank: int, world: int, unit: str = "file"):
     from tqdm import tqdm
 
     return tqdm(
-        total=total, unit="file", desc="denoising" if world == 1 else f"rank {rank}", position=rank, file=sys.stderr
+        total=total, unit=unit, desc="denoising" if world == 1 else f"rank {rank}", position=rank, file=sys.stderr
     )
 
 

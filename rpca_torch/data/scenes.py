@@ -1,0 +1,51 @@
+"""Synthetic aerial scans cut into tiles, for the seamless survey's tests and benchmark."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def terrain_scan(n: int, seed: int = 0, noise: float = 0.002, buildings: int = 12) -> np.ndarray:
+    """``n`` points of an aerial scan of rolling ground with box-shaped buildings, on [0, 1]^2.
+
+    The ground is z = 0.03 sin(6x) cos(4y); each building is a box of random footprint and height
+    whose flat roof replaces the ground under it; its walls get a tenth of the points their area
+    would get seen from above (a scanner looking down sees little of them). Gaussian noise of
+    ``noise`` in each coordinate.
+
+    Returns:
+        (n, 3) float64 points.
+    """
+    rng = np.random.default_rng(seed)
+    corners = rng.uniform(0.05, 0.85, (buildings, 2))
+    sizes = rng.uniform(0.04, 0.12, (buildings, 2))
+    heights = rng.uniform(0.03, 0.1, buildings)
+    perimeters = 2 * sizes.sum(1) * heights
+    walls = min(n // 2, int(0.1 * n * perimeters.sum()))
+    xy = rng.uniform(0, 1, (n - walls, 2))
+    z = 0.03 * np.sin(6 * xy[:, 0]) * np.cos(4 * xy[:, 1])
+    for corner, size, height in zip(corners, sizes, heights, strict=True):
+        roof = ((xy >= corner) & (xy <= corner + size)).all(1)
+        z[roof] = height
+    points = [np.column_stack([xy, z])]
+    which = rng.choice(buildings, walls, p=perimeters / perimeters.sum())
+    along, up, side = rng.uniform(0, 1, walls), rng.uniform(0, 1, walls), rng.integers(0, 4, walls)
+    corner, size = corners[which], sizes[which]
+    x = np.where(side < 2, corner[:, 0] + along * size[:, 0], corner[:, 0] + (side == 3) * size[:, 0])
+    y = np.where(side < 2, corner[:, 1] + (side == 1) * size[:, 1], corner[:, 1] + along * size[:, 1])
+    points.append(np.column_stack([x, y, up * heights[which]]))
+    return np.concatenate(points) + rng.normal(0, noise, (n, 3))
+
+
+def tile_index(points: np.ndarray, per_side: int) -> np.ndarray:
+    """The square tile of each point (N, 3): a per_side x per_side grid over the x-y bounding box.
+
+    A point on a border between two tiles belongs to the one above it (the last row and column
+    keep the box's far edges).
+
+    Returns:
+        (N,) int64 tile numbers, row-major, in 0 .. per_side**2 - 1.
+    """
+    lowest, highest = points[:, :2].min(0), points[:, :2].max(0)
+    cell = np.clip(((points[:, :2] - lowest) / (highest - lowest) * per_side).astype(np.int64), 0, per_side - 1)
+    return cell[:, 1] * per_side + cell[:, 0]
