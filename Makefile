@@ -32,7 +32,7 @@ test: $(VENV)/.test
 
 # Every generated doc, from scratch (hours on 2 cores: quality.py alone about 95 min). The peers
 # come with the bench extra; PCL, where used, is Debian's python3-pcl in /usr/bin/python3.
-DOC_SCRIPTS := train quality edges gallery speed choices knn_backends normals outliers adaptive_k
+DOC_SCRIPTS := train quality edges gallery speed choices knn_backends normals outliers adaptive_k tiles
 docs: $(VENV)/.test
 	$(PIP) install --quiet -e '.[viz,test,cluster,bench]'
 	for script in $(DOC_SCRIPTS); do $(PY) benchmarks/$$script.py || exit 1; done

@@ -13,6 +13,7 @@ nav:
   - API reference: reference.md
   - Coming from PyTorch3D, PyG, Open3D: coming_from.md
   - Command line: cli.md
+  - Tiled surveys and clusters: surveys.md
   - Benchmarks: benchmarks.md
   - Gallery: gallery.md
   - Design notes: design.md
@@ -26,6 +27,7 @@ nav:
       - Normals: normals.md
       - Outliers: outliers.md
       - Adaptive k: adaptive_k.md
+      - Tiled surveys: tiles.md
       - Two defaults: choices.md
       - The learned filter: learned.md
 markdown_extensions:
