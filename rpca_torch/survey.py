@@ -170,7 +170,9 @@ def _region(survey: Survey, frame: Frame, wave: int, bounds: Sequence[Bounds], t
     return region
 
 
-def filter_tile(survey: Survey, frame: Frame, bounds: Sequence[Bounds], wave: int, tile: int) -> tuple[Bounds, float]:
+def filter_tile(
+    survey: Survey, frame: Frame, bounds: Sequence[Bounds], wave: int, tile: int, halo: float | None = None
+) -> tuple[Bounds, float, float]:
     """Task: the tile's points after pass ``wave`` (1.. survey.waves), written to the work folder.
 
     Args:
@@ -179,15 +181,17 @@ def filter_tile(survey: Survey, frame: Frame, bounds: Sequence[Bounds], wave: in
         bounds: every tile's bounds in the previous wave (wave 0: the file's units).
         wave: the pass to run: 1..iterations are the passes, iterations + 1 the bias correction's.
         tile: which tile.
+        halo: where its halo starts (from the previous pass), else an estimate.
 
     Returns:
-        the tile's new bounds (in the frame) and the task's seconds.
+        the tile's new bounds (in the frame), its largest k-th neighbour distance and the task's seconds.
     """
     began = time.perf_counter()
     o, dtype = survey.options, getattr(torch, survey.dtype)
     own = _in_frame(survey, frame, wave - 1, np.load(_wave_path(survey, wave - 1, tile)))
     region = _region(survey, frame, wave - 1, bounds, tile, own)
-    neighbours, found_in = exact_neighbours(own.astype(np.float64), region, min(survey.k, frame.points))
+    k = min(survey.k, frame.points)
+    neighbours, found_in, farthest = exact_neighbours(own.astype(np.float64), region, k, halo)
     table = torch.from_numpy(found_in).to(survey.device, dtype)  # the float64 copies hold the dtype's values exactly
     neighbours = self_first(neighbours.to(survey.device), torch.arange(len(own), device=survey.device))
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
@@ -201,7 +205,7 @@ def filter_tile(survey: Survey, frame: Frame, bounds: Sequence[Bounds], wave: in
     _save(_wave_path(survey, wave, tile), points)
     if wave == survey.waves:
         _save(survey.work / "normals" / f"{tile}.npy", normals.cpu().numpy())
-    return _bounds(points), time.perf_counter() - began
+    return _bounds(points), farthest, time.perf_counter() - began
 
 
 def write_tile(survey: Survey, frame: Frame, tile: int) -> tuple[int, float]:
@@ -335,8 +339,9 @@ def _run_waves(
 ) -> bool:
     """The passes, wave by wave, over the tiles that have points; False when one failed (it fails every tile)."""
     busy = [t for t, b in enumerate(bounds) if b is not None]
+    halos: list[float | None] = [None] * len(bounds)  # each pass starts from twice the last one's reach
     for wave in range(1, survey.waves + 1):
-        outcomes = executor.map(filter_tile, [(survey, frame, tuple(bounds), wave, t) for t in busy])
+        outcomes = executor.map(filter_tile, [(survey, frame, tuple(bounds), wave, t, halos[t]) for t in busy])
         failed = next(((t, e) for t, (_, e) in zip(busy, outcomes, strict=True) if e is not None), None)
         if failed is not None:
             why = f"the seamless run stopped: tile {survey.tiles[failed[0]][0]} failed in pass {wave}: {failed[1]}"
@@ -344,7 +349,8 @@ def _run_waves(
                 record.error = record.error or why
             return False
         for t, (result, _) in zip(busy, outcomes, strict=True):
-            bounds[t], seconds = result
+            bounds[t], farthest, seconds = result
+            halos[t] = 2.0 * farthest
             records[t].seconds += seconds
     return True
 

@@ -87,9 +87,10 @@ def test_halo_search_equals_the_whole_cloud_search(survey):
         return everything[inside], inside
 
     for tile in (tiles[0], tiles[7]):
-        ids, _ = exact_neighbours(tile, region, 16)
         want = cKDTree(everything).query(tile, k=16)[1]
-        np.testing.assert_array_equal(np.sort(ids.numpy(), 1), np.sort(want, 1))
+        for guess in (None, 1e-9, 10.0):  # an estimate, far too small, far too large: the same neighbours
+            ids, _, _ = exact_neighbours(tile, region, 16, guess)
+            np.testing.assert_array_equal(np.sort(ids.numpy(), 1), np.sort(want, 1))
 
 
 def las_tiles(folder, tiles):
@@ -147,10 +148,10 @@ def test_a_failed_pass_stops_the_run_and_writes_nothing(survey, tmp_path, monkey
     folder, _ = survey
     real = survey_module.filter_tile
 
-    def failing(survey, frame, bounds, wave, tile):
+    def failing(survey, frame, bounds, wave, tile, halo):
         if tile == 4:
             raise MemoryError("out of memory")
-        return real(survey, frame, bounds, wave, tile)
+        return real(survey, frame, bounds, wave, tile, halo)
 
     monkeypatch.setattr(survey_module, "filter_tile", failing)
     out = tmp_path / "out"
