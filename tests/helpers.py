@@ -49,6 +49,19 @@ def require_module(name: str) -> None:
         skip_or_fail(f"optional dependency {name!r} is not installed")
 
 
+def import_module(name: str, why: str = ""):
+    """The module, or a skip (a failure under CI) where it is missing or does not import.
+
+    Open3D's wheel needs the system's libusb: installed but unimportable reads as missing (``why``
+    says what to do).
+    """
+    require_module(name)
+    try:
+        return importlib.import_module(name)
+    except (ImportError, OSError) as error:
+        skip_or_fail(f"optional dependency {name!r} does not import ({error}){why}")
+
+
 def data_path(*parts: str) -> Path:
     path = DATA_DIR.joinpath(*parts)
     if not path.exists():

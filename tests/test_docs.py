@@ -5,7 +5,7 @@ import re
 from pathlib import Path
 
 import pytest
-from helpers import require_module
+from helpers import import_module, require_module
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -103,16 +103,12 @@ def test_the_gallery_script_draws_every_picture(tmp_path):
 
 def test_the_interop_snippets_run():
     """docs/coming_from.md's Python blocks that name what they need (``# needs: module``) run."""
-    import importlib.util
-
     blocks = re.findall(
         r"```python\n# needs: (\w+)\n(.*?)```", (ROOT / "docs" / "coming_from.md").read_text(), flags=re.S
     )
     assert [needs for needs, _ in blocks] == ["torch_geometric", "open3d"]
     for needs, code in blocks:
-        if needs == "open3d" and importlib.util.find_spec("open3d") is None:
-            continue  # not in the test extra (it needs libusb); the test runs it where Open3D is installed
-        require_module(needs)
+        import_module(needs)
         exec(compile(code, f"coming_from.md ({needs})", "exec"), {})
 
 

@@ -4,7 +4,7 @@ test extra, since it needs a system library, libusb)."""
 
 import pytest
 import torch
-from helpers import noisy_unit_sphere
+from helpers import import_module, noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, rpca_denoise
 from rpca_torch.interop import from_open3d, is_pointclouds, to_open3d
@@ -65,9 +65,7 @@ def test_a_tensor_is_not_mistaken_for_pointclouds():
 
 @pytest.fixture
 def o3d():
-    return pytest.importorskip(
-        "open3d", reason="Open3D is not in the test extra (it needs libusb); pip install open3d-cpu"
-    )
+    return import_module("open3d", "; Open3D needs the system's libusb: apt-get install libusb-1.0-0")
 
 
 def test_open3d_legacy_round_trip_and_denoising(o3d):
