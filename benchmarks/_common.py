@@ -62,6 +62,7 @@ METHOD_STYLES = (  # (words in the name, matplotlib style), first match wins
     (("plain PCA",), dict(color="#8c6d31", linewidth=1.2, linestyle="--", marker="v")),
     (("Open3D",), dict(color="#5a5a5a", linewidth=1.4, linestyle=":", marker="D")),
     (("cKDTree",), dict(color="#5a5a5a", linewidth=1.4, linestyle="-.", marker="P")),
+    (("pykdtree",), dict(color="#7a7a7a", linewidth=1.4, linestyle="--", marker="X")),
     (("jet_smooth",), dict(color="#444444", linewidth=1.4, linestyle="--", marker="s")),
     (("torch_cluster",), dict(color="#a0a0a0", linewidth=1.4, linestyle=":", marker="v")),
     (("bilateral_smooth",), dict(color="#8a8a8a", linewidth=1.4, linestyle="-.", marker="^")),

@@ -19,7 +19,7 @@ import torch
 from _common import ROOT, timed
 
 from rpca_torch import data, knn
-from rpca_torch.neighbors import has_torch_cluster
+from rpca_torch.neighbors import has_pykdtree, has_torch_cluster
 
 
 def sphere(batch, n, generator):
@@ -35,8 +35,9 @@ def main() -> None:
     args = parser.parse_args()
 
     backends = ["brute", "kdtree", "grid"] + (["torch_cluster"] if has_torch_cluster() else [])
+    backends += ["pykdtree"] if has_pykdtree() else []
     if args.device != "cpu":
-        backends.remove("kdtree")
+        backends = [b for b in backends if b not in ("kdtree", "pykdtree")]
     cases = [
         (1, 256),
         (1, 512),

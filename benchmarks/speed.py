@@ -7,7 +7,7 @@
    time, time per stage, peak memory; the same with recompute_knn=False.
 2. Peers on the same points: Open3D estimate_normals (KNN 16), CGAL
    jet_smooth_point_set (k = 16), PCL MovingLeastSquares (order 2, through
-   Debian's python3-pcl in /usr/bin/python3), scipy cKDTree's query alone,
+   Debian's python3-pcl in /usr/bin/python3), scipy cKDTree's and pykdtree's searches alone,
    torch-cluster's knn alone, and rpca_torch's grid search. A peer that is not installed is reported so.
 3. 256 clouds of 2048 points as one padded batch against a Python loop.
 4. loss.backward() time over forward time (1e5 points, and the batch).
@@ -158,6 +158,12 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
 
     out["cKDTree build + query"] = timed(lambda: cKDTree(points).query(points, k=16, workers=-1), repeats)
     try:
+        from pykdtree.kdtree import KDTree
+
+        out["pykdtree build + query"] = timed(lambda: KDTree(points, leafsize=16).query(points, k=16), repeats)
+    except ImportError:
+        out["pykdtree build + query"] = None
+    try:
         import torch_cluster
 
         out["torch_cluster.knn"] = timed(
@@ -181,7 +187,10 @@ SCALING_PANELS = (
             "PCL MovingLeastSquares",
         ],
     ),
-    ("neighbour searches, k = 16", ["rpca_torch.knn grid", "cKDTree build + query", "torch_cluster.knn"]),
+    (
+        "neighbour searches, k = 16",
+        ["rpca_torch.knn grid", "cKDTree build + query", "pykdtree build + query", "torch_cluster.knn"],
+    ),
 )
 
 

@@ -7,7 +7,7 @@ two cannot drift apart, the tuple of names that the checks and the command line 
 from typing import Literal, get_args
 
 Weighting = Literal["inverse", "uniform"]
-KnnBackend = Literal["auto", "brute", "kdtree", "torch_cluster", "grid"]
+KnnBackend = Literal["auto", "brute", "kdtree", "pykdtree", "torch_cluster", "grid"]
 EigenSolver = Literal["auto", "eigh", "closed_form"]
 KCriterion = Literal["residual", "eigenentropy", "surface_variation"]
 

@@ -126,7 +126,7 @@ class DenoiseOptions:
         AUTO_K_KEEP_GOING of the first's (the noise still sets the residual); with an integer k,
         passes until the noise ratio falls below AUTO_NOISE_RATIO or stops falling (that
         pass is undone), at most AUTO_MAX_ITERATIONS.
-    knn_backend: "auto", "brute", "kdtree" or "torch_cluster" (see :func:`rpca_torch.knn`).
+    knn_backend: "auto", "brute", "kdtree", "pykdtree", "torch_cluster" or "grid" (see :func:`rpca_torch.knn`).
     eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
         both share one tie-safe backward.
     chunk_size: neighbourhoods processed at once; bounds memory, never changes the result.

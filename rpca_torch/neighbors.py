@@ -10,9 +10,10 @@ Conventions shared by every backend (so that they are interchangeable):
   tensor (packed input with ``batch``).
 
 Backends: ``"brute"`` (pure torch, any device, memory bounded by chunking the
-queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores) and
+queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores), ``"pykdtree"`` (pykdtree's
+OpenMP k-d tree, the same search 1.3-2.6x faster; optional extra ``rpca-torch[fast]``),
 ``"torch_cluster"`` (torch-cluster's ``knn``, CPU and CUDA; optional extra
-``rpca-torch[cluster]``). ``"auto"`` picks by device and size, see
+``rpca-torch[cluster]``) and ``"grid"`` (:mod:`rpca_torch.grid`). ``"auto"`` picks by device and size, see
 :func:`resolve_backend`.
 """
 
@@ -51,6 +52,11 @@ def has_torch_cluster() -> bool:
     return importlib.util.find_spec("torch_cluster") is not None
 
 
+def has_pykdtree() -> bool:
+    """Whether the optional pykdtree backend is installed."""
+    return importlib.util.find_spec("pykdtree") is not None
+
+
 def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
     """The backend that ``backend`` means for a batch on ``device`` whose largest cloud has ``max_points``.
 
@@ -58,8 +64,11 @@ def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
     CUDA_GRID_MIN_POINTS points and the grid search beyond. On CPU, for clouds
     of up to 1024 points torch-cluster when installed (about
     2x faster than cKDTree on batches of small clouds), else brute force up to
-    256 points; beyond, scipy's cKDTree, 2x faster than torch-cluster from
-    16K points on (docs/knn_backends.md).
+    256 points; beyond, pykdtree when installed, else scipy's cKDTree, 2x faster
+    than torch-cluster from 16K points on (docs/knn_backends.md). pykdtree's
+    search takes 0.38x cKDTree's time on 2048 points, 0.70x on 10^5 and 0.72x on
+    10^6 (build and query, k 16, Z-ordered, float64, this 2-core CPU), with the
+    same neighbours.
     """
     if backend == "auto":
         if device.type == "cuda":
@@ -68,14 +77,18 @@ def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
             return "grid" if max_points >= CUDA_GRID_MIN_POINTS else "brute"
         if max_points <= CPU_TORCH_CLUSTER_MAX_POINTS and has_torch_cluster():
             return "torch_cluster"
-        return "brute" if max_points <= CPU_BRUTE_MAX_POINTS else "kdtree"
+        if max_points <= CPU_BRUTE_MAX_POINTS:
+            return "brute"
+        return "pykdtree" if has_pykdtree() else "kdtree"
+    if backend == "pykdtree" and not has_pykdtree():
+        raise ImportError("knn backend 'pykdtree' needs the pykdtree package: pip install 'rpca-torch[fast]'")
     if backend == "torch_cluster" and not has_torch_cluster():
         raise ImportError(
             "knn backend 'torch_cluster' needs the torch-cluster package: "
             "pip install --no-build-isolation 'rpca-torch[cluster]'"
         )
-    if backend == "kdtree" and device.type != "cpu":
-        raise ValueError(f"knn backend 'kdtree' runs on CPU tensors only, got a tensor on {device}")
+    if backend in ("kdtree", "pykdtree") and device.type != "cpu":
+        raise ValueError(f"knn backend {backend!r} runs on CPU tensors only, got a tensor on {device}")
     return backend
 
 
@@ -94,7 +107,7 @@ def knn(
         k: number of neighbours, >= 1, the point itself included.
         lengths: (B,) number of real points in each padded cloud.
         batch: (N,) sorted cloud id of each point of a packed input.
-        backend: "auto", "brute", "kdtree", "torch_cluster" or "grid" (:mod:`rpca_torch.grid`).
+        backend: "auto", "brute", "kdtree", "pykdtree", "torch_cluster" or "grid" (:mod:`rpca_torch.grid`).
 
     Returns:
         (N, k) or (B, N, k) int64 indices, sorted by distance; -1 in the slots
@@ -138,8 +151,8 @@ def knn_padded(x: torch.Tensor, lengths: torch.Tensor, k: int, backend: str, z_o
     x = x.to(compute_dtype(x.dtype))
     if backend == "brute":
         idx = _knn_brute(x, lengths, width)
-    elif backend == "kdtree":
-        idx = _knn_kdtree(x, lengths, width, z_ordered)
+    elif backend in ("kdtree", "pykdtree"):
+        idx = _knn_kdtree(x, lengths, width, z_ordered, backend)
     elif backend == "grid":
         idx = knn_grid(x, lengths, width)
     else:
@@ -221,14 +234,12 @@ def _knn_brute(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat(out, 1)
 
 
-def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool) -> torch.Tensor:
-    """Neighbours of a batch of clouds from one cKDTree.
+def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool, library: str) -> torch.Tensor:
+    """Neighbours of a batch of clouds from one k-d tree (``library``: "kdtree", scipy's, or "pykdtree").
 
-    One cKDTree over all clouds, moved apart along the first axis further than any is wide,
+    One tree over all clouds, moved apart along the first axis further than any is wide,
     so that each point's own cloud comes first; neighbours from other clouds are dropped.
     """
-    from scipy.spatial import cKDTree
-
     batch_size, num_points, _ = x.shape
     lengths_np = lengths.cpu().numpy()
     valid = lengths_to_mask(lengths.cpu(), num_points).numpy()
@@ -238,13 +249,13 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
     if batch_size > 1:
         offsets = _separating_offsets(points, cloud, batch_size)
         if offsets is None:  # clouds of very different sizes: the shifts would cost the small ones precision
-            return torch.cat([_knn_kdtree(x[b : b + 1], lengths[b : b + 1], k, z_ordered) for b in range(batch_size)])
+            return torch.cat(
+                [_knn_kdtree(x[b : b + 1], lengths[b : b + 1], k, z_ordered, library) for b in range(batch_size)]
+            )
         points = points + offsets[:, None] * np.eye(points.shape[1])[0]
     # Queries run in Z-order: 3x faster on large clouds than in random order.
     queries = None if z_ordered else (spatial_order(x.detach().cpu(), lengths.cpu()).numpy() + starts[:, None])[valid]
-    tree = cKDTree(points)
-    workers = -1 if len(points) >= KDTREE_THREADS_MIN_POINTS else 1
-    found = tree.query(points if queries is None else points[queries], k=min(k, len(points)), workers=workers)[1]
+    found = tree_query(points, points if queries is None else points[queries], min(k, len(points)), library)[1]
     packed = found.reshape(len(points), -1)
     if queries is not None:
         packed = np.empty_like(packed)
@@ -259,6 +270,29 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool)
     idx = np.full((batch_size, num_points, k), -1, dtype=np.int64)
     idx[valid] = packed
     return torch.from_numpy(idx).to(x.device)
+
+
+def tree_query(points: np.ndarray, queries: np.ndarray, k: int, library: str) -> tuple[np.ndarray, np.ndarray]:
+    """The k nearest of points (M, D) float64 to each query (Q, D), nearest first, from a k-d tree.
+
+    Args:
+        points: (M, D) float64, C-contiguous.
+        queries: (Q, D) float64, C-contiguous.
+        k: neighbours per query, at most M.
+        library: "kdtree" (scipy's cKDTree) or "pykdtree".
+
+    Returns:
+        distances (Q, k) float64 and indices (Q, k) int64 (for k = 1, (Q,) each).
+    """
+    if library == "pykdtree":
+        from pykdtree.kdtree import KDTree
+
+        dist, idx = KDTree(points, leafsize=16).query(queries, k=k)
+        return dist, idx.astype(np.int64)  # its indices are uint32
+    from scipy.spatial import cKDTree
+
+    workers = -1 if len(queries) >= KDTREE_THREADS_MIN_POINTS else 1
+    return cKDTree(points).query(queries, k=k, workers=workers)
 
 
 def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> np.ndarray | None:

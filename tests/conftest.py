@@ -3,11 +3,11 @@ import torch
 from helpers import require_module
 
 
-@pytest.fixture(params=["brute", "kdtree", "torch_cluster", "grid"])
+@pytest.fixture(params=["brute", "kdtree", "pykdtree", "torch_cluster", "grid"])
 def backend(request):
-    """Every k-NN backend; torch_cluster only where installed (required under CI)."""
-    if request.param == "torch_cluster":
-        require_module("torch_cluster")
+    """Every k-NN backend; the optional ones only where installed (required under CI)."""
+    if request.param in ("torch_cluster", "pykdtree"):
+        require_module(request.param)
     return request.param
 
 
@@ -23,8 +23,8 @@ def device(request):
 @pytest.fixture
 def backend_on_device(backend, device):
     """(backend, device) for every backend that runs on the device (cKDTree is CPU only)."""
-    if backend == "kdtree" and device.type != "cpu":
-        pytest.skip("the kdtree backend is CPU only")
+    if backend in ("kdtree", "pykdtree") and device.type != "cpu":
+        pytest.skip(f"the {backend} backend is CPU only")
     return backend, device
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import torch
-from helpers import reference_knn, unit_sphere
+from helpers import reference_knn, require_module, unit_sphere
 
 from rpca_torch import knn
 from rpca_torch.neighbors import knn_points, resolve_backend
@@ -158,11 +158,15 @@ class TestAuto:
 
         cpu = torch.device("cpu")
         monkeypatch.setattr(nb, "has_torch_cluster", lambda: False)
+        monkeypatch.setattr(nb, "has_pykdtree", lambda: False)
         assert resolve_backend("auto", cpu, 100) == "brute"
         assert resolve_backend("auto", cpu, 1000) == "kdtree"
         monkeypatch.setattr(nb, "has_torch_cluster", lambda: True)
         assert resolve_backend("auto", cpu, 1000) == "torch_cluster"
         assert resolve_backend("auto", cpu, 100_000) == "kdtree"
+        monkeypatch.setattr(nb, "has_pykdtree", lambda: True)
+        assert resolve_backend("auto", cpu, 100_000) == "pykdtree"
+        assert resolve_backend("auto", cpu, 1000) == "torch_cluster"
 
     def test_auto_on_cuda_without_running_cuda(self, monkeypatch):
         import rpca_torch.neighbors as nb
@@ -173,9 +177,19 @@ class TestAuto:
         monkeypatch.setattr(nb, "has_torch_cluster", lambda: True)
         assert resolve_backend("auto", cuda, 10) == "torch_cluster"
 
-    def test_kdtree_refuses_cuda(self):
+    @pytest.mark.parametrize("tree", ["kdtree", "pykdtree"])
+    def test_trees_refuse_cuda(self, tree):
+        if tree == "pykdtree":
+            require_module("pykdtree")
         with pytest.raises(ValueError, match="CPU tensors only"):
-            resolve_backend("kdtree", torch.device("cuda"), 10)
+            resolve_backend(tree, torch.device("cuda"), 10)
+
+    def test_missing_pykdtree_is_explained(self, monkeypatch):
+        import rpca_torch.neighbors as nb
+
+        monkeypatch.setattr(nb, "has_pykdtree", lambda: False)
+        with pytest.raises(ImportError, match="rpca-torch\\[fast\\]"):
+            resolve_backend("pykdtree", torch.device("cpu"), 10)
 
     def test_missing_torch_cluster_is_explained(self, monkeypatch):
         import rpca_torch.neighbors as nb
