@@ -222,8 +222,8 @@ def _survey_arguments(group) -> None:
     group.add_argument(
         "--work-dir",
         type=Path,
-        help="--seamless: folder for the passes' intermediate points (about 12-24 bytes per point and pass), removed "
-        "at the end (default: a hidden folder in the output folder)",
+        help="--seamless: where to make the folder .rpca-seamless for the passes' intermediate points (about 12-24 "
+        "bytes per point and pass; removed at the end) (default: the output folder)",
     )
 
 
@@ -292,8 +292,8 @@ def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             "the sharp variant's wider rings) would differ across a border; to see the k that --preset auto picks, "
             "run it on one tile with --report, then pass that --k"
         )
-    if args.knn_backend not in ("auto", "kdtree"):
-        parser.error(f"--seamless searches its halos with cKDTree; --knn-backend {args.knn_backend} does not apply")
+    if args.knn_backend not in ("auto", "kdtree", "pykdtree"):
+        parser.error(f"--seamless searches its halos with a k-d tree; --knn-backend {args.knn_backend} does not apply")
     if args.batch_size != 1 or args.workers or args.preview is not None:
         parser.error("--seamless runs tile by tile in tasks of its own: --batch-size, --workers, --preview don't apply")
 
@@ -676,7 +676,7 @@ def run_survey(run: Run, args: argparse.Namespace, add) -> None:
     outcomes = denoise_tiles(
         [(j.source, j.target) for j in run.jobs],
         args.k,
-        work_dir=args.work_dir or args.output_dir / ".rpca-seamless",
+        work_dir=args.work_dir or args.output_dir,
         dtype=args.dtype,
         device=str(run.device),
         normals=args.normals,

@@ -42,8 +42,10 @@ import torch
 from .data.io import create_temporary, read_cloud, write_cloud
 from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
-from .tiling import exact_neighbours, refuse_untileable
+from .tiling import exact_neighbours, refuse_untileable, tree_library
 
+# The folder a run makes in its work_dir, and removes at the end (never the work_dir itself).
+WORK_FOLDER = ".rpca-seamless"
 # (lowest (3,), highest (3,)) of a tile's points in one wave, None for a tile without points.
 Bounds = tuple[np.ndarray, np.ndarray] | None
 # A task's outcome: (its result, None), or (None, why it failed).
@@ -191,7 +193,8 @@ def filter_tile(
     own = _in_frame(survey, frame, wave - 1, np.load(_wave_path(survey, wave - 1, tile)))
     region = _region(survey, frame, wave - 1, bounds, tile, own)
     k = min(survey.k, frame.points)
-    neighbours, found_in, farthest = exact_neighbours(own.astype(np.float64), region, k, halo)
+    library = tree_library(o.knn_backend)
+    neighbours, found_in, farthest = exact_neighbours(own.astype(np.float64), region, k, library, halo)
     table = torch.from_numpy(found_in).to(survey.device, dtype)  # the float64 copies hold the dtype's values exactly
     neighbours = self_first(neighbours.to(survey.device), torch.arange(len(own), device=survey.device))
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
@@ -252,8 +255,9 @@ def denoise_tiles(
     Args:
         tiles: (input path, output path) per tile, in any format :func:`rpca_torch.data.io.read_cloud` reads.
         k: the neighbourhood size (an integer: a size chosen per tile would differ across a border).
-        work_dir: folder for the passes' points (12 or 24 bytes per point and pass; every worker of a
-            cluster must see it at this path), removed at the end.
+        work_dir: the folder in which the run makes its work folder, ``.rpca-seamless``, for the
+            passes' points (12 or 24 bytes per point and pass; every worker of a cluster must see it
+            at this path); only that folder is removed at the end.
         dtype: "float32" or "float64", the compute precision.
         device: where the filter runs.
         normals: also write the last pass's normals.
@@ -275,7 +279,7 @@ def denoise_tiles(
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
     absolute = tuple((Path(os.path.abspath(a)), Path(os.path.abspath(b))) for a, b in tiles)
-    survey = Survey(absolute, Path(os.path.abspath(work_dir)), k, o, dtype, str(device), normals)
+    survey = Survey(absolute, Path(os.path.abspath(work_dir)) / WORK_FOLDER, k, o, dtype, str(device), normals)
     return denoise_survey(survey, executor or LocalExecutor(), [True] * len(tiles) if write is None else write)
 
 

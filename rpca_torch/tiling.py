@@ -18,21 +18,22 @@ import torch
 from . import _checks
 from .batching import cloud_frame, compute_dtype
 from .functional import DenoiseOptions, DenoisePlan, RPCAResult, bias_corrected, rpca_pass, stepped
-from .neighbors import self_first, spatial_order
+from .neighbors import has_pykdtree, self_first, spatial_order, tree_query
 
 
 @torch.no_grad()
 def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1_000_000, **options: Any) -> RPCAResult:
     """:func:`rpca_torch.rpca_denoise` on one large cloud x (N, D), tile by tile.
 
-    The neighbour search is scipy's cKDTree on the CPU (the filter itself runs
+    The neighbour search is a k-d tree on the CPU (the filter itself runs
     on x's device); no gradients. Memory grows with ``max_tile_points``, not N.
 
     Takes the options of :func:`rpca_torch.rpca_denoise` (:class:`rpca_torch.DenoiseOptions`,
     checked the same way) and refuses, with the reason, those a tile cannot run exactly:
     k="auto" or "adaptive", iterations="auto" and bias_correction="auto" (whole-cloud
     statistics or per-tile choices, which would leave seams), sharpness_angle (its wider
-    neighbourhood rings), and a knn_backend other than "auto" or "kdtree".
+    neighbourhood rings), and a knn_backend other than "auto", "kdtree" or "pykdtree" (the
+    halo search is a k-d tree: pykdtree's where installed and asked for or "auto", else cKDTree).
 
     Returns:
         :class:`RPCAResult`, points and normals (N, D), as the untiled call gives.
@@ -72,13 +73,13 @@ def refuse_untileable(o: DenoiseOptions, caller: str) -> None:
         "iterations": o.iterations == "auto",
         "bias_correction": o.bias_correction == "auto",
         "sharpness_angle": o.sharpness_angle is not None,
-        "knn_backend": o.knn_backend not in ("auto", "kdtree"),
+        "knn_backend": o.knn_backend not in ("auto", "kdtree", "pykdtree"),
     }
     for name, bad in refused.items():
         if bad:
             raise ValueError(
                 f"{caller} cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
-                "cKDTree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
+                "k-d tree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
                 "and other search backends are left to rpca_denoise"
             )
 
@@ -99,25 +100,27 @@ def _tiled_passes(
     current, neighbours, normals = ((work - centre) / scale)[order], None, None  # neighbours: kept if not recomputed
     tiles = [(start, min(start + max_tile_points, num_points)) for start in range(0, num_points, max_tile_points)]
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
+    library = tree_library(o.knn_backend)
     for t in range(o.iterations):
         keep = not o.recompute_knn and neighbours is None and (t < o.iterations - 1 or bool(o.bias_correction))
         normals = None
-        filtered, normals, found = _tiled_pass(current, tiles, k, switches, neighbours, keep)
+        filtered, normals, found = _tiled_pass(current, tiles, (k, library), switches, neighbours, keep)
         neighbours = neighbours if found is None else found
         current = stepped(current, filtered, 1.0 if o.params.steps is None else o.params.steps[t])
         del filtered
     if o.bias_correction:
         normals = None
-        second, normals, _ = _tiled_pass(current, tiles, k, switches, neighbours, False)
+        second, normals, _ = _tiled_pass(current, tiles, (k, library), switches, neighbours, False)
         current = bias_corrected(current, second, o.params.bias)
     return current, normals, order
 
 
-def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool):
+def _tiled_pass(table: torch.Tensor, tiles, search: tuple[int, str], switches, reuse, keep: bool):
     """One pass F tile by tile.
 
-    One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods unless
-    ``reuse`` gives them; with ``keep``, also returns each tile's neighbourhoods (N k int64 in all).
+    One pass F over the Z-ordered table (N, D), tile by tile, searching neighbourhoods (``search``:
+    k and the tree library) unless ``reuse`` gives them; with ``keep``, also returns each tile's
+    neighbourhoods (N k int64 in all).
     """
     filtered = torch.empty_like(table)
     normals = torch.empty_like(table)
@@ -127,7 +130,7 @@ def _tiled_pass(table: torch.Tensor, tiles, k: int, switches, reuse, keep: bool)
     for t, (start, end) in enumerate(tiles):
         if reuse is None:
             tile = values[start:end].astype(np.float64)
-            neighbours, _, farthest = exact_neighbours(tile, region, k, halo)
+            neighbours, _, farthest = exact_neighbours(tile, region, *search, halo)
             neighbours = self_first(neighbours.to(table.device), torch.arange(start, end, device=table.device))
             halo = 2.0 * farthest  # the next tile, beside this one in Z-order, starts from this one's reach
         else:
@@ -144,7 +147,7 @@ def _box_of(values: np.ndarray):
     The box test runs axis by axis on contiguous columns of the compute dtype (comparing them
     with float64 bounds is exact), each axis on the survivors of the one before: 3x faster than
     testing every coordinate of every point (3e6 points, 10 tiles), and no float64 copy of the
-    whole table (at 10^7 points, 240 MB less). Points come back as float64, for cKDTree.
+    whole table (at 10^7 points, 240 MB less). Points come back as float64, for the k-d tree.
     """
     columns = np.ascontiguousarray(values.T)
 
@@ -158,8 +161,13 @@ def _box_of(values: np.ndarray):
     return region
 
 
+def tree_library(knn_backend: str) -> str:
+    """The k-d tree of a tiled search for the validated ``knn_backend`` ("auto", "kdtree" or "pykdtree")."""
+    return "pykdtree" if knn_backend in ("auto", "pykdtree") and has_pykdtree() else "kdtree"
+
+
 def exact_neighbours(
-    tile: np.ndarray, region, k: int, halo: float | None = None
+    tile: np.ndarray, region, k: int, library: str = "kdtree", halo: float | None = None
 ) -> tuple[torch.Tensor, np.ndarray, float]:
     """The exact k nearest neighbours of each point of a tile, searched in a halo around it.
 
@@ -168,6 +176,7 @@ def exact_neighbours(
         region: function (lowest (D,), highest (D,)) -> (points (R, D), ids (R,)): every point of
             the whole cloud inside that closed box (the tile's own points included), and their ids.
         k: neighbours per point, at most the whole cloud's size.
+        library: the k-d tree, "kdtree" (scipy's cKDTree) or "pykdtree" (the same neighbours).
         halo: where h starts (a guess from a neighbouring tile or an earlier pass), else at twice
             the tile's own k-th neighbour distance over a sample (which costs a tree of the tile).
 
@@ -181,16 +190,14 @@ def exact_neighbours(
         the points (R, D) of the region they were found in, and the largest k-th neighbour
         distance over the tile.
     """
-    from scipy.spatial import cKDTree
-
     lowest, highest = tile.min(0), tile.max(0)
-    halo = _halo_estimate(tile, k) if halo is None else halo
+    halo = _halo_estimate(tile, k, library) if halo is None else halo
     while True:
         points, ids = region(lowest - halo, highest + halo)
         if len(points) < k:  # a sparse corner: widen until the box holds k points at all
             halo = 2.0 * halo if halo > 0 else 1.0
             continue
-        dist, local = cKDTree(points).query(tile, k=k, workers=-1)
+        dist, local = tree_query(points, tile, k, library)
         farthest = dist.reshape(len(tile), k)[:, -1].max()
         del dist  # (n, k) float64: at 10^6 points and k = 16, 128 MB
         local = local.reshape(len(tile), k)
@@ -199,10 +206,8 @@ def exact_neighbours(
         halo = farthest  # >= each point's true k-th distance, so the next round is exact
 
 
-def _halo_estimate(tile: np.ndarray, k: int) -> float:
+def _halo_estimate(tile: np.ndarray, k: int, library: str) -> float:
     """Twice the largest k-th neighbour distance within the tile (n, D) over a sample of its points."""
-    from scipy.spatial import cKDTree
-
     sample = tile[np.random.default_rng(0).choice(len(tile), min(len(tile), 2048), replace=False)]
-    dist = cKDTree(tile).query(sample, k=min(k, len(tile)))[0]
+    dist = tree_query(tile, sample, min(k, len(tile)), library)[0]
     return 2.0 * float(np.max(dist))

@@ -88,9 +88,12 @@ def test_halo_search_equals_the_whole_cloud_search(survey):
 
     for tile in (tiles[0], tiles[7]):
         want = cKDTree(everything).query(tile, k=16)[1]
-        for guess in (None, 1e-9, 10.0):  # an estimate, far too small, far too large: the same neighbours
-            ids, _, _ = exact_neighbours(tile, region, 16, guess)
-            np.testing.assert_array_equal(np.sort(ids.numpy(), 1), np.sort(want, 1))
+        for library in ("kdtree", "pykdtree"):
+            if library == "pykdtree":
+                require_module("pykdtree")
+            for guess in (None, 1e-9, 10.0):  # an estimate, far too small, far too large: the same neighbours
+                ids, _, _ = exact_neighbours(tile, region, 16, library, guess)
+                np.testing.assert_array_equal(np.sort(ids.numpy(), 1), np.sort(want, 1))
 
 
 def las_tiles(folder, tiles):
@@ -179,7 +182,7 @@ def test_skip_existing_tiles_still_lend_their_points(survey, tmp_path):
         (["--preset", "auto"], "needs an integer --k and --iterations"),
         (["--iterations", "auto"], "needs an integer --k and --iterations"),
         (["--preset", "sharp", "--k", "16"], "no --sharpness-angle"),
-        (["--knn-backend", "grid"], "searches its halos with cKDTree"),
+        (["--knn-backend", "grid"], "searches its halos with a k-d tree"),
         (["--batch-size", "4"], "--batch-size, --workers, --preview"),
     ],
 )
@@ -246,11 +249,13 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path, cluster):
     with Client(cluster.scheduler_address) as client:
         pids = list(client.run(os.getpid).values())
     work = tmp_path / "work"
+    work.mkdir()
+    (work / "mine.txt").write_text("a user's file beside the run's work folder")
     killed = []
 
     def kill_when_a_pass_starts():
         deadline = time.monotonic() + 120
-        while not (work / "1").exists() and time.monotonic() < deadline:
+        while not (work / ".rpca-seamless" / "1").exists() and time.monotonic() < deadline:
             time.sleep(0.005)
         os.kill(pids[0], signal.SIGKILL)
         killed.append(time.monotonic())
@@ -271,7 +276,8 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path, cluster):
     records = [__import__("json").loads(line) for line in report.read_text().splitlines()]
     assert len(records) == 16 and all(r["status"] == "done" for r in records)
     names = sorted(p.name for p in (tmp_path / "dask").iterdir())
-    assert names == sorted(f"t{i}.ply" for i in range(16)), "no temporary, no work file left"
+    assert names == sorted(f"t{i}.ply" for i in range(16)), "no temporary left"
+    assert list(work.iterdir()) == [work / "mine.txt"], "only the run's own work folder is removed"
     for i in range(16):
         name = f"t{i}.ply"
         assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
