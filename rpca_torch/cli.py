@@ -686,13 +686,14 @@ def run_survey(run: Run, args: argparse.Namespace, add) -> None:
     )
     if progress is not None:
         progress.close()
-    decision = {"k": args.k, "passes": args.iterations, "noise": None, "bias_correction": not args.no_bias_correction}
+    decision = {"k": args.k, "passes": args.iterations, "bias_correction": not args.no_bias_correction}
     for (job, record), outcome in zip(settled, outcomes, strict=True):
         if run.rank:
             continue
         if record is None:
             status = "done" if outcome.error is None else "failed"
-            record = {**_record(job, status, outcome.points, outcome.seconds, outcome.error), **decision}
+            noise = {"noise": None if outcome.noise is None else float(f"{outcome.noise:.4g}")}
+            record = {**_record(job, status, outcome.points, outcome.seconds, outcome.error), **decision, **noise}
         add(record)
 
 

@@ -11,7 +11,7 @@ Conventions shared by every backend (so that they are interchangeable):
 
 Backends: ``"brute"`` (pure torch, any device, memory bounded by chunking the
 queries), ``"kdtree"`` (scipy's cKDTree on all CPU cores), ``"pykdtree"`` (pykdtree's
-OpenMP k-d tree, the same search 1.3-2.6x faster; optional extra ``rpca-torch[fast]``),
+OpenMP k-d tree, the same search 1.4-2.6x faster; optional extra ``rpca-torch[fast]``),
 ``"torch_cluster"`` (torch-cluster's ``knn``, CPU and CUDA; optional extra
 ``rpca-torch[cluster]``) and ``"grid"`` (:mod:`rpca_torch.grid`). ``"auto"`` picks by device and size, see
 :func:`resolve_backend`.

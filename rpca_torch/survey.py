@@ -39,6 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from .adaptive import AUTO_K_SAMPLE, MAD_TO_SIGMA, NOISE_NEIGHBOURS, noise_scale
 from .data.io import create_temporary, read_cloud, write_cloud
 from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
@@ -174,7 +175,7 @@ def _region(survey: Survey, frame: Frame, wave: int, bounds: Sequence[Bounds], t
 
 def filter_tile(
     survey: Survey, frame: Frame, bounds: Sequence[Bounds], wave: int, tile: int, halo: float | None = None
-) -> tuple[Bounds, float, float]:
+) -> tuple[Bounds, float, float | None, float]:
     """Task: the tile's points after pass ``wave`` (1.. survey.waves), written to the work folder.
 
     Args:
@@ -186,7 +187,8 @@ def filter_tile(
         halo: where its halo starts (from the previous pass), else an estimate.
 
     Returns:
-        the tile's new bounds (in the frame), its largest k-th neighbour distance and the task's seconds.
+        the tile's new bounds (in the frame), its largest k-th neighbour distance, its estimated
+        noise sigma in the files' units (pass 1, else None) and the task's seconds.
     """
     began = time.perf_counter()
     o, dtype = survey.options, getattr(torch, survey.dtype)
@@ -197,6 +199,7 @@ def filter_tile(
     neighbours, found_in, farthest = exact_neighbours(own.astype(np.float64), region, k, library, halo)
     table = torch.from_numpy(found_in).to(survey.device, dtype)  # the float64 copies hold the dtype's values exactly
     neighbours = self_first(neighbours.to(survey.device), torch.arange(len(own), device=survey.device))
+    noise = _noise_level(table, neighbours) * frame.radius if wave == 1 else None
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
     filtered, normals = rpca_pass(table, neighbours, *switches)
     current = table[: len(own)]
@@ -208,7 +211,19 @@ def filter_tile(
     _save(_wave_path(survey, wave, tile), points)
     if wave == survey.waves:
         _save(survey.work / "normals" / f"{tile}.npy", normals.cpu().numpy())
-    return _bounds(points), farthest, time.perf_counter() - began
+    return _bounds(points), farthest, noise, time.perf_counter() - began
+
+
+def _noise_level(table: torch.Tensor, neighbours: torch.Tensor) -> float:
+    """A tile's noise sigma, as the command line estimates a file's (its INFO record and --report).
+
+    MAD_TO_SIGMA times the median distance of every stride-th of the tile's points (rows of
+    neighbours (n, k), Z-ordered) to the plain PCA plane of its first NOISE_NEIGHBOURS neighbours
+    among the points of table (R, D).
+    """
+    sample = torch.arange(0, len(neighbours), len(neighbours) // AUTO_K_SAMPLE + 1, device=neighbours.device)
+    residual, _ = noise_scale(table, neighbours[sample, :NOISE_NEIGHBOURS])
+    return MAD_TO_SIGMA * float(residual.median())
 
 
 def write_tile(survey: Survey, frame: Frame, tile: int) -> tuple[int, float]:
@@ -285,11 +300,12 @@ def denoise_tiles(
 
 @dataclass
 class TileRecord:
-    """How a tile fared: points, seconds of its tasks so far, and the error that stopped it."""
+    """How a tile fared: points, seconds of its tasks so far, its noise sigma, and the error that stopped it."""
 
     points: int = 0
     seconds: float = 0.0
     error: str | None = None
+    noise: float | None = None  # the estimated noise sigma of its points, in the files' units
 
 
 def denoise_survey(survey: Survey, executor: Executor, write: Sequence[bool]) -> list[TileRecord]:
@@ -353,8 +369,9 @@ def _run_waves(
                 record.error = record.error or why
             return False
         for t, (result, _) in zip(busy, outcomes, strict=True):
-            bounds[t], farthest, seconds = result
+            bounds[t], farthest, noise, seconds = result
             halos[t] = 2.0 * farthest
+            records[t].noise = records[t].noise if noise is None else noise
             records[t].seconds += seconds
     return True
 

@@ -103,7 +103,7 @@ def _tiled_passes(
     library = tree_library(o.knn_backend)
     for t in range(o.iterations):
         keep = not o.recompute_knn and neighbours is None and (t < o.iterations - 1 or bool(o.bias_correction))
-        normals = None
+        normals = None  # the previous pass's are not needed while this one runs
         filtered, normals, found = _tiled_pass(current, tiles, (k, library), switches, neighbours, keep)
         neighbours = neighbours if found is None else found
         current = stepped(current, filtered, 1.0 if o.params.steps is None else o.params.steps[t])

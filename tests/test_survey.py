@@ -121,6 +121,9 @@ def test_las_tiles_keep_their_attributes_and_an_empty_tile_stays_empty(survey, t
     records = [__import__("json").loads(line) for line in report.read_text().splitlines()]
     assert [r["points"] for r in records] == [len(t) for t in tiles]
     assert all(r["status"] == "done" and r["k"] == 16 and r["passes"] == 1 for r in records)
+    # each tile's noise sigma, estimated as for one file: the scene's 0.002, read low by the 16-point planes
+    noise = [r["noise"] for i, r in enumerate(records) if len(tiles[i])]
+    assert all(0.001 < n < 0.003 for n in noise) and records[2]["noise"] is None
     for i, tile in enumerate(tiles):
         source, written = read_cloud(tmp_path / "las" / f"t{i}.las", True), read_cloud(out / f"t{i}.las", True)
         assert written.points.shape == tile.shape
@@ -151,7 +154,7 @@ def test_a_failed_pass_stops_the_run_and_writes_nothing(survey, tmp_path, monkey
     folder, _ = survey
     real = survey_module.filter_tile
 
-    def failing(survey, frame, bounds, wave, tile, halo):
+    def failing(survey, frame, bounds, wave, tile, halo):  # filter_tile's signature
         if tile == 4:
             raise MemoryError("out of memory")
         return real(survey, frame, bounds, wave, tile, halo)
