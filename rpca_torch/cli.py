@@ -34,6 +34,7 @@ from ._types import KNN_BACKENDS, WEIGHTINGS
 from .data.io import FORMATS, CloudFileError, create_temporary, read_cloud, remove_stale_temporaries, write_cloud
 from .functional import CloudDecision, DenoiseOptions, rpca_denoise
 from .module import PRESETS
+from .survey import unit_frame
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 # The options a --preset sets; the command line's own flags for them override it.
@@ -930,9 +931,7 @@ def _describe(record: dict) -> str:
 
 def _unit_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Bounding-box centre (3,) and largest half-width of points (N, 3), without overflow."""
-    lowest, highest = points.min(0), points.max(0)
-    radius = float((highest / 2 - lowest / 2).max())
-    return lowest / 2 + highest / 2, radius if radius > 0 else 1.0
+    return unit_frame(points.min(0), points.max(0))
 
 
 def _record(job: Job, status: str, points: int = 0, seconds: float = 0.0, error: str | None = None) -> dict:
