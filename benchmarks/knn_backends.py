@@ -88,24 +88,27 @@ def main() -> None:
     single = {n: times for batch, n, times, _ in rows if batch == 1 and n >= 10_000}
     smallest = min(single)
     lines += ["", f"Time per point against N = {smallest} (single clouds; flat is linear):", ""]
-    for backend in [b for b in ("kdtree", "grid") if b in backends]:
+    for backend in [b for b in ("kdtree", "pykdtree", "grid") if b in backends]:
         ratios = ", ".join(
             f"{n}: {single[n][backend] / n / (single[smallest][backend] / smallest):.2f}" for n in sorted(single)
         )
         lines.append(f"- {backend}: {ratios}")
     if 1_000_000 in single and "kdtree" in backends:
-        lines.append(f"- grid / kdtree at 10^6 points: {single[1_000_000]['grid'] / single[1_000_000]['kdtree']:.2f}")
+        for other in [b for b in ("grid", "pykdtree") if b in backends]:
+            ratio = single[1_000_000][other] / single[1_000_000]["kdtree"]
+            lines.append(f"- {other} / kdtree at 10^6 points: {ratio:.2f}")
     lines += [
         "",
         "The grid search (`rpca_torch/grid.py`) is pure torch and runs on any device; on this CPU it is slower",
-        "than cKDTree and `auto` does not pick it here; on CUDA without torch-cluster `auto` takes it from",
+        "than the k-d trees and `auto` does not pick it here; on CUDA without torch-cluster `auto` takes it from",
         "CUDA_GRID_MIN_POINTS points, an estimate until a GPU run measures the crossover.",
         "",
-        '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): torch-cluster, when installed, for clouds of up to',
-        "1024 points (it wins on batches of many small clouds; on single clouds of 512-1024 points it ties with",
-        "cKDTree); without it brute force up to 256 points; cKDTree for everything larger, where it is about 2x",
-        "faster than torch-cluster. Brute force grows quadratically and is only a fallback beyond a few hundred "
-        "points.",
+        '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): pykdtree, where installed, for every cloud of',
+        "more than 256 points (the same neighbours as cKDTree, the fastest here at every size and layout). Without",
+        "it: torch-cluster, when installed, for clouds of up to 1024 points (it wins on batches of many small",
+        "clouds; on single clouds of 512-1024 points it ties with cKDTree), else brute force up to 256 points;",
+        "cKDTree for everything larger, about 2x faster than torch-cluster. Brute force grows quadratically and is",
+        "only a fallback beyond a few hundred points.",
     ]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines) + "\n")

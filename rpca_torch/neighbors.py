@@ -61,25 +61,24 @@ def resolve_backend(backend: str, device: torch.device, max_points: int) -> str:
     """The backend that ``backend`` means for a batch on ``device`` whose largest cloud has ``max_points``.
 
     ``"auto"``: on CUDA, torch-cluster when installed, else brute force up to
-    CUDA_GRID_MIN_POINTS points and the grid search beyond. On CPU, for clouds
-    of up to 1024 points torch-cluster when installed (about
-    2x faster than cKDTree on batches of small clouds), else brute force up to
-    256 points; beyond, pykdtree when installed, else scipy's cKDTree, 2x faster
-    than torch-cluster from 16K points on (docs/knn_backends.md). pykdtree's
-    search takes 0.38x cKDTree's time on 2048 points, 0.70x on 10^5 and 0.72x on
-    10^6 (build and query, k 16, Z-ordered, float64, this 2-core CPU), with the
-    same neighbours.
+    CUDA_GRID_MIN_POINTS points and the grid search beyond. On CPU, pykdtree when
+    installed for clouds of more than 256 points: the fastest backend at every size
+    and layout measured, from single clouds of 256 points to 10^6 and batches of
+    256 x 256 (docs/knn_backends.md), with cKDTree's neighbours. Without it, for
+    clouds of up to 1024 points torch-cluster when installed (faster than cKDTree
+    on batches of small clouds), else brute force up to 256 points; beyond,
+    scipy's cKDTree, 2x faster than torch-cluster from 16K points on.
     """
     if backend == "auto":
         if device.type == "cuda":
             if has_torch_cluster():
                 return "torch_cluster"
             return "grid" if max_points >= CUDA_GRID_MIN_POINTS else "brute"
+        if max_points > CPU_BRUTE_MAX_POINTS and has_pykdtree():
+            return "pykdtree"
         if max_points <= CPU_TORCH_CLUSTER_MAX_POINTS and has_torch_cluster():
             return "torch_cluster"
-        if max_points <= CPU_BRUTE_MAX_POINTS:
-            return "brute"
-        return "pykdtree" if has_pykdtree() else "kdtree"
+        return "brute" if max_points <= CPU_BRUTE_MAX_POINTS else "kdtree"
     if backend == "pykdtree" and not has_pykdtree():
         raise ImportError("knn backend 'pykdtree' needs the pykdtree package: pip install 'rpca-torch[fast]'")
     if backend == "torch_cluster" and not has_torch_cluster():

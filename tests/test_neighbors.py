@@ -166,7 +166,8 @@ class TestAuto:
         assert resolve_backend("auto", cpu, 100_000) == "kdtree"
         monkeypatch.setattr(nb, "has_pykdtree", lambda: True)
         assert resolve_backend("auto", cpu, 100_000) == "pykdtree"
-        assert resolve_backend("auto", cpu, 1000) == "torch_cluster"
+        assert resolve_backend("auto", cpu, 1000) == "pykdtree"
+        assert resolve_backend("auto", cpu, 100) == "torch_cluster"
 
     def test_auto_on_cuda_without_running_cuda(self, monkeypatch):
         import rpca_torch.neighbors as nb
