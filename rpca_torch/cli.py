@@ -31,7 +31,15 @@ import numpy as np
 import torch
 
 from ._types import KNN_BACKENDS, WEIGHTINGS
-from .data.io import FORMATS, CloudFileError, create_temporary, read_cloud, remove_stale_temporaries, write_cloud
+from .data.io import (
+    FORMATS,
+    CloudFileError,
+    create_temporary,
+    read_cloud,
+    remove_stale_temporaries,
+    replaced_atomically,
+    write_cloud,
+)
 from .functional import CloudDecision, DenoiseOptions, rpca_denoise
 from .module import PRESETS
 from .survey import unit_frame
@@ -307,17 +315,12 @@ def plan(args: argparse.Namespace) -> Run:
     report = Report(args.report) if args.report and rank == 0 else None  # before meeting: a refusal ends every rank
     try:
         group = _rendezvous(args.rendezvous_timeout, world) if world > 1 else None
-    except UsageError:
-        if report is not None:
-            report.discard()
-        raise
-    device = torch.device(f"cuda:{local_rank}") if args.device == torch.device("cuda") and world > 1 else args.device
-    try:
         client = _dask_client(args.scheduler, args.rendezvous_timeout, world) if args.scheduler else None
     except UsageError:
         if report is not None:
             report.discard()
         raise
+    device = torch.device(f"cuda:{local_rank}") if args.device == torch.device("cuda") and world > 1 else args.device
     return Run(jobs, unusable, rank, world, device, report, group, client)
 
 
@@ -847,13 +850,8 @@ def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str
     """
     from .render import before_after
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = create_temporary(path)
-    try:
+    with replaced_atomically(path) as temporary:
         before_after(temporary, before, after, title)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
 
 
 def _denoise_batch(clouds, k, device, dtype, switches, want_normals):

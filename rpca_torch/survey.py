@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from .adaptive import AUTO_K_SAMPLE, MAD_TO_SIGMA, NOISE_NEIGHBOURS, noise_scale
-from .data.io import create_temporary, read_cloud, write_cloud
+from .data.io import read_cloud, replaced_atomically, write_cloud
 from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
 from .tiling import exact_neighbours, refuse_untileable, tree_library
@@ -106,14 +106,8 @@ def _wave_path(survey: Survey, wave: int, tile: int) -> Path:
 
 def _save(path: Path, array: np.ndarray) -> None:
     """Write array as .npy at path through a temporary renamed into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = create_temporary(path)
-    try:
-        with open(temporary, "wb") as file:
-            np.save(file, array)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
+    with replaced_atomically(path) as temporary, open(temporary, "wb") as file:
+        np.save(file, array)
 
 
 def _bounds(points: np.ndarray) -> Bounds:

@@ -18,7 +18,8 @@ from __future__ import annotations
 import os
 import re
 import secrets
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -108,21 +109,31 @@ def write_cloud(path: PathLike, cloud: PointCloudFile, points: np.ndarray, norma
     points = np.asarray(points, dtype=np.float64)
     if not np.isfinite(points).all():
         raise CloudFileError("refusing to write non-finite coordinates")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = create_temporary(path)
-    try:
+    with replaced_atomically(path) as temporary:
         if needs_conversion(cloud, path):
             write_converted(temporary, cloud, points, normals)
         else:
             _WRITERS[kind](temporary, cloud, points, normals)
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
 
 
 def _temporary_prefix(path: Path) -> str:
     return os.fsdecode(os.fsencode("." + path.name)[:_TEMPORARY_NAME_BYTES])
+
+
+@contextmanager
+def replaced_atomically(path: Path) -> Iterator[Path]:
+    """A new temporary beside ``path`` to write; renamed to ``path`` when the block ends, removed if it raises.
+
+    The folder is created where missing. Every file the package writes goes this way (outputs,
+    previews, a survey's work files), so no reader sees a partial file under ``path``.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = create_temporary(path)
+    try:
+        yield temporary
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
 
 
 def create_temporary(path: Path) -> Path:
