@@ -1,6 +1,4 @@
-"""Neighbourhood sizes and the noise level, estimated from the data.
-
-The sizes are per cloud for k="auto" and per point for k="adaptive".
+"""Per-point neighbourhood sizes (k="adaptive") and the noise level, estimated from the data.
 
 Both come from plain (uniform) PCA of prefixes of the sorted neighbourhoods: the k nearest
 neighbours of a point, sorted by distance, contain its k' nearest for every k' < k, so all
@@ -20,26 +18,8 @@ from .linalg import eigvalsh3, smallest_eigenpair
 # "residual": a neighbourhood fits the noise while its plane residual is at most this many times
 # the cloud's median (measured on the mesh samples of benchmarks/quality.py, docs/beyond.md).
 RESIDUAL_SLACK = 2.0
-# k="auto" (choose_cloud_sizes): per cloud, the largest of AUTO_K_CANDIDATES at which the
-# AUTO_K_QUANTILE of the points' plane residuals is at most a slack times the cloud's median
-# residual at AUTO_K_REFERENCE neighbours (the noise floor). The slack is AUTO_K_SLACK, or
-# AUTO_K_SLACK_NOISY for a cloud whose input is noise-bound: the median ratio of the two smallest
-# eigenvalues at AUTO_K_ISOTROPY_SIZE neighbours is at least AUTO_K_ISOTROPY (the neighbourhoods
-# are nearly as thick as they are wide, so the floor at 12 underestimates the noise).
-# Calibrated on synthetic shapes and the training meshes (bunny, cow, spot) only: docs/auto_k.md.
-AUTO_K_CANDIDATES = (8, 12, 16, 24, 32, 48, 64, 96)
-AUTO_K_REFERENCE = 12
-AUTO_K_QUANTILE = 0.9
-AUTO_K_SLACK = 4.0
-AUTO_K_SLACK_NOISY = 8.0
-AUTO_K_ISOTROPY_SIZE = 24
-AUTO_K_ISOTROPY = 0.4
-# With iterations="auto", a noise-bound cloud gets a second pass (never more) where the size
-# chosen on the first pass's output is at least AUTO_K_KEEP_GOING of the first's.
-AUTO_K_KEEP_GOING = 2 / 3
-AUTO_K_MAX_PASSES = 2
-# Rows per cloud (about) whose residuals k="auto" measures; more change the quantiles little.
-AUTO_K_SAMPLE = 16384
+# Rows per cloud (about) whose residuals the noise level is measured on; more change the medians little.
+NOISE_SAMPLE = 16384
 # The median absolute deviation of a Gaussian times this is its standard deviation.
 MAD_TO_SIGMA = 1.4826
 # The noise level reported per cloud: from the plane residuals of the 16 nearest (the paper's k).
@@ -126,60 +106,6 @@ def choose_sizes(
     else:
         best = torch.where(allowed, scores, float("inf")).argmin(1)
     return torch.minimum(sizes[best], available)
-
-
-def choose_cloud_sizes(
-    eigenvalues: torch.Tensor,
-    candidates: Sequence[int],
-    available: torch.Tensor,
-    cloud: torch.Tensor,
-    num_clouds: int,
-    noisy: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The neighbourhood size k="auto" uses for each cloud, and each cloud's regime.
-
-    Per cloud (num_clouds,), the size k="auto" uses: the largest candidate whose residual quantile
-    the cloud's noise floor explains (module constants above); the smallest candidate if none does.
-
-    Args:
-        eigenvalues: (M, C, D) ascending covariance eigenvalues of each row's first s neighbours
-            for each candidate s (:func:`prefix_eigenvalues`).
-        candidates: the C ascending sizes, AUTO_K_REFERENCE and AUTO_K_ISOTROPY_SIZE among them.
-        available: (M,) real neighbours of each row; a cloud's sizes stop at its fewest.
-        cloud: (M,) cloud id of each row.
-        num_clouds: B, the number of clouds (ids 0 to B - 1).
-        noisy: (num_clouds,) bool, each cloud's regime; None: decide it from these eigenvalues
-            (a cloud keeps the regime of its input for every pass).
-
-    Returns:
-        the sizes (num_clouds,) and the regimes (num_clouds,) bool, True where noise-bound.
-
-    Noise makes the residual flat in k, curvature makes it grow like k^2: a quantile near the top
-    (not the median) stops the growth at the edges and thin parts that a minority of points sit on.
-    """
-    candidates = list(candidates)
-    lam = eigenvalues.clamp(min=0)
-    residuals = lam[..., 0]
-    sizes = torch.full((num_clouds,), candidates[0], dtype=torch.long, device=residuals.device)
-    decide = noisy is None
-    noisy = torch.zeros(num_clouds, dtype=torch.bool, device=residuals.device) if decide else noisy.clone()
-    for b in cloud.unique().tolist():
-        mine = cloud == b
-        rows = residuals[mine]
-        if decide:
-            wide = lam[mine, candidates.index(AUTO_K_ISOTROPY_SIZE)]
-            noisy[b] = bool(
-                (wide[:, 0] / wide[:, 1].clamp(min=torch.finfo(wide.dtype).tiny)).median() >= AUTO_K_ISOTROPY
-            )
-        floor = rows[:, candidates.index(AUTO_K_REFERENCE)].median()
-        # kthvalue, not torch.quantile, which refuses more than 2^24 elements.
-        rank = max(1, min(len(rows), round(AUTO_K_QUANTILE * len(rows))))
-        high = rows.kthvalue(rank, dim=0).values  # (C,)
-        fits = (high <= (AUTO_K_SLACK_NOISY if bool(noisy[b]) else AUTO_K_SLACK) * floor).tolist()
-        most = int(available[mine].min())
-        chosen = [c for c, ok in zip(candidates, fits, strict=True) if ok and c <= most]
-        sizes[b] = max(chosen) if chosen else min(candidates[0], most)
-    return sizes, noisy
 
 
 def truncate(neighbours: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:

@@ -16,16 +16,10 @@ from torch.profiler import record_function
 from . import _checks
 from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
 from .adaptive import (
-    AUTO_K_CANDIDATES,
-    AUTO_K_ISOTROPY_SIZE,
-    AUTO_K_KEEP_GOING,
-    AUTO_K_MAX_PASSES,
-    AUTO_K_REFERENCE,
-    AUTO_K_SAMPLE,
     MAD_TO_SIGMA,
     NOISE_NEIGHBOURS,
+    NOISE_SAMPLE,
     candidate_scores,
-    choose_cloud_sizes,
     choose_sizes,
     cloud_medians,
     noise_scale,
@@ -36,6 +30,7 @@ from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mas
 from .interop import is_pointclouds
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
+from .selection import RECORRUPTION_DRAWS, crop, identity_error, noise_sigma, normal_residual, recorrupted
 from .stages import (
     Strength,
     feature_shift,
@@ -56,6 +51,15 @@ DEFAULT_CHUNK_SIZE = 1 << 16
 
 DEFAULT_K_CANDIDATES = (8, 12, 16, 24, 32, 48)  # k="adaptive"; k="auto" has AUTO_K_CANDIDATES
 K_MODES = ("auto", "adaptive")
+# k="auto" (rpca_torch.selection): per cloud, the candidate size and pass count (with
+# iterations="auto"; else the given count) of least recorrupted error; the sizes are tried in
+# ascending order until, for every cloud, the error has risen AUTO_K_RISES times in a row after a
+# size that beat leaving the cloud as it is by AUTO_K_MARGIN (a filter that does nothing scores
+# identity_error; at sizes too small for the noise the error is flat near it and may rise by chance).
+AUTO_K_CANDIDATES = (8, 12, 16, 24, 32, 48, 64, 96)
+AUTO_PASSES = (1, 2)
+AUTO_K_RISES = 2
+AUTO_K_MARGIN = 0.98
 # iterations="auto": a cloud is done when its noise ratio (noise level over neighbourhood radius)
 # falls below AUTO_NOISE_RATIO, or stalls (falls by less than 1 - AUTO_STALL in a pass) below
 # AUTO_BIAS_RATIO, within AUTO_MAX_ITERATIONS passes; bias_correction="auto" corrects a cloud whose
@@ -108,11 +112,11 @@ class DenoiseOptions:
     command line's defaults follow from this class.
 
     k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses
-        all of them); "auto": per cloud and per pass, the largest of ``k_candidates``
-        (default AUTO_K_CANDIDATES) whose plane residuals the cloud's noise floor explains
-        (:func:`rpca_torch.adaptive.choose_cloud_sizes`; :func:`auto_k` reports it), the
-        bias correction's pass keeping its pass's size; or "adaptive": per point, the best
-        of ``k_candidates`` (default DEFAULT_K_CANDIDATES) by ``k_criterion``.
+        all of them); "auto": per cloud, the one of ``k_candidates`` (default
+        AUTO_K_CANDIDATES), for every pass and the bias correction's, whose error the
+        recorruption estimate of :mod:`rpca_torch.selection` finds least, every other option as
+        given (:func:`auto_k` reports it); or "adaptive": per point, the best of
+        ``k_candidates`` (default DEFAULT_K_CANDIDATES) by ``k_criterion``.
     weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
     shift: apply the feature-preserving shift along the normal (off: p' = p_w).
     shrink: apply the shrinkage prevention (off: the output is p').
@@ -121,11 +125,9 @@ class DenoiseOptions:
         beta = 1 for a cloud whose estimated noise ratio (noise level over
         neighbourhood radius) ends below AUTO_BIAS_RATIO, else 0.
     iterations: passes T of F before the bias correction (1: the paper), or
-        "auto", per cloud: with k="auto", a second pass (at most AUTO_K_MAX_PASSES) for a
-        noise-bound cloud where the size chosen on the first pass's output is at least
-        AUTO_K_KEEP_GOING of the first's (the noise still sets the residual); with an integer k,
-        passes until the noise ratio falls below AUTO_NOISE_RATIO or stops falling (that
-        pass is undone), at most AUTO_MAX_ITERATIONS.
+        "auto", per cloud: with k="auto", the count of AUTO_PASSES chosen with the size, by
+        the same estimate; with an integer k, passes until the noise ratio falls below
+        AUTO_NOISE_RATIO or stops falling (that pass is undone), at most AUTO_MAX_ITERATIONS.
     knn_backend: "auto", "brute", "kdtree", "pykdtree", "torch_cluster" or "grid" (see :func:`rpca_torch.knn`).
     eigen_solver: "auto" (closed form for D = 3, else eigh), "eigh" or "closed_form";
         both share one tie-safe backward.
@@ -437,8 +439,9 @@ def auto_k(
     *,
     k_candidates: Sequence[int] | None = None,
     knn_backend: str = "auto",
+    **options: Any,
 ) -> torch.Tensor:
-    """The neighbourhood size ``rpca_denoise(x, k="auto")`` gives each cloud's first pass.
+    """The neighbourhood size ``rpca_denoise(x, k="auto")`` gives each cloud.
 
     Args:
         x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``.
@@ -446,9 +449,11 @@ def auto_k(
         batch: (N,) sorted cloud id of each point of a packed input.
         k_candidates: the sizes to choose from (default ``AUTO_K_CANDIDATES``).
         knn_backend: as in :func:`rpca_denoise`.
+        **options: the other options of the filter the size is chosen for (:class:`DenoiseOptions`),
+            ``iterations="auto"`` (the preset's) by default.
 
     Returns:
-        (B,) int64, one size per cloud (B = 1 for a single cloud); a cloud of fewer than D points
+        (B,) int64, one size per cloud (B = 1 for a single cloud); a cloud of fewer than D + 1 points
         gets the smallest candidate.
 
     >>> g = torch.Generator().manual_seed(0)
@@ -459,15 +464,13 @@ def auto_k(
     True
     """
     _checks.check_points(x)
-    plan = DenoisePlan.validated(k="auto", k_candidates=k_candidates, knn_backend=knn_backend)
+    options.setdefault("iterations", "auto")
+    plan = DenoisePlan.validated(k="auto", k_candidates=k_candidates, knn_backend=knn_backend, **options)
     lengths = _checks.check_lengths(lengths, x)
     batch = _checks.check_batch(batch, x)
     padded, lengths, _ = to_padded(x, lengths, batch)
     _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
-    if padded.numel() == 0:
-        return torch.full((padded.shape[0],), plan.candidates[0], dtype=torch.long, device=x.device)
-    batch = _Batch(padded.detach(), lengths, plan)
-    return batch.auto_sizes(batch.layout.table, batch.neighbourhoods(batch.layout.table))[0]
+    return _auto_settings(padded.detach().to(compute_dtype(padded.dtype)), lengths, plan)[0]
 
 
 @dataclass(frozen=True)
@@ -545,9 +548,7 @@ def _checked_sizes(k, k_candidates, k_criterion) -> tuple[int, str, tuple[int, .
     if not candidates:
         raise ValueError("k_candidates must hold at least one size")
     _checks.check_choice(k_criterion, K_CRITERIA, "k_criterion")
-    # k="auto" also measures its noise floor and its regime (AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE).
-    search = max(candidates[-1], AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE) if k == "auto" else candidates[-1]
-    return search, k, candidates
+    return candidates[-1], k, candidates
 
 
 # The weights' exponent beyond which (floor / d)^alpha underflows for ordinary neighbourhoods;
@@ -666,32 +667,13 @@ class _Batch:
                 )
         return idx
 
-    def auto_sizes(self, current: torch.Tensor, neighbours: torch.Tensor, noisy: torch.Tensor | None = None):
-        """Choose each cloud's size for the next pass (k="auto").
-
-        k="auto": per cloud (B,), the size of the next pass (one of plan.candidates) from the
-        residuals on ``current`` (B N, D) in ``neighbours`` (M, K, K at least the largest size
-        measured), and its regime (B,) bool (:func:`rpca_torch.adaptive.choose_cloud_sizes`;
-        ``noisy`` None decides it).
-        """
-        plan, lengths = self.plan, self.layout.active_lengths
-        sizes = sorted({*plan.candidates, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE})
-        sample = self.sample_rows()
-        eigenvalues = _prefix_eigenvalues(current, neighbours[sample], sizes, plan.chunk_size)
-        picked, noisy = choose_cloud_sizes(
-            eigenvalues, sizes, (neighbours[sample] >= 0).sum(1), self.cloud_of_row[sample], len(lengths), noisy
-        )
-        # Only the candidates may be chosen; the reference sizes are measured, not offered.
-        allowed = torch.as_tensor(plan.candidates, device=picked.device)
-        return allowed[(allowed[None, :] <= picked[:, None]).sum(1).clamp(min=1) - 1], noisy
-
     def sample_rows(self) -> torch.Tensor:
         """A sample of each cloud's filtered rows.
 
-        (S,) indices of about AUTO_K_SAMPLE filtered rows per cloud, every stride-th in Z-order:
+        (S,) indices of about NOISE_SAMPLE filtered rows per cloud, every stride-th in Z-order:
         a cloud's statistics need a sample of its rows, not all.
         """
-        stride = (self.layout.active_lengths // AUTO_K_SAMPLE + 1)[self.cloud_of_row]
+        stride = (self.layout.active_lengths // NOISE_SAMPLE + 1)[self.cloud_of_row]
         return ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
 
     def noise_levels(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
@@ -776,9 +758,8 @@ class _PassState:
     """Where the passes stand.
 
     Per row (M,): ratio (the noise ratio, where estimated), running (the row's cloud still iterates), passes (kept so
-    far, for the log); per cloud (B,): sizes (k="auto": the size of the last kept pass, which the bias correction's
-    pass keeps: the bootstrap estimates the bias of the same operator) and noisy (its regime). neighbours: the full
-    search.
+    far, for the log); per cloud (B,): sizes (k="auto": the chosen size, which the bias correction's pass keeps too:
+    the bootstrap estimates the bias of the same operator). neighbours: the full search.
     """
 
     current: torch.Tensor
@@ -786,18 +767,23 @@ class _PassState:
     neighbours: torch.Tensor
     ratio: torch.Tensor | None
     sizes: torch.Tensor | None
-    noisy: torch.Tensor | None
     running: torch.Tensor
     passes: torch.Tensor
     noise: torch.Tensor | None = None  # (B,) the input's noise sigma, estimated only for the INFO log
 
 
-def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
-    """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D)."""
+def _denoise_padded(
+    x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, log: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D).
+
+    log: one INFO record per cloud (where INFO is enabled); off for k="auto"'s trial runs.
+    """
     if x.numel() == 0:
         return x.clone(), torch.zeros_like(x)
+    settings = _auto_settings(x.detach().to(compute_dtype(x.dtype)), lengths, plan) if plan.k_mode == "auto" else None
     batch = _Batch(x, lengths, plan)
-    state = _iterate(batch, plan)
+    state = _iterate(batch, plan, settings, log)
     corrected = (
         torch.full_like(state.running, bool(plan.bias_correction))
         if plan.bias_correction != "auto"
@@ -814,6 +800,69 @@ def _denoise_padded(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -
         else:
             current = bias_corrected(current, second, plan.params.bias)
     return batch.restore(x, current, normals)
+
+
+def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
+    """k="auto": each cloud's size and pass count (B,) of least recorrupted error (:mod:`rpca_torch.selection`).
+
+    Args:
+        x: (B, N, D) the padded batch, detached, in its compute dtype.
+        lengths: (B,) real points per cloud.
+        plan: the call's plan; each trial runs it with a fixed size and pass count.
+
+    Every trial runs on all clouds at once, on their crops; a cloud too small to filter keeps the
+    smallest candidate (and the first pass count).
+    """
+    with torch.no_grad():
+        crops, crop_lengths, counted = _crops(x, lengths)
+        sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+        counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
+        given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
+        least = torch.full_like(sigma, math.inf)
+        sizes = torch.full(sigma.shape, plan.candidates[0], dtype=torch.long, device=x.device)
+        passes = torch.full_like(sizes, counts[0])
+        for count in counts:
+            best_here, rises = torch.full_like(sigma, math.inf), torch.zeros_like(sizes)
+            for k in plan.candidates:
+                trial = DenoisePlan.validated(**{**given, "k": k, "iterations": count})
+                error = _recorrupted_error(crops, crop_lengths, counted, sigma, trial)
+                better = error < least
+                least, sizes, passes = (
+                    torch.where(better, error, least),
+                    torch.where(better, k, sizes),
+                    torch.where(better, count, passes),
+                )
+                past_nothing = best_here < AUTO_K_MARGIN * identity_error(sigma)
+                rises = torch.where((error < best_here) | ~past_nothing, 0, rises + 1)
+                best_here = torch.minimum(best_here, torch.nan_to_num(error, nan=math.inf))
+                # Nothing to choose for a cloud too small to filter or without noise: the first trial stands.
+                settled = (rises >= AUTO_K_RISES) | error.isnan() | (sigma == 0)
+                if bool(settled.all()):
+                    break
+        return sizes, passes
+
+
+def _crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each cloud's crop (:func:`rpca_torch.selection.crop`), padded: points (B, C, D), lengths (B,), counted (B, C)."""
+    picked = [crop(x[b, :n]) for b, n in enumerate(lengths.tolist())]
+    crop_lengths = torch.as_tensor([len(index) for index, _ in picked], device=x.device)
+    width = int(crop_lengths.max()) if len(picked) else 0
+    crops = x.new_zeros(len(picked), width, x.shape[-1])
+    counted = torch.zeros(len(picked), width, dtype=torch.bool, device=x.device)
+    for b, (index, core) in enumerate(picked):
+        crops[b, : len(index)] = x[b, index]
+        counted[b, : len(index)] = core
+    return crops, crop_lengths, counted
+
+
+def _recorrupted_error(crops, crop_lengths, counted, sigma, trial: DenoisePlan) -> torch.Tensor:
+    """Per cloud (B,), the trial plan's recorrupted error on the crops (B, C, D), averaged over the draws."""
+    errors = []
+    for draw in range(RECORRUPTION_DRAWS):
+        first, second = recorrupted(crops, crop_lengths, sigma, draw)
+        points, normals = _denoise_padded(first, crop_lengths, trial, log=False)
+        errors.append(normal_residual(points, normals, second, counted))
+    return torch.stack(errors).mean(0)
 
 
 def stepped(current: torch.Tensor, filtered: torch.Tensor, step: Strength) -> torch.Tensor:
@@ -836,35 +885,38 @@ def bias_corrected(current: torch.Tensor, second: torch.Tensor, bias: Strength) 
     return current + bias * (current - second)
 
 
-def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
+def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool) -> _PassState:
     """Run the passes before the bias correction.
 
-    The passes before the bias correction: plan.iterations of them, or as iterations="auto" decides
-    (with k="auto" by the sizes, :func:`_auto_k_goes_on`; else by the noise ratio, :func:`_ratio_stop`).
+    The passes before the bias correction: plan.iterations of them; with k="auto" each cloud's own
+    size and count (``settings``, per cloud (B,) each); or, for iterations="auto" with an integer k,
+    as the noise ratio decides (:func:`_ratio_stop`).
     """
     table = batch.layout.table
-    neighbours = batch.neighbourhoods(table)
-    sizes, noisy = batch.auto_sizes(table, neighbours) if plan.k_mode == "auto" else (None, None)
+    sizes, counts = settings if settings is not None else (None, None)
+    neighbours = batch.neighbourhoods(table, int(sizes.max()) if sizes is not None and len(sizes) else None)
     auto_iterations = plan.iterations == "auto"
     ratio_stops = auto_iterations and sizes is None
     needs_ratio = ratio_stops or plan.bias_correction == "auto"
     rows = len(batch.cloud_of_row)
-    noise = batch.noise_levels(table, neighbours) if _log.isEnabledFor(logging.INFO) else None
+    noise = batch.noise_levels(table, neighbours) if log and _log.isEnabledFor(logging.INFO) else None
     state = _PassState(
         table,
         torch.zeros_like(table),
         neighbours,
         batch.noise_ratio(table, batch.sized(neighbours, sizes)) if needs_ratio else None,
         sizes,
-        noisy,
         torch.ones(rows, dtype=torch.bool, device=table.device),
         torch.zeros(rows, dtype=torch.long, device=table.device),
         noise,
     )
-    most = (AUTO_K_MAX_PASSES if sizes is not None else AUTO_MAX_ITERATIONS) if auto_iterations else plan.iterations
+    if counts is not None:
+        most = int(counts.max()) if len(counts) else 0
+    else:
+        most = AUTO_MAX_ITERATIONS if auto_iterations else plan.iterations
     for t in range(most):
-        if sizes is not None and t > 0 and not _auto_k_goes_on(batch, plan, state, auto_iterations):
-            break
+        if counts is not None:
+            state.running = counts[batch.cloud_of_row] > t
         last = _PassState(**vars(state)) if ratio_stops else None  # what a stalled pass returns to
         state.passes = state.passes + state.running
         filtered, normals = batch.filter_pass(state.current, batch.sized(state.neighbours, state.sizes))
@@ -877,11 +929,8 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
             )
         state.current, state.normals = filtered, normals
         if plan.recompute_knn:
-            # Only the bias correction's pass follows (it keeps the sizes): no wider search is needed.
-            final = not auto_iterations and t == plan.iterations - 1
-            width = int(state.sizes.max()) if final and state.sizes is not None else None
             state.neighbours = None  # freed before the new search (at 10^6 points and k = 96, 0.8 GB)
-            state.neighbours = batch.neighbourhoods(state.current, width)
+            state.neighbours = batch.neighbourhoods(state.current, int(sizes.max()) if sizes is not None else None)
         if needs_ratio:
             state.ratio = torch.where(
                 state.running, batch.noise_ratio(state.current, batch.sized(state.neighbours, state.sizes)), state.ratio
@@ -889,24 +938,6 @@ def _iterate(batch: _Batch, plan: DenoisePlan) -> _PassState:
         if ratio_stops and _ratio_stop(batch, state, last, t):
             break
     return state
-
-
-def _auto_k_goes_on(batch: _Batch, plan: DenoisePlan, state: _PassState, auto_iterations: bool) -> bool:
-    """Choose the sizes again before another pass (k="auto"), and which clouds go on.
-
-    k="auto" before pass 2 onwards: choose the sizes again on the current points and, with
-    iterations="auto", stop the clouds that need no more passes. False: no cloud goes on.
-    """
-    sizes, _ = batch.auto_sizes(state.current, state.neighbours, state.noisy)
-    if auto_iterations:
-        # A second pass where the data still ask for nearly as wide a neighbourhood as the first
-        # had: in a noise-bound cloud the noise, not the curvature, still sets the residual.
-        going = state.noisy & (sizes >= AUTO_K_KEEP_GOING * state.sizes) & (state.sizes > plan.candidates[0])
-        state.running = state.running & going[batch.cloud_of_row]
-        if not bool(state.running.any()):
-            return False
-    state.sizes = torch.where(batch.cloud_mask(state.running), sizes, state.sizes)
-    return True
 
 
 def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> bool:

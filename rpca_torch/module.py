@@ -106,9 +106,9 @@ class RPCADenoiser(nn.Module):
         """A named configuration of the filter.
 
         A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
-        (the paper's method with k and the number of passes chosen per cloud from the data:
-        docs/auto_k.md) or "sharp" (k chosen the same way, two passes of the sharp variant:
-        docs/edges.md); keyword arguments override its settings.
+        (the paper's method with k and the number of passes chosen per cloud from the data by an
+        estimate of their error: docs/auto_k.md) or "sharp" (k chosen the same way, for two
+        passes of the sharp variant: docs/edges.md); keyword arguments override its settings.
         """
         if name not in PRESETS:
             raise ValueError(f"preset must be one of {', '.join(map(repr, PRESETS))}; got {name!r}")

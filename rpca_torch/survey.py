@@ -39,7 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from .adaptive import AUTO_K_SAMPLE, MAD_TO_SIGMA, NOISE_NEIGHBOURS, noise_scale
+from .adaptive import MAD_TO_SIGMA, NOISE_NEIGHBOURS, NOISE_SAMPLE, noise_scale
 from .data.io import read_cloud, replaced_atomically, write_cloud
 from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
@@ -215,7 +215,7 @@ def _noise_level(table: torch.Tensor, neighbours: torch.Tensor) -> float:
     neighbours (n, k), Z-ordered) to the plain PCA plane of its first NOISE_NEIGHBOURS neighbours
     among the points of table (R, D).
     """
-    sample = torch.arange(0, len(neighbours), len(neighbours) // AUTO_K_SAMPLE + 1, device=neighbours.device)
+    sample = torch.arange(0, len(neighbours), len(neighbours) // NOISE_SAMPLE + 1, device=neighbours.device)
     residual, _ = noise_scale(table, neighbours[sample, :NOISE_NEIGHBOURS])
     return MAD_TO_SIGMA * float(residual.median())
 

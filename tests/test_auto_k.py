@@ -1,4 +1,4 @@
-"""k="auto": the neighbourhood size chosen per cloud from the data, and preset("auto") built on it."""
+"""k="auto": the neighbourhood size and passes chosen per cloud from the data, and preset("auto") built on it."""
 
 import logging
 
@@ -7,26 +7,28 @@ import torch
 from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise
-from rpca_torch.adaptive import (
-    AUTO_K_CANDIDATES,
-    AUTO_K_ISOTROPY,
-    AUTO_K_ISOTROPY_SIZE,
-    AUTO_K_REFERENCE,
-    AUTO_K_SLACK,
-    AUTO_K_SLACK_NOISY,
-    choose_cloud_sizes,
+from rpca_torch.data import plane, sphere, torus
+from rpca_torch.functional import AUTO_K_CANDIDATES, DenoisePlan, _recorrupted_error
+from rpca_torch.selection import (
+    CROP_CORE_SHARE,
+    CROP_PATCH_POINTS,
+    CROP_PATCHES,
+    crop,
+    noise_sigma,
+    normal_residual,
+    recorrupted,
 )
-from rpca_torch.data import torus
 
 
 class TestChoice:
     def test_grows_with_noise(self):
-        ks = [int(auto_k(noisy_unit_sphere(3000, sigma)[1])) for sigma in (0.0, 0.003, 0.01, 0.03)]
+        """For one pass, more noise asks for more neighbours (with passes chosen too, k and passes trade off)."""
+        ks = [int(auto_k(noisy_unit_sphere(10000, sigma)[1], iterations=1)) for sigma in (0.0, 0.003, 0.01, 0.03)]
         assert ks == sorted(ks) and ks[-1] > ks[0], ks
 
     def test_grows_with_density(self):
         """At one noise level, a denser cloud needs more neighbours to reach the same radius."""
-        ks = [int(auto_k(noisy_unit_sphere(n, 0.003)[1])) for n in (1000, 3000, 10000)]
+        ks = [int(auto_k(noisy_unit_sphere(n, 0.003)[1], iterations=1)) for n in (1000, 3000, 10000)]
         assert ks == sorted(ks) and ks[-1] > ks[0], ks
 
     def test_curvature_limits_it(self):
@@ -41,30 +43,6 @@ class TestChoice:
         assert int(auto_k(x)) in AUTO_K_CANDIDATES
         assert int(auto_k(x, k_candidates=(10, 20))) in (10, 20)
 
-    def test_reference_rule_by_hand(self):
-        """choose_cloud_sizes against its definition on made-up eigenvalues."""
-        sizes = [8, AUTO_K_REFERENCE, AUTO_K_ISOTROPY_SIZE, 48]
-        ones = torch.ones(100)
-        residuals = torch.stack(
-            [ones * 0.5, ones, ones * (AUTO_K_SLACK - 1), ones * (AUTO_K_SLACK_NOISY - 1)], 1
-        )  # (M, C)
-        flat = torch.stack([residuals, 100 * ones[:, None].expand(-1, 4), 200 * ones[:, None].expand(-1, 4)], -1)
-        cloud, available = torch.zeros(100, dtype=torch.long), torch.full((100,), 48)
-        picked, noisy = choose_cloud_sizes(flat, sizes, available, cloud, 1)
-        assert picked.tolist() == [AUTO_K_ISOTROPY_SIZE] and noisy.tolist() == [False]
-        assert choose_cloud_sizes(flat, sizes, torch.full((100,), 20), cloud, 1)[0].tolist() == [
-            12
-        ]  # too few neighbours
-        # Nearly isotropic neighbourhoods at AUTO_K_ISOTROPY_SIZE: noise-bound, the wider slack.
-        thick = flat.clone()
-        thick[:, 2, 1] = thick[:, 2, 0] / AUTO_K_ISOTROPY
-        picked, noisy = choose_cloud_sizes(thick, sizes, available, cloud, 1)
-        assert picked.tolist() == [48] and noisy.tolist() == [True]
-        # A regime passed in is kept.
-        assert choose_cloud_sizes(thick, sizes, available, cloud, 1, torch.tensor([False]))[0].tolist() == [
-            AUTO_K_ISOTROPY_SIZE
-        ]
-
     def test_bad_candidates(self):
         x = torch.rand(50, 3)
         with pytest.raises(ValueError, match="k_candidates entries"):
@@ -73,6 +51,64 @@ class TestChoice:
             rpca_denoise(x, "auto", k_candidates=())
         with pytest.raises(TypeError, match="k_candidates must be a sequence"):
             rpca_denoise(x, "auto", k_candidates=16)
+
+
+class TestEstimates:
+    @pytest.mark.parametrize("sigma", [0.002, 0.01, 0.03])
+    def test_noise_sigma_on_a_plane(self, sigma):
+        """On a noisy plane, sparse (noise below the spacing) to dense (noise above it), within 10 %."""
+        g = torch.Generator().manual_seed(0)
+        x = plane(20000, generator=g).points
+        estimate = float(noise_sigma(x + sigma * torch.randn(x.shape, generator=g)))
+        assert abs(estimate / sigma - 1) < 0.1, estimate / sigma
+
+    def test_noise_sigma_of_a_clean_cloud_is_about_zero(self):
+        x = sphere(5000, generator=torch.Generator().manual_seed(0)).points.double()
+        assert float(noise_sigma(x)) < 1e-3  # the curvature term alone: about 2e-4 here
+        assert float(noise_sigma(x[:3])) == 0.0  # too few points to measure
+
+    def test_recorrupted_halves_carry_independent_noise(self):
+        """The identity the choice rests on: with z of the noise's sigma, y1 - x and y2 - x are uncorrelated."""
+        g = torch.Generator().manual_seed(1)
+        clean = torch.zeros(1, 200000, 3, dtype=torch.float64)
+        noisy = clean + 0.01 * torch.randn(clean.shape, generator=g, dtype=torch.float64)
+        first, second = recorrupted(noisy, torch.tensor([200000]), torch.tensor([0.01], dtype=torch.float64), 0)
+        correlation = torch.corrcoef(torch.stack([(first - clean).reshape(-1), (second - clean).reshape(-1)]))[0, 1]
+        assert abs(float(correlation)) < 0.01
+        # A cloud's draw does not depend on the batch around it.
+        pair = torch.zeros(2, 300, 3, dtype=torch.float64)
+        both = recorrupted(pair, torch.tensor([300, 100]), torch.tensor([1.0, 1.0], dtype=torch.float64), 0)[0]
+        alone = recorrupted(pair[1:, :100], torch.tensor([100]), torch.tensor([1.0], dtype=torch.float64), 0)[0]
+        assert torch.equal(both[1, :100], alone[0]) and torch.equal(both[1, 100:], pair[1, 100:])
+
+    def test_normal_residual_by_hand(self):
+        points = torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [5.0, 0.0, 0.0]]])
+        normals = torch.tensor([[[0.0, 0.0, 1.0]] * 3])
+        counted = torch.tensor([[True, True, True]])
+        assert normal_residual(points, normals, torch.zeros_like(points), counted).tolist() == [pytest.approx(5 / 3)]
+        assert normal_residual(points, normals, torch.zeros_like(points), ~counted).isnan().all()
+
+    def test_the_estimate_ranks_settings_as_the_truth_does(self):
+        """Without the clean points, the recorrupted error orders three sizes as the true error does."""
+        clean, x = noisy_unit_sphere(3000, 0.02, dtype=torch.float64)
+        sizes = (8, 24, 96)
+        true = [float((rpca_denoise(x, k).points.norm(dim=-1) - 1).square().mean()) for k in sizes]
+        counted = torch.ones(1, 3000, dtype=torch.bool)
+        sigma = noise_sigma(x)[None]
+        estimated = [
+            float(_recorrupted_error(x[None], torch.tensor([3000]), counted, sigma, DenoisePlan.validated(k=k)))
+            for k in sizes
+        ]
+        assert sorted(range(3), key=true.__getitem__) == sorted(range(3), key=estimated.__getitem__), (true, estimated)
+
+    def test_crop_of_a_large_cloud(self):
+        x = torch.rand(CROP_PATCHES * CROP_PATCH_POINTS + 1000, 3, generator=torch.Generator().manual_seed(0))
+        index, core = crop(x)
+        assert len(index.unique()) == len(index) <= CROP_PATCHES * CROP_PATCH_POINTS
+        assert 0 < int(core.sum()) <= CROP_PATCHES * CROP_PATCH_POINTS // CROP_CORE_SHARE
+        small = x[:5000]
+        index, core = crop(small)
+        assert torch.equal(index, torch.arange(5000)) and bool(core.all())
 
 
 class TestLayouts:
@@ -142,7 +178,7 @@ class TestFilter:
         assert auto < 1.2 * paper, (auto, paper)
 
     def test_a_second_pass_only_when_the_noise_asks(self, caplog):
-        """iterations="auto": one pass at low noise, more where even the widest neighbourhood is noise-bound."""
+        """iterations="auto": one pass at low noise, two where the noise is high and the cloud dense."""
         with caplog.at_level(logging.INFO, logger="rpca_torch"):
             rpca_denoise(noisy_unit_sphere(5000, 0.002)[1], "auto", iterations="auto")
             rpca_denoise(noisy_unit_sphere(50000, 0.03)[1], "auto", iterations="auto")

@@ -1,0 +1,149 @@
+"""k="auto": the pieces that choose each cloud's neighbourhood size and passes from its own data.
+
+No clean surface is at hand, so the error of a setting is estimated by recorruption (Pang, Zheng,
+Quan and Wang, "Recorrupted-to-Recorrupted: Unsupervised Deep Learning for Image Denoising",
+CVPR 2021). For Gaussian noise of standard deviation sigma, y1 = y + alpha z and y2 = y - z / alpha
+with z ~ N(0, sigma^2 I) carry independent noises, so for any filter f, with n the normals f gives
+y1 (a function of y1 alone) and x the clean points,
+
+    E (n . (f(y1) - y2))^2 = E (n . (f(y1) - x))^2 + sigma^2 (1 + 1 / alpha^2):
+
+the mean squared normal residual of the filtered y1 against y2 ranks settings as their error
+against the clean points would (for the noise sigma sqrt(1 + alpha^2)). It needs no derivative of
+f (whose neighbourhoods make it discontinuous) and no constant fitted to shapes; it needs sigma
+(:func:`noise_sigma`), and it assumes the noise is independent from point to point.
+
+:func:`rpca_torch.functional.rpca_denoise` runs the candidates; this module holds the estimates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .adaptive import MAD_TO_SIGMA
+from .neighbors import knn_points
+
+# The sizes tried for the noise estimate, the neighbourhood radius it needs (in noise sigmas) and
+# the points it queries per cloud.
+NOISE_SIZES = (8, 12, 16, 24, 32, 48, 64, 96, 128)
+NOISE_RADIUS = 4.0
+NOISE_QUERIES = 4096
+# Recorruption: alpha, the draws averaged and the seed of the first draw: fixed, so the choice is
+# deterministic and the same on every device, and not a small number, which test data is often
+# drawn with (a draw equal to the data's own noise would make the two halves dependent).
+RECORRUPTION_ALPHA = 0.5
+RECORRUPTION_DRAWS = 2
+RECORRUPTION_SEED = 2_021_061_937
+# Clouds of more points are measured on a crop: CROP_PATCHES patches of CROP_PATCH_POINTS nearest
+# points around seed points, the error counted on each patch's nearest quarter only (their
+# neighbourhoods, and their neighbours', lie inside the patch).
+CROP_PATCHES = 8
+CROP_PATCH_POINTS = 4096
+CROP_CORE_SHARE = 4
+
+
+def _generator(seed: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def noise_sigma(points: torch.Tensor) -> torch.Tensor:
+    """The noise's standard deviation (0-dim) of one cloud, from pairs of tangential neighbours.
+
+    Args:
+        points: (N, D) one cloud; N >= D + 1 (otherwise 0 is returned).
+
+    For a sample of points, the height along the PCA normal of each point's k nearest of the
+    point nearest to it in the tangent plane: the pair's height difference has variance 2 sigma^2
+    plus a curvature term that shrinks with their distance, and, unlike a point's distance to its
+    own fitted plane, it is not pulled down by the fit. k is the smallest of NOISE_SIZES whose
+    median radius is at least NOISE_RADIUS sigma: in smaller balls the neighbours are chosen by
+    their heights too (the search prefers points at the query's own height) and sigma comes out
+    low, most where the noise exceeds the point spacing. On Poisson-disk samples of the benchmark
+    meshes (unit sphere, 10K and 50K points, sigma 1-3 %) it gives 0.87-1.11 sigma; on sparse clouds
+    with thin parts it is high (5K points of PU-Net's casting at 2 %: 1.9 sigma).
+    """
+    count, dim = points.shape
+    if count <= dim:
+        return points.new_zeros(())
+    queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
+    widest = min(NOISE_SIZES[-1], count)
+    found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
+    offsets = found.knn[0] - points[queries][:, None]  # (S, K, D); slot 0 the query itself
+    radius = found.dists[0].sqrt()
+    for size in [s for s in NOISE_SIZES if s < widest] + [widest]:
+        local = offsets[:, :size]
+        centred = local - local.mean(1, keepdim=True)
+        normal = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors[..., 0]  # (S, D)
+        height = (local * normal[:, None]).sum(-1)  # (S, size)
+        tangential = (local.square().sum(-1) - height.square()).clamp_min(0)
+        tangential[:, 0] = math.inf
+        pair = height.gather(1, tangential.argmin(1, keepdim=True))
+        sigma = MAD_TO_SIGMA * pair.abs().median() / math.sqrt(2)
+        if radius[:, size - 1].median() >= NOISE_RADIUS * sigma:
+            break
+    return sigma
+
+
+def crop(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where to measure a cloud's error: the rows of its crop and which of them count.
+
+    Args:
+        points: (N, D) one cloud.
+
+    Returns:
+        index (C,) of the crop's points in ``points`` (every point for clouds of up to
+        CROP_PATCHES x CROP_PATCH_POINTS points) and core (C,) bool, the points whose error counts.
+    """
+    count = len(points)
+    if count <= CROP_PATCHES * CROP_PATCH_POINTS:
+        every = torch.arange(count, device=points.device)
+        return every, torch.ones(count, dtype=torch.bool, device=points.device)
+    seeds = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:CROP_PATCHES].to(points.device)
+    patches = knn_points(points[seeds][None], points[None], K=CROP_PATCH_POINTS).idx[0]  # (P, PP)
+    index, inverse = torch.unique(patches.reshape(-1), return_inverse=True)
+    core = torch.zeros(len(index), dtype=torch.bool, device=points.device)
+    core[inverse.view(patches.shape)[:, : CROP_PATCH_POINTS // CROP_CORE_SHARE].reshape(-1)] = True
+    return index, core
+
+
+def recorrupted(
+    x: torch.Tensor, lengths: torch.Tensor, sigma: torch.Tensor, draw: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pair (y1, y2), each (B, N, D), of one recorruption draw of the padded batch x (B, N, D).
+
+    Args:
+        x: (B, N, D) padded clouds; rows past a cloud's length stay as they are.
+        lengths: (B,) real points per cloud.
+        sigma: (B,) each cloud's noise.
+        draw: which draw; each cloud's numbers depend on it and on the cloud's length only (not on
+            the batch around it), drawn on the CPU in float64 and then moved: the same on every device.
+    """
+    z = torch.zeros_like(x)
+    for b, count in enumerate(lengths.tolist()):
+        normal = torch.randn(count, x.shape[-1], generator=_generator(RECORRUPTION_SEED + draw), dtype=torch.float64)
+        z[b, :count] = normal.to(x.device, x.dtype) * sigma[b]
+    return x + RECORRUPTION_ALPHA * z, x - z / RECORRUPTION_ALPHA
+
+
+def identity_error(sigma: torch.Tensor) -> torch.Tensor:
+    """The expected recorrupted error (same shape as sigma) of a filter that leaves the cloud as it is.
+
+    n . (y1 - y2) = (alpha + 1 / alpha) n . z for any unit n, so (alpha + 1 / alpha)^2 sigma^2.
+    """
+    return (RECORRUPTION_ALPHA + 1 / RECORRUPTION_ALPHA) ** 2 * sigma.square()
+
+
+def normal_residual(points: torch.Tensor, normals: torch.Tensor, target: torch.Tensor, counted: torch.Tensor):
+    """Per cloud (B,), the mean of (n . (p - t))^2 over its counted rows; NaN for a cloud without any.
+
+    Args:
+        points: (B, N, D) filtered points (f(y1)).
+        normals: (B, N, D) their normals.
+        target: (B, N, D) the other half of the draw (y2).
+        counted: (B, N) bool, the rows whose error counts.
+    """
+    squared = ((points - target) * normals).sum(-1).square()
+    total = torch.where(counted, squared, 0.0).sum(1)
+    return total / counted.sum(1)
