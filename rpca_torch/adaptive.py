@@ -18,12 +18,8 @@ from .linalg import eigvalsh3, smallest_eigenpair
 # "residual": a neighbourhood fits the noise while its plane residual is at most this many times
 # the cloud's median (measured on the mesh samples of benchmarks/quality.py, docs/beyond.md).
 RESIDUAL_SLACK = 2.0
-# Rows per cloud (about) whose residuals the noise level is measured on; more change the medians little.
-NOISE_SAMPLE = 16384
 # The median absolute deviation of a Gaussian times this is its standard deviation.
 MAD_TO_SIGMA = 1.4826
-# The noise level reported per cloud: from the plane residuals of the 16 nearest (the paper's k).
-NOISE_NEIGHBOURS = 16
 
 
 def cloud_medians(values: torch.Tensor, cloud: torch.Tensor, num_clouds: int) -> torch.Tensor:

@@ -17,8 +17,6 @@ from . import _checks
 from ._types import EIGEN_SOLVERS, K_CRITERIA, KNN_BACKENDS, EigenSolver, KCriterion, KnnBackend, Weighting
 from .adaptive import (
     MAD_TO_SIGMA,
-    NOISE_NEIGHBOURS,
-    NOISE_SAMPLE,
     candidate_scores,
     choose_sizes,
     cloud_medians,
@@ -189,7 +187,7 @@ class CloudDecision:
     k: the neighbourhood size of the last pass where k="auto" chose it, else None.
     passes: passes of F kept before the bias correction.
     noise: the input's estimated noise sigma, in the input's units (:meth:`_Batch.noise_levels`:
-        from the plane residuals of the NOISE_NEIGHBOURS nearest; low where the noise is wider).
+        the height differences of tangential neighbour pairs, :func:`rpca_torch.selection.noise_sigma`).
     noise_ratio: the noise ratio after the passes, where an "auto" rule estimated it, else None.
     bias_correction: whether the correction was applied.
     """
@@ -667,30 +665,16 @@ class _Batch:
                 )
         return idx
 
-    def sample_rows(self) -> torch.Tensor:
-        """A sample of each cloud's filtered rows.
+    def noise_levels(self, current: torch.Tensor) -> torch.Tensor:
+        """Each cloud's estimated noise sigma (B,), in the input's units.
 
-        (S,) indices of about NOISE_SAMPLE filtered rows per cloud, every stride-th in Z-order:
-        a cloud's statistics need a sample of its rows, not all.
+        :func:`rpca_torch.selection.noise_sigma` of each cloud's filtered rows of ``current`` (B N, D),
+        the estimate k="auto" chooses with (on a sphere of 5K to 50K points at 1-3 % noise, about
+        0.9-1.1 sigma); 0 for a cloud too small to filter.
         """
-        stride = (self.layout.active_lengths // NOISE_SAMPLE + 1)[self.cloud_of_row]
-        return ((self.layout.rows % self.num_points) % stride == 0).nonzero()[:, 0]
-
-    def noise_levels(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-        """Each cloud's estimated noise sigma, in the input's units.
-
-        Per cloud (B,), the estimated noise sigma in x's units: MAD_TO_SIGMA times the median
-        distance of a sample of rows of ``current`` (B N, D) to the plain PCA plane of their first
-        NOISE_NEIGHBOURS ``neighbours`` (M, K, sorted). Where the noise is wider than those
-        neighbourhoods the plane fits part of it and the estimate is low: on a unit sphere with
-        sigma = 1 % it is 1.00x sigma at 5K points and 0.80x at 50K; at 3 % and 20K, 0.52x.
-        """
-        sample = self.sample_rows()
-        if len(sample) == 0:  # no cloud large enough to filter
-            return current.new_zeros(self.batch_size)
-        residual, _ = noise_scale(current.detach(), neighbours[sample, :NOISE_NEIGHBOURS])
-        sigma = MAD_TO_SIGMA * cloud_medians(residual, self.cloud_of_row[sample], self.batch_size)
-        return sigma * self.layout.scale.view(-1)
+        rows = current.detach().view(self.batch_size, self.num_points, -1)
+        sigma = [noise_sigma(rows[b, :n]) for b, n in enumerate(self.layout.active_lengths.tolist())]
+        return torch.stack(sigma) * self.layout.scale.view(-1)
 
     def sized(self, neighbours: torch.Tensor, sizes: torch.Tensor | None) -> torch.Tensor:
         """Neighbours (M, K) cut to their cloud's size (sizes (B,), k="auto"); unchanged for None."""
@@ -899,7 +883,7 @@ def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool
     ratio_stops = auto_iterations and sizes is None
     needs_ratio = ratio_stops or plan.bias_correction == "auto"
     rows = len(batch.cloud_of_row)
-    noise = batch.noise_levels(table, neighbours) if log and _log.isEnabledFor(logging.INFO) else None
+    noise = batch.noise_levels(table) if log and _log.isEnabledFor(logging.INFO) else None
     state = _PassState(
         table,
         torch.zeros_like(table),

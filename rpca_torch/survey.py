@@ -39,10 +39,10 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from .adaptive import MAD_TO_SIGMA, NOISE_NEIGHBOURS, NOISE_SAMPLE, noise_scale
 from .data.io import read_cloud, replaced_atomically, write_cloud
 from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
+from .selection import noise_sigma
 from .tiling import exact_neighbours, refuse_untileable, tree_library
 
 # The folder a run makes in its work_dir, and removes at the end (never the work_dir itself).
@@ -193,7 +193,8 @@ def filter_tile(
     neighbours, found_in, farthest = exact_neighbours(own.astype(np.float64), region, k, library, halo)
     table = torch.from_numpy(found_in).to(survey.device, dtype)  # the float64 copies hold the dtype's values exactly
     neighbours = self_first(neighbours.to(survey.device), torch.arange(len(own), device=survey.device))
-    noise = _noise_level(table, neighbours) * frame.radius if wave == 1 else None
+    # The tile's noise as the command line estimates a file's (its INFO record and --report).
+    noise = float(noise_sigma(table[: len(own)])) * frame.radius if wave == 1 else None
     switches = (o.weighting, o.shift, o.shrink, o.eigen_solver, o.chunk_size, o.params)
     filtered, normals = rpca_pass(table, neighbours, *switches)
     current = table[: len(own)]
@@ -206,18 +207,6 @@ def filter_tile(
     if wave == survey.waves:
         _save(survey.work / "normals" / f"{tile}.npy", normals.cpu().numpy())
     return _bounds(points), farthest, noise, time.perf_counter() - began
-
-
-def _noise_level(table: torch.Tensor, neighbours: torch.Tensor) -> float:
-    """A tile's noise sigma, as the command line estimates a file's (its INFO record and --report).
-
-    MAD_TO_SIGMA times the median distance of every stride-th of the tile's points (rows of
-    neighbours (n, k), Z-ordered) to the plain PCA plane of its first NOISE_NEIGHBOURS neighbours
-    among the points of table (R, D).
-    """
-    sample = torch.arange(0, len(neighbours), len(neighbours) // NOISE_SAMPLE + 1, device=neighbours.device)
-    residual, _ = noise_scale(table, neighbours[sample, :NOISE_NEIGHBOURS])
-    return MAD_TO_SIGMA * float(residual.median())
 
 
 def write_tile(survey: Survey, frame: Frame, tile: int) -> tuple[int, float]:
