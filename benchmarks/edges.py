@@ -294,7 +294,7 @@ def case_rows(case: Case, table: dict, oracle: bool, started: float) -> list:
 DESIGN = (
     """## preset("sharp"): what it does and where its ideas come from
 
-`RPCADenoiser.preset("sharp")` is `k="auto"` (the residual rule of docs/auto_k.md), `iterations=2` and
+`RPCADenoiser.preset("sharp")` is `k="auto"` (the recorruption estimate of docs/auto_k.md), `iterations=2` and
 `sharpness_angle=20`. Each pass keeps the paper's robust fit (steps 1-3: the 1/d weights, the weighted
 covariance, the smallest eigenvector) and its bias correction (step 6); steps 4-5, which project p onto one
 plane through the plain mean of a neighbourhood that may straddle an edge, give way to:

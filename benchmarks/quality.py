@@ -427,7 +427,7 @@ PRESET, PAPER, JET_ORACLE = (
 )
 PRESET_ORACLE = "preset('auto'), k searched"
 SHARP, SHARP_ORACLE = "rpca_torch, preset('sharp')", "preset('sharp'), k searched"
-# benchmarks/train.py and benchmarks/calibrate_auto_k.py fit to other samples of these (in-sample shapes).
+# benchmarks/train.py fits the learned strengths to other samples of these (in-sample shapes).
 TRAINING_MESHES = ("stanford-bunny.obj", "cow.obj", "spot.obj")
 
 
@@ -447,8 +447,8 @@ def targets(rows) -> list:
         ]
         lines += [
             f"- preset('auto'), no k given, at or below CGAL jet's oracle-k P2M: {sum(wins)} of {len(mesh)} mesh cases "
-            f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes its calibration never saw (not "
-            f"{', '.join(TRAINING_MESHES)}): "
+            f"(target: 2/3, {-(-2 * len(mesh) // 3)}); on the meshes other than the training meshes of "
+            f"benchmarks/train.py ({', '.join(TRAINING_MESHES)}): "
             f"{sum(unseen)} of {len(unseen)}.",
             "- preset('auto') over our own oracle-k preset, P2M, mean ratio over the mesh cases: "
             f"{np.mean(ratio):.3f} (target <= 1.10).",
@@ -482,7 +482,7 @@ def sharp_against_auto(value, cases) -> list:
     return [
         f"- preset('sharp'), no k given, at or below CGAL jet's oracle-k P2M: {len(wins)} of {len(mesh)} mesh cases; "
         "on the "
-        f"meshes preset('auto')'s calibration never saw: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
+        f"meshes other than the training meshes: {len([c for c in wins if c in unseen])} of {len(unseen)}.",
         "- preset('sharp') over preset('auto') (P2M on meshes, P2S on clouds), per cloud: geometric mean "
         f"{np.exp(np.log(ratio).mean()):.2f}, "
         f"better on {int((ratio < 1).sum())} of {len(both)}, more than 5 % worse on {int((ratio > 1.05).sum())}; "
