@@ -797,6 +797,8 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
     Every trial runs on all clouds at once, on their crops; a cloud too small to filter keeps the
     smallest candidate (and the first pass count).
     """
+    if x.shape[0] == 0:
+        return lengths.new_zeros(0), lengths.new_zeros(0)
     with torch.no_grad():
         crops, crop_lengths, counted = _crops(x, lengths)
         sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])

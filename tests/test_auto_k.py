@@ -147,6 +147,7 @@ class TestLayouts:
             x = torch.rand(n, 3)
             assert rpca_denoise(x, "auto", iterations="auto").points.shape == (n, 3)
             assert auto_k(x).shape == (1,)
+        assert auto_k(torch.zeros(0, 5, 3), torch.zeros(0, dtype=torch.long)).shape == (0,)  # a batch of no clouds
 
 
 class TestFilter:
