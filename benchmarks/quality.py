@@ -64,7 +64,9 @@ CGAL_JET_K = 24
 CGAL_BILATERAL_K = 120
 PCL_TUTORIAL_RADIUS_SHARE = 0.03 / 0.2502
 DEFAULTS, ORACLE = "what a user gets", "oracle k"
-FROM_SCRATCH_MINUTES = 95  # the last full run's time (76 min for the oracle rows, 17 for the rest, since added)
+# The last full run's 95 min (76 for the oracle rows, 17 for the rest), plus the 8 more that the two
+# presets' rows took with k="auto"'s trials (11 min against about 3): an estimate, not a full run.
+FROM_SCRATCH_MINUTES = 103
 
 
 def rpca(**switches):
@@ -336,7 +338,8 @@ def render(rows, names: dict, args, total, reused) -> str:
             f"# Denoising quality (`{cmd}`, on {platform.machine()}, {os.cpu_count()} cores)",
             "",
             f"This page was rewritten from the rows of earlier runs (`--reuse`, all {len(rows)} reused); "
-            f"from scratch the benchmark took about {FROM_SCRATCH_MINUTES} min on this machine.",
+            f"from scratch the benchmark takes about {FROM_SCRATCH_MINUTES} min on this machine (estimated: "
+            "FROM_SCRATCH_MINUTES in benchmarks/quality.py says how).",
             "",
         ]
     else:
