@@ -694,10 +694,6 @@ class _Batch:
         """(B N, 1) bool of the table from (M,) bool of the filtered rows (False elsewhere)."""
         return self.on_rows(per_row.new_zeros(self.layout.table.shape[0]), per_row)[:, None]
 
-    def cloud_mask(self, per_row: torch.Tensor) -> torch.Tensor:
-        """(B,) bool: the clouds of the rows where ``per_row`` (M,) is True."""
-        return per_row.new_zeros(self.batch_size).index_fill_(0, self.cloud_of_row[per_row], True)
-
     def filter_pass(self, current: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One pass F on the filtered rows: the table (B N, D) filtered, and its normals."""
         plan = self.plan
@@ -802,6 +798,7 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
     with torch.no_grad():
         crops, crop_lengths, counted = _crops(x, lengths)
         sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+        draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(RECORRUPTION_DRAWS)]
         counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
         least = torch.full_like(sigma, math.inf)
@@ -811,7 +808,7 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
             best_here, rises = torch.full_like(sigma, math.inf), torch.zeros_like(sizes)
             for k in plan.candidates:
                 trial = DenoisePlan.validated(**{**given, "k": k, "iterations": count})
-                error = _recorrupted_error(crops, crop_lengths, counted, sigma, trial)
+                error = _recorrupted_error(draws, crop_lengths, counted, trial)
                 better = error < least
                 least, sizes, passes = (
                     torch.where(better, error, least),
@@ -841,11 +838,14 @@ def _crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.
     return crops, crop_lengths, counted
 
 
-def _recorrupted_error(crops, crop_lengths, counted, sigma, trial: DenoisePlan) -> torch.Tensor:
-    """Per cloud (B,), the trial plan's recorrupted error on the crops (B, C, D), averaged over the draws."""
+def _recorrupted_error(draws, crop_lengths, counted, trial: DenoisePlan) -> torch.Tensor:
+    """Per cloud (B,), the trial plan's recorrupted error averaged over the draws.
+
+    draws: the (y1, y2) pairs of :func:`rpca_torch.selection.recorrupted`, each (B, C, D), of the
+    crops with lengths crop_lengths (B,); counted (B, C) the rows whose error counts.
+    """
     errors = []
-    for draw in range(RECORRUPTION_DRAWS):
-        first, second = recorrupted(crops, crop_lengths, sigma, draw)
+    for first, second in draws:
         points, normals = _denoise_padded(first, crop_lengths, trial, log=False)
         errors.append(normal_residual(points, normals, second, counted))
     return torch.stack(errors).mean(0)
@@ -880,7 +880,8 @@ def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool
     """
     table = batch.layout.table
     sizes, counts = settings if settings is not None else (None, None)
-    neighbours = batch.neighbourhoods(table, int(sizes.max()) if sizes is not None and len(sizes) else None)
+    width = int(sizes.max()) if sizes is not None and len(sizes) else None  # k="auto": the widest chosen size
+    neighbours = batch.neighbourhoods(table, width)
     auto_iterations = plan.iterations == "auto"
     ratio_stops = auto_iterations and sizes is None
     needs_ratio = ratio_stops or plan.bias_correction == "auto"
@@ -916,7 +917,7 @@ def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool
         state.current, state.normals = filtered, normals
         if plan.recompute_knn:
             state.neighbours = None  # freed before the new search (at 10^6 points and k = 96, 0.8 GB)
-            state.neighbours = batch.neighbourhoods(state.current, int(sizes.max()) if sizes is not None else None)
+            state.neighbours = batch.neighbourhoods(state.current, width)
         if needs_ratio:
             state.ratio = torch.where(
                 state.running, batch.noise_ratio(state.current, batch.sized(state.neighbours, state.sizes)), state.ratio

@@ -13,6 +13,7 @@ from rpca_torch.selection import (
     CROP_CORE_SHARE,
     CROP_PATCH_POINTS,
     CROP_PATCHES,
+    RECORRUPTION_DRAWS,
     crop,
     noise_sigma,
     normal_residual,
@@ -93,12 +94,9 @@ class TestEstimates:
         clean, x = noisy_unit_sphere(3000, 0.02, dtype=torch.float64)
         sizes = (8, 24, 96)
         true = [float((rpca_denoise(x, k).points.norm(dim=-1) - 1).square().mean()) for k in sizes]
-        counted = torch.ones(1, 3000, dtype=torch.bool)
-        sigma = noise_sigma(x)[None]
-        estimated = [
-            float(_recorrupted_error(x[None], torch.tensor([3000]), counted, sigma, DenoisePlan.validated(k=k)))
-            for k in sizes
-        ]
+        counted, lengths = torch.ones(1, 3000, dtype=torch.bool), torch.tensor([3000])
+        draws = [recorrupted(x[None], lengths, noise_sigma(x)[None], draw) for draw in range(RECORRUPTION_DRAWS)]
+        estimated = [float(_recorrupted_error(draws, lengths, counted, DenoisePlan.validated(k=k))) for k in sizes]
         assert sorted(range(3), key=true.__getitem__) == sorted(range(3), key=estimated.__getitem__), (true, estimated)
 
     def test_crop_of_a_large_cloud(self):
