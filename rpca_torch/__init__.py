@@ -3,6 +3,7 @@
 from .functional import OPTION_NAMES, CloudDecision, DenoiseOptions, FilterParams, RPCAResult, auto_k, rpca_denoise
 from .module import RPCADenoiser
 from .neighbors import knn, knn_points
+from .net import RPCANet
 from .normals import estimate_normals
 from .outliers import outlier_scores, remove_outliers
 from .survey import denoise_tiles
@@ -15,6 +16,7 @@ __all__ = [
     "FilterParams",
     "RPCADenoise",
     "RPCADenoiser",
+    "RPCANet",
     "RPCAResult",
     "auto_k",
     "denoise_tiles",

@@ -18,6 +18,7 @@ from .functional import (
     rpca_denoise,
 )
 from .interop import is_pointclouds
+from .net import RPCANet
 
 # Named configurations; docs/auto_k.md says how "auto" was chosen. The command line's --preset reads them too.
 PRESETS = {
@@ -25,6 +26,7 @@ PRESETS = {
     "auto": {"k": "auto", "iterations": "auto"},
     "sharp": {"k": "auto", "iterations": 2, "sharpness_angle": 20.0},
 }
+LEARNED_PRESET = "learned"  # RPCANet with the shipped weights (rpca_torch.net), not a configuration of the filter
 
 
 _NOT_CAPTURABLE = (
@@ -102,16 +104,26 @@ class RPCADenoiser(nn.Module):
             self.step_sizes = nn.Parameter(torch.ones(self.iterations))
 
     @classmethod
-    def preset(cls, name: str = "auto", **overrides) -> RPCADenoiser:
+    def preset(cls, name: str = "auto", **overrides) -> nn.Module:
         """A named configuration of the filter.
 
         A named configuration: "paper" (the defaults, the paper's method exactly), "auto"
         (the paper's method with k and the number of passes chosen per cloud from the data by an
         estimate of their error: docs/auto_k.md) or "sharp" (k chosen the same way, for two
         passes of the sharp variant: docs/edges.md); keyword arguments override its settings.
+        "learned" is not a configuration of this module: it returns
+        :meth:`rpca_torch.RPCANet.pretrained` (3-D only, the same layouts; docs/learned.md), which
+        takes no overrides.
         """
+        if name == LEARNED_PRESET:
+            if overrides:
+                raise ValueError(
+                    f"preset('learned') is the shipped RPCANet and takes no overrides; got {sorted(overrides)}"
+                )
+            return RPCANet.pretrained()
         if name not in PRESETS:
-            raise ValueError(f"preset must be one of {', '.join(map(repr, PRESETS))}; got {name!r}")
+            names = ", ".join(map(repr, [*PRESETS, LEARNED_PRESET]))
+            raise ValueError(f"preset must be one of {names}; got {name!r}")
         return cls(**{**PRESETS[name], **overrides})
 
     def filter_params(self) -> FilterParams:

@@ -57,3 +57,17 @@ def test_knn_points_on_cuda_matches_cpu(cloud):
     on_cpu = knn_points(p1, p2, K=4)
     assert torch.equal(on_gpu.idx.cpu(), on_cpu.idx)
     torch.testing.assert_close(on_gpu.dists.cpu(), on_cpu.dists)
+
+
+def test_rpcanet_on_cuda_matches_cpu_with_gradients(cloud):
+    from rpca_torch import RPCANet
+
+    net = RPCANet.pretrained()
+    x = cloud.float()
+    expected = net(x)
+    net = net.cuda()
+    moved = x.cuda().requires_grad_()
+    out = net(moved)
+    torch.testing.assert_close(out.cpu(), expected, rtol=0, atol=1e-4)
+    out.square().sum().backward()
+    assert moved.grad.device.type == "cuda" and torch.isfinite(moved.grad).all()

@@ -20,7 +20,13 @@ def test_wheel_and_sdist_build_and_the_wheel_runs_in_a_fresh_venv(tmp_path):
     )
     wheel, sdist = next(dist.glob("*.whl")), next(dist.glob("*.tar.gz"))
     names = zipfile.ZipFile(wheel).namelist()
-    assert {"rpca_torch/py.typed", "rpca_torch/data/text.py", "rpca_torch/normals.py"} <= set(names)
+    shipped = {
+        "rpca_torch/py.typed",
+        "rpca_torch/data/text.py",
+        "rpca_torch/normals.py",
+        "rpca_torch/weights/rpcanet.pt",
+    }
+    assert shipped | {"rpca_torch/weights/rpcanet.json"} <= set(names)
     assert any(n.endswith("licenses/LICENSE") for n in names)
     assert any(n.endswith("/LICENSE") for n in tarfile.open(sdist).getnames())
 
@@ -47,7 +53,11 @@ def test_wheel_and_sdist_build_and_the_wheel_runs_in_a_fresh_venv(tmp_path):
     )
     assert "no picture: matplotlib is not installed" in demo.stdout and (tmp_path / "demo" / "denoised.ply").exists()
     imported = subprocess.run(
-        [python, "-c", "import rpca_torch; print(rpca_torch.__file__)"],
+        [
+            python,
+            "-c",
+            "import rpca_torch, torch; rpca_torch.RPCANet.pretrained()(torch.rand(300, 3)); print(rpca_torch.__file__)",
+        ],
         check=True,
         capture_output=True,
         text=True,

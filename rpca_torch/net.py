@@ -1,0 +1,253 @@
+"""``RPCANet``: a small network that corrects the robust-PCA step, on top of its local frame.
+
+Per point p and pass: its neighbourhood (the k nearest, or every d-th of the k d nearest where the
+noise is wide against them), the paper's robust weights (eq. 3), the weighted covariance and its
+smallest eigenpair (eq. 4-5, :mod:`rpca_torch.linalg`), as in the filter. In that frame each
+neighbour j has a height h_j = n . (p_j - p) and a squared tangential distance r_j^2; with the
+frame's scale s (the neighbours' RMS distance from p), the cloud's noise estimate sigma
+(:func:`rpca_torch.selection.noise_sigma`) and the eigenvalues, a deep set gives each neighbour a
+share of the point's move along the normal,
+
+    delta = sum_j (a_j + b_j / k) h_j,
+
+a = softmax over the neighbours of one output of a per-neighbour MLP, b its other output (signed:
+negative shares can cancel the curvature's pull, as a quadratic fit does). The MLP sees each
+neighbour's h_j^2, r_j^2 and robust weight, its point's frame, and the mean and max over the
+neighbours of a first per-neighbour MLP of the same: all even in the heights, so delta is odd in
+them and flipping the normal changes nothing. The last layer starts at zero: an untrained net is
+the paper's pass with shift and shrinkage prevention on (which moves p by the plain mean height of
+its neighbours), no bias correction. Its inputs are invariant to rotations, translations and
+scaling, so its output is equivariant to them (exactly for clouds of up to NOISE_QUERIES points,
+whose sigma uses every point). The tangent axes are not used: on nearly flat neighbourhoods their
+order and signs are arbitrary and the eigen solver's gradient for them has no bound. The pass runs
+``iterations`` times with shared weights, neighbourhoods and sigma recomputed each time.
+
+The shipped weights (``weights/rpcanet.pt``, with the training's record beside them) come from
+``benchmarks/train_net.py``; its docstring names the data and the loss, docs/rpcanet.md the results.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from . import _checks
+from .adaptive import cloud_medians
+from .batching import gather_centred, lengths_to_mask, to_padded
+from .functional import DenoisePlan, _Batch
+from .linalg import smallest_eigenpair, weighted_mean_cov
+from .selection import noise_sigma
+from .stages import robust_weights
+
+WEIGHTS_FILE = "weights/rpcanet.pt"
+NET_K = 48
+NET_ITERATIONS = 3
+NET_HIDDEN = 32
+# Neighbourhoods at least NET_RADIUS noise sigmas wide, by taking every d-th of the k d nearest, d <= NET_MAX_DILATION.
+NET_RADIUS = 3.0
+NET_MAX_DILATION = 4
+# Rows per chunk of the per-neighbour networks: at k = 48 and 32 channels about 25 MB per activation.
+NET_CHUNK_SIZE = 4096
+# Per neighbour: h/s, r^2/s^2 and count * w (the robust weight, 1 for equal weights); per point:
+# lambda_min / s^2, trace / s^2 (the frame's flatness and spread) and sigma / s, clamped (a
+# neighbourhood of coincident points has s = 0).
+NEIGHBOUR_FEATURES = 3
+POINT_FEATURES = 3
+MAX_NOISE_TO_SCALE = 10.0
+
+
+class RPCANet(nn.Module):
+    """A learned correction of the robust-PCA pass, applied ``iterations`` times with shared weights.
+
+    Args:
+        k: neighbourhood size (>= 3), the point itself included.
+        iterations: passes (>= 1), neighbourhoods recomputed before each.
+        hidden: channels of the per-neighbour networks (4,546 parameters at 32).
+        max_dilation: the widest dilation d of a neighbourhood (1: always the k nearest).
+
+    Shape:
+        - x: (N, 3), (B, N, 3) with optional ``lengths`` (B,), or packed (N, 3) with ``batch`` (N,).
+        - output: same shape, dtype and device as x. Clouds of fewer than 3 points and padding rows
+          are returned unchanged.
+
+    Gradients flow to x and to the parameters through the neighbourhood statistics, the eigen
+    solve and the networks; neighbourhoods and sigma are constants.
+
+    Example:
+        >>> net = RPCANet.pretrained()
+        >>> net(torch.rand(2, 200, 3)).shape
+        torch.Size([2, 200, 3])
+    """
+
+    def __init__(
+        self,
+        k: int = NET_K,
+        iterations: int = NET_ITERATIONS,
+        hidden: int = NET_HIDDEN,
+        max_dilation: int = NET_MAX_DILATION,
+    ) -> None:
+        super().__init__()
+        self.k = _checks.check_int(k, 3, "k")
+        self.iterations = _checks.check_int(iterations, 1, "iterations")
+        self.hidden = _checks.check_int(hidden, 1, "hidden")
+        self.max_dilation = _checks.check_int(max_dilation, 1, "max_dilation")
+        self.encoder = _NeighbourMLP(NEIGHBOUR_FEATURES, POINT_FEATURES, hidden, hidden)
+        self.head = _NeighbourMLP(hidden, 2 * hidden + POINT_FEATURES, hidden, 2)
+        nn.init.zeros_(self.head.rest.weight)  # start as the paper's pass: equal shares, no signed part
+        nn.init.zeros_(self.head.rest.bias)
+
+    @classmethod
+    def pretrained(cls) -> RPCANet:
+        """The net with the weights shipped in the package (``benchmarks/train_net.py``), in eval mode."""
+        from importlib.resources import files
+
+        with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
+            saved = torch.load(f, map_location="cpu", weights_only=True)
+        net = cls(**saved["config"])
+        net.load_state_dict(saved["state_dict"])
+        return net.eval()
+
+    def forward(
+        self, x: torch.Tensor, lengths: torch.Tensor | None = None, batch: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Denoised x, in x's layout (see the class docstring)."""
+        _checks.check_points(x)
+        if x.shape[-1] != 3:
+            raise ValueError(f"RPCANet denoises 3-D points (last dimension 3), got last dimension {x.shape[-1]}")
+        lengths = _checks.check_lengths(lengths, x)
+        batch = _checks.check_batch(batch, x)
+        padded, lengths, restore = to_padded(x, lengths, batch)
+        _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
+        if padded.numel() == 0:
+            return x.clone()
+        return restore(self._denoise_padded(padded, lengths))
+
+    def _denoise_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """The passes on a validated padded batch x (B, N, 3) with lengths (B,): points (B, N, 3)."""
+        work = _Batch(x, lengths, DenoisePlan.validated(k=self.k))
+        current = work.layout.table  # (B N, 3) in each cloud's unit frame
+        rows = work.layout.rows
+        normals = torch.zeros_like(current)
+        for _ in range(self.iterations):
+            sigma = self._noise(work, current)  # (B,)
+            neighbours = self._neighbourhoods(work, current, sigma)  # (M, k)
+            sigma = sigma[work.cloud_of_row]
+            moved, row_normals = self._pass(current, neighbours, rows, sigma)
+            current = work.on_rows(current, moved)
+            normals = work.on_rows(normals, row_normals)
+        return work.restore(x, current, normals)[0]
+
+    def _neighbourhoods(self, work: _Batch, current: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """(M, k) neighbours of the filtered rows of ``current`` (B N, 3): every d-th of the k d nearest.
+
+        d per cloud: the least integer (at most ``max_dilation``) for which the neighbourhood's radius, about
+        sqrt(d) times the cloud's median distance to the k-th nearest, reaches NET_RADIUS sigma (B,).
+        """
+        nearest = work.neighbourhoods(current, self.k)
+        if self.max_dilation == 1:
+            return nearest
+        with torch.no_grad():
+            last_slot = (nearest >= 0).sum(1, keepdim=True) - 1  # k - 1, or less in a cloud of fewer points
+            farthest = nearest.gather(1, last_slot)[:, 0]
+            reach = (current[farthest] - current[work.layout.rows]).norm(dim=-1)
+            reach = cloud_medians(reach, work.cloud_of_row, work.batch_size)
+            wanted = (NET_RADIUS * sigma / reach.clamp_min(torch.finfo(current.dtype).tiny)).square().ceil()
+            dilation = wanted.clamp(1, self.max_dilation).long()  # (B,)
+            widest = int(dilation.max()) if len(dilation) else 1
+            if widest == 1:
+                return nearest
+            wide = work.neighbourhoods(current, self.k * widest)
+            slots = torch.arange(self.k, device=current.device) * dilation[work.cloud_of_row, None]  # (M, k)
+            return wide.gather(1, slots)
+
+    @staticmethod
+    def _noise(work: _Batch, current: torch.Tensor) -> torch.Tensor:
+        """Each cloud's noise sigma (B,) in its unit frame, from its filtered rows of ``current`` (B N, 3)."""
+        clouds = current.detach().view(work.batch_size, work.num_points, -1)
+        return torch.stack([noise_sigma(clouds[b, :n]) for b, n in enumerate(work.layout.active_lengths.tolist())])
+
+    def _pass(self, table, neighbours, rows, sigma) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`_step` on all M rows, NET_CHUNK_SIZE at a time: moved points and normals (M, 3)."""
+        chunks = [
+            self._step(
+                table, neighbours[i : i + NET_CHUNK_SIZE], rows[i : i + NET_CHUNK_SIZE], sigma[i : i + NET_CHUNK_SIZE]
+            )
+            for i in range(0, len(rows), NET_CHUNK_SIZE)
+        ]
+        return torch.cat([c[0] for c in chunks]), torch.cat([c[1] for c in chunks])
+
+    def _step(
+        self, table: torch.Tensor, neighbours: torch.Tensor, rows: torch.Tensor, sigma: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One pass on m rows: their moved points (m, 3) and normals (m, 3).
+
+        Args:
+            table: (P, 3) every point.
+            neighbours: (m, k) rows of ``table``, -1 for an empty slot; slot 0 the point itself.
+            rows: (m,) the points' own rows of ``table``.
+            sigma: (m,) the noise sigma of each point's cloud.
+        """
+        point = table[rows]
+        frame = _local_frame(table, neighbours, point, sigma)
+        dtype = self.head.rest.weight.dtype  # the networks run in their parameters' dtype
+        even = torch.stack([frame.height.square(), frame.radial, frame.weight], -1).to(dtype)  # (m, k, 3)
+        context = frame.context.to(dtype)
+        encoded = self.encoder(even, context)  # (m, k, H)
+        mask = frame.mask[..., None]
+        pooled = torch.cat(
+            [(encoded * mask).sum(1) / mask.sum(1), encoded.masked_fill(~mask, -torch.inf).amax(1), context], -1
+        )
+        logits, signed = self.head(encoded, pooled).to(table.dtype).unbind(-1)  # (m, k) each
+        share = torch.softmax(logits.masked_fill(~frame.mask, -torch.inf), -1) + signed * frame.mask / mask.sum(1)
+        delta = (share * frame.height).sum(-1) * frame.scale
+        return point + delta[:, None] * frame.normal, frame.normal
+
+
+class _NeighbourMLP(nn.Module):
+    """relu(A f_j + B c + bias) then a linear layer, on each neighbour's features f (m, k, F) and its point's c (m, C).
+
+    The first layer is split so that its point part is computed once per point, not per neighbour.
+    """
+
+    def __init__(self, features: int, context: int, hidden: int, out: int) -> None:
+        super().__init__()
+        self.neighbour = nn.Linear(features, hidden)
+        self.point = nn.Linear(context, hidden, bias=False)
+        self.rest = nn.Linear(hidden, out)
+
+    def forward(self, features: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        return self.rest(torch.relu(self.neighbour(features) + self.point(context)[:, None]))
+
+
+class _Frame(NamedTuple):
+    """The robust local frame of m points, in units of its scale (neighbours' RMS distance from the point)."""
+
+    mask: torch.Tensor  # (m, k) real neighbours
+    normal: torch.Tensor  # (m, 3) eigenvector of the weighted covariance's smallest eigenvalue
+    height: torch.Tensor  # (m, k) n . (p_j - p) / scale
+    radial: torch.Tensor  # (m, k) |tangential part of p_j - p|^2 / scale^2
+    weight: torch.Tensor  # (m, k) count * w_j, the robust weights (eq. 3), 1 where all are equal
+    context: torch.Tensor  # (m, 3) lambda_min / scale^2, trace / scale^2, sigma / scale (clamped)
+    scale: torch.Tensor  # (m,)
+
+
+def _local_frame(table: torch.Tensor, neighbours: torch.Tensor, point: torch.Tensor, sigma: torch.Tensor) -> _Frame:
+    """The frame of points (m, 3) with neighbours (m, k) in table (P, 3) and their clouds' sigma (m,)."""
+    mask, gathered, _, centred = gather_centred(table, neighbours, complete=False)
+    maskf = mask.to(table.dtype)
+    count = maskf.sum(-1, keepdim=True)  # (m, 1)
+    weights = robust_weights(centred, mask, "inverse")
+    offsets = (gathered - point[:, None]) * maskf[..., None]  # (m, k, 3)
+    distance2 = offsets.square().sum(-1)
+    spread = (distance2.sum(-1, keepdim=True) / count).clamp_min(torch.finfo(table.dtype).tiny)  # scale^2
+    _, cov = weighted_mean_cov(offsets, weights)
+    value, normal = smallest_eigenpair(cov)
+    height = (offsets * normal[:, None]).sum(-1)
+    radial = (distance2 - height.square()).clamp_min(0.0) / spread
+    scale = spread.sqrt()
+    trace = cov.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True)
+    noise = (sigma[:, None] / scale).clamp(max=MAX_NOISE_TO_SCALE)
+    context = torch.cat([value[:, None] / spread, trace / spread, noise], -1)
+    return _Frame(mask, normal, height / scale, radial, weights * count, context, scale[:, 0])

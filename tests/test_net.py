@@ -1,0 +1,141 @@
+"""RPCANet (rpca_torch.net): the learned correction on top of the robust frame, and its shipped weights."""
+
+from __future__ import annotations
+
+import math
+from importlib.resources import files
+
+import pytest
+import torch
+from helpers import data_path, noisy_sphere
+
+from rpca_torch import RPCADenoiser, RPCANet, knn, rpca_denoise
+from rpca_torch.net import WEIGHTS_FILE
+
+
+@pytest.fixture(scope="module")
+def pretrained():
+    return RPCANet.pretrained()
+
+
+def radial_error(points: torch.Tensor) -> float:
+    return float((points.detach().norm(dim=-1) - 1).square().mean())
+
+
+def rotation(generator) -> torch.Tensor:
+    q, r = torch.linalg.qr(torch.randn(3, 3, generator=generator, dtype=torch.float64))
+    return q * torch.sign(torch.diagonal(r))
+
+
+def test_untrained_net_is_the_papers_pass(generator):
+    """Zero last layers give equal shares and no signed part: the paper's pass (shift and shrink on), unbiased."""
+    x = noisy_sphere(3000, generator, 0.01)
+    net = RPCANet(k=24, iterations=2, max_dilation=1).double()
+    expected = rpca_denoise(x, 24, bias_correction=False, iterations=2).points
+    torch.testing.assert_close(net(x), expected, atol=1e-9, rtol=0)
+
+
+def test_shapes_layouts_and_small_clouds(pretrained, generator):
+    """Padded with lengths and packed with batch equal each cloud alone; clouds under 3 points pass through."""
+    clouds = [noisy_sphere(n, generator, 0.02).float() for n in (700, 400, 2)]
+    alone = [pretrained(c) for c in clouds[:2]] + [clouds[2]]
+    padded = torch.zeros(3, 700, 3)
+    for b, c in enumerate(clouds):
+        padded[b, : len(c)] = c
+    lengths = torch.tensor([len(c) for c in clouds])
+    out = pretrained(padded, lengths=lengths)
+    packed = pretrained(torch.cat(clouds), batch=torch.repeat_interleave(torch.arange(3), lengths))
+    for b, c in enumerate(clouds):
+        torch.testing.assert_close(out[b, : len(c)], alone[b], atol=1e-5, rtol=0)
+    assert torch.equal(out[0, :0], padded[0, :0]) and torch.equal(out[1, 400:], padded[1, 400:])  # padding kept
+    torch.testing.assert_close(packed, torch.cat(alone), atol=1e-5, rtol=0)
+    assert out.shape == padded.shape and out.dtype == padded.dtype
+
+
+def test_equivariant_to_rotation_translation_scale_and_noncontiguous(generator):
+    """Its inputs are invariants of the frame, so moving the cloud moves the output the same way."""
+    x = noisy_sphere(2000, generator, 0.02)
+    net = RPCANet.pretrained().double()
+    r, shift, scale = rotation(generator), torch.tensor([3.0, -1.0, 0.5], dtype=torch.float64), 7.5
+    moved = net((x @ r.T * scale + shift).T.contiguous().T)  # a non-contiguous view
+    torch.testing.assert_close(moved, net(x) @ r.T * scale + shift, atol=1e-7 * scale, rtol=0)
+
+
+def test_gradients_through_the_frame_the_eigen_solve_and_the_networks(generator):
+    """gradcheck of one pass in the points (float64), neighbourhoods and sigma held, as forward holds them;
+    every parameter of the trained net gets a finite gradient through a whole forward."""
+    x = noisy_sphere(60, generator, 0.05)
+    net = RPCANet.pretrained().double()
+    neighbours = knn(x, 10)
+    rows, sigma = torch.arange(60), torch.full((60,), 0.05, dtype=torch.float64)
+    assert torch.autograd.gradcheck(
+        lambda table: net._step(table, neighbours, rows, sigma)[0], (x.requires_grad_(True),), eps=1e-6, atol=1e-5
+    )
+    net(x).square().sum().backward()
+    grads = [p.grad for p in net.parameters()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert all(float(g.abs().max()) > 0 for g in grads)
+
+
+def test_deterministic(pretrained, generator):
+    x = noisy_sphere(3000, generator, 0.02).float()
+    assert torch.equal(pretrained(x), pretrained(x))
+
+
+def test_follows_the_input_dtype(pretrained, generator):
+    x = noisy_sphere(500, generator, 0.02)
+    for dtype in (torch.float32, torch.float64, torch.bfloat16):
+        assert pretrained(x.to(dtype)).dtype == dtype
+
+
+def test_refuses_what_it_cannot_denoise(pretrained):
+    with pytest.raises(ValueError, match="3-D points"):
+        pretrained(torch.rand(100, 2))
+    with pytest.raises(ValueError, match="k must be an integer >= 3"):
+        RPCANet(k=2)
+    with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
+        RPCANet(iterations=0)
+    with pytest.raises(ValueError, match="NaN or Inf"):
+        pretrained(torch.tensor([[0.0, 0.0, 0.0], [1.0, math.nan, 0.0], [0.0, 1.0, 0.0]]))
+    assert pretrained(torch.zeros(0, 3)).shape == (0, 3)
+
+
+def test_shipped_weights_are_small_and_load_by_the_preset(pretrained, generator):
+    """Under 1 MB, at most 100,000 parameters, the training's record beside them; preset('learned') is the same net."""
+    weights = files("rpca_torch").joinpath(WEIGHTS_FILE)
+    assert len(weights.read_bytes()) < 1 << 20
+    assert files("rpca_torch").joinpath(WEIGHTS_FILE.replace(".pt", ".json")).is_file()
+    assert sum(p.numel() for p in pretrained.parameters()) <= 100_000
+    assert not pretrained.training
+    x = noisy_sphere(800, generator, 0.02).float()
+    learned = RPCADenoiser.preset("learned")
+    assert isinstance(learned, RPCANet) and torch.equal(learned(x), pretrained(x))
+    with pytest.raises(ValueError, match="takes no overrides"):
+        RPCADenoiser.preset("learned", k=8)
+
+
+def test_training_lowered_the_error_of_a_noisy_sphere(pretrained, generator):
+    """A shape it never saw: below the noisy input, the paper's defaults and the untrained net alike."""
+    x = noisy_sphere(10_000, generator, 0.02).float()
+    untrained = RPCANet()
+    trained = radial_error(pretrained(x))
+    assert trained < 0.5 * radial_error(rpca_denoise(x, 16).points)
+    assert trained < 0.5 * radial_error(untrained(x))
+    assert trained < 0.1 * radial_error(x)
+
+
+def test_on_a_held_out_cad_mesh_it_beats_the_papers_defaults(pretrained):
+    """fandisk (sharp edges; not a training mesh), 10K Poisson-disk points at 2 % noise, P2M to the mesh."""
+    from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
+    from rpca_torch.metrics import point_to_mesh_distance
+
+    mesh = normalise_mesh(load_mesh(data_path("meshes", "fandisk.obj")))
+    clean, _ = sample_mesh(mesh, 10_000, method="poisson", seed=3)
+    noisy = (
+        clean + 0.02 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(4), dtype=clean.dtype)
+    ).float()
+
+    def p2m(points):
+        return float(point_to_mesh_distance(points.double(), mesh.vertices, mesh.faces).total)
+
+    assert p2m(pretrained(noisy)) < 0.7 * p2m(rpca_denoise(noisy, 16).points)
