@@ -151,6 +151,7 @@ def default_methods(pcl: PCLWorker) -> dict:
         "rpca_torch, paper defaults (k = 16)": fixed(rpca(), 16),
         "rpca_torch, preset('auto')": rpca_module(RPCADenoiser.preset("auto"), search_k=False),
         SHARP: rpca_module(RPCADenoiser.preset("sharp"), search_k=False),
+        LEARNED: rpca_module(RPCADenoiser.preset("learned"), search_k=False),
     }
     if cgal_available():
         table[f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})"] = fixed(cgal_jet_smooth, CGAL_JET_K)
@@ -379,7 +380,7 @@ def render(rows, names: dict, args, total, reused) -> str:
         "PCL's tutorial radius (P2M about 40) is off this picture's scale; Pointfilter's clouds have one noise level "
         "(table above).",
     ]
-    lines += ["", "## Targets (issue 11)", "", *targets(rows)]
+    lines += ["", "## Targets (issues 11, 12 and 16)", "", *targets(rows)]
     mesh_groups = [g for g in by_group if g.startswith("meshes")]
     if mesh_groups:
         lines += ["", *score_denoise(rows, mesh_groups, names)]
@@ -432,6 +433,9 @@ PRESET_ORACLE = "preset('auto'), k searched"
 SHARP, SHARP_ORACLE = "rpca_torch, preset('sharp')", "preset('sharp'), k searched"
 # benchmarks/train.py fits the learned strengths to other samples of these (in-sample shapes).
 TRAINING_MESHES = ("stanford-bunny.obj", "cow.obj", "spot.obj")
+# preset('learned'): RPCANet, trained by benchmarks/train_net.py on other samples of bunny and cow and
+# validated on spot; every other case of this benchmark is a shape it never saw.
+LEARNED = "rpca_torch, preset('learned')"
 
 
 def targets(rows) -> list:
@@ -468,7 +472,35 @@ def targets(rows) -> list:
         f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest "
         f"{max(cost):.1f}x (target <= 2x)."
     )
-    return lines + sharp_against_auto(value, cases)
+    return lines + sharp_against_auto(value, cases) + learned_against_auto(value, cases)
+
+
+def learned_against_auto(value, cases) -> list:
+    """Issue 16's targets: preset('learned') against preset('auto'), on every cloud and on the unseen ones."""
+    both = [c for c in cases if (*c, LEARNED) in value and (*c, PRESET) in value]
+    if not both:
+        return []
+    lines = []
+    for label, subset in (
+        ("every cloud", both),
+        ("shapes RPCANet never saw", [c for c in both if c[1] not in TRAINING_MESHES]),
+    ):
+        ratio = np.array([value[(*c, LEARNED)]["second"] / value[(*c, PRESET)]["second"] for c in subset])
+        worst = sorted(zip(ratio, subset, strict=True), reverse=True)[:3]
+        lines.append(
+            f"- preset('learned') over preset('auto') (P2M on meshes, P2S on clouds), {label}: geometric mean "
+            f"{np.exp(np.log(ratio).mean()):.2f}, below on {int((ratio < 1).sum())} of {len(subset)} "
+            f"({(ratio < 1).mean():.0%}; target 80 %), more than 10 % worse on {int((ratio > 1.1).sum())} "
+            "(target 0); worst: "
+            + "; ".join(f"{c[1]} ({c[0].split(',')[0]}, {c[2]:.1%}) {r:.2f}" for r, c in worst)
+            + "."
+        )
+    cost = [value[(*c, LEARNED)]["seconds"] / max(value[(*c, PRESET)]["seconds"], 1e-9) for c in both]
+    lines.append(
+        f"- Time, preset('learned') over preset('auto') per cloud: median {np.median(cost):.1f}x, largest "
+        f"{max(cost):.1f}x (target <= 3x)."
+    )
+    return lines
 
 
 def sharp_against_auto(value, cases) -> list:
@@ -518,7 +550,8 @@ def score_denoise(rows, mesh_groups, names) -> list:
         "P2M as PyTorch3D's point_mesh_face_distance. The published rows are PU-Net's 20 test meshes, not ours: "
         f"ours are {', '.join(SCORE_DENOISE_MESHES)} (both in that test set) and, below them, all 5 meshes here. "
         "The learned methods were trained on PU-Net's training meshes; nothing of ours saw Icosahedron or fandisk "
-        f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto').",
+        f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto'; RPCANet, preset('learned'), was "
+        "trained on bunny and cow and validated on spot).",
         "",
         f"| method | meshes | {head} |",
         "|---|---|" + "---:|" * len(columns),
@@ -526,6 +559,7 @@ def score_denoise(rows, mesh_groups, names) -> list:
     chosen = [
         PRESET,
         SHARP,
+        LEARNED,
         PAPER,
         f"CGAL jet_smooth_point_set (k = {CGAL_JET_K})",
         PRESET_ORACLE,
