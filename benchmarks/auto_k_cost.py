@@ -1,11 +1,12 @@
-"""What k="auto" costs: preset("auto") against the paper's defaults, side by side, and where its time goes.
+"""What the presets cost: preset("auto") and preset("learned") against the paper's defaults, side by side.
 
     python benchmarks/auto_k_cost.py [--sizes 10000 100000 1000000] [--sigma 0.01]
 
-A study for docs/auto_k.md (prints a Markdown table). Noisy unit spheres (benchmarks/_common.py),
-float32, each size in a fresh child process so that peak memory (VmHWM) is its own: the paper's
-defaults, then preset("auto") and, apart, its choice alone (``auto_k``), which is the trials on the
-cloud (or its crop) and the noise estimate; the chosen k and passes are printed.
+A study for docs/auto_k.md and docs/rpcanet.md (prints a Markdown table). Noisy unit spheres
+(benchmarks/_common.py), float32, each size and method in a fresh child process so that its peak
+memory (VmHWM) is its own: the paper's defaults, preset("learned") (RPCANet), and preset("auto") with,
+apart, its choice alone (``auto_k``), which is the trials on the cloud (or its crop) and the noise
+estimate; the chosen k is printed.
 """
 
 from __future__ import annotations
@@ -26,16 +27,24 @@ from _common import noisy_sphere
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise
 torch.set_num_threads({threads})
 x = noisy_sphere({n}, sigma={sigma})
-rpca_denoise(x[:2000])  # warm-up
+run = dict(paper=rpca_denoise, learned=RPCADenoiser.preset("learned"), auto=RPCADenoiser.preset("auto"))[{method!r}]
+run(x[:2000])  # warm-up
+out = dict()
 with torch.no_grad():
-    start = time.perf_counter(); rpca_denoise(x); paper = time.perf_counter() - start
-    paper_mb = peak_mb()
-    start = time.perf_counter(); k = int(auto_k(x)); choice = time.perf_counter() - start
-    preset = RPCADenoiser.preset("auto")
-    start = time.perf_counter(); preset(x); full = time.perf_counter() - start
-print(json.dumps(dict(paper=paper, choice=choice, preset=full, k=k, peak_mb=peak_mb(), paper_mb=paper_mb)))
+    start = time.perf_counter(); run(x); out["seconds"] = time.perf_counter() - start
+    out["peak_mb"] = peak_mb()
+    if {method!r} == "auto":
+        start = time.perf_counter(); out["k"] = int(auto_k(x)); out["choice"] = time.perf_counter() - start
+print(json.dumps(out))
 """
 )
+
+
+def measure(method: str, n: int, args) -> dict:
+    """One method on one size, in its own process."""
+    code = CHILD.format(benchmarks=str(ROOT / "benchmarks"), threads=args.threads, n=n, sigma=args.sigma, method=method)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -45,16 +54,17 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     print(
-        "| points | paper (s) | preset('auto') (s) | ratio | its choice alone (s) | k chosen | peak MB paper / preset |"
+        "| points | paper (s) | preset('learned') (s) | preset('auto') (s) | learned / paper | auto / paper "
+        "| learned / auto | auto's choice alone (s) | k chosen | peak MB paper / learned / auto |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.sizes:
-        code = CHILD.format(benchmarks=str(ROOT / "benchmarks"), threads=args.threads, n=n, sigma=args.sigma)
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-        r = json.loads(out.stdout.strip().splitlines()[-1])
+        paper, learned, auto = (measure(method, n, args) for method in ("paper", "learned", "auto"))
         print(
-            f"| {n:,} | {r['paper']:.2f} | {r['preset']:.2f} | {r['preset'] / r['paper']:.1f}x | {r['choice']:.2f} | "
-            f"{r['k']} | {r['paper_mb']:.0f} / {r['peak_mb']:.0f} |",
+            f"| {n:,} | {paper['seconds']:.2f} | {learned['seconds']:.2f} | {auto['seconds']:.2f} | "
+            f"{learned['seconds'] / paper['seconds']:.1f}x | {auto['seconds'] / paper['seconds']:.1f}x | "
+            f"{learned['seconds'] / auto['seconds']:.2f}x | {auto['choice']:.2f} | {auto['k']} | "
+            f"{paper['peak_mb']:.0f} / {learned['peak_mb']:.0f} / {auto['peak_mb']:.0f} |",
             flush=True,
         )
 
