@@ -30,6 +30,8 @@ nav:
       - Tiled surveys: tiles.md
       - Two defaults: choices.md
       - The learned filter: learned.md
+      - RPCANet, the learned preset: rpcanet.md
+      - The denoiser as a layer: layer_task.md
 markdown_extensions:
   - tables
   - toc:

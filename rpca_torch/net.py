@@ -28,6 +28,7 @@ The shipped weights (``weights/rpcanet.pt``, with the training's record beside t
 
 from __future__ import annotations
 
+from importlib.resources import files
 from typing import NamedTuple
 
 import torch
@@ -50,7 +51,7 @@ NET_RADIUS = 3.0
 NET_MAX_DILATION = 4
 # Rows per chunk of the per-neighbour networks: at k = 48 and 32 channels about 25 MB per activation.
 NET_CHUNK_SIZE = 4096
-# Per neighbour: h/s, r^2/s^2 and count * w (the robust weight, 1 for equal weights); per point:
+# Per neighbour: (h/s)^2, r^2/s^2 and count * w (the robust weight, 1 for equal weights); per point:
 # lambda_min / s^2, trace / s^2 (the frame's flatness and spread) and sigma / s, clamped (a
 # neighbourhood of coincident points has s = 0).
 NEIGHBOUR_FEATURES = 3
@@ -101,8 +102,6 @@ class RPCANet(nn.Module):
     @classmethod
     def pretrained(cls) -> RPCANet:
         """The net with the weights shipped in the package (``benchmarks/train_net.py``), in eval mode."""
-        from importlib.resources import files
-
         with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
             saved = torch.load(f, map_location="cpu", weights_only=True)
         net = cls(**saved["config"])
