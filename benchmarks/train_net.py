@@ -158,7 +158,6 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--output", type=Path, default=ROOT / "rpca_torch" / "weights" / "rpcanet.pt")
     args = parser.parse_args()
-    torch.set_num_threads(torch.get_num_threads())
     net, (relative, state, best_step), history, prepared, trained, steps = train(args.minutes, args.seed)
     config = {"k": net.k, "iterations": net.iterations, "hidden": net.hidden, "max_dilation": net.max_dilation}
     args.output.parent.mkdir(parents=True, exist_ok=True)

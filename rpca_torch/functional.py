@@ -666,15 +666,18 @@ class _Batch:
         return idx
 
     def noise_levels(self, current: torch.Tensor) -> torch.Tensor:
-        """Each cloud's estimated noise sigma (B,), in the input's units.
+        """Each cloud's estimated noise sigma (B,), in the input's units (:meth:`unit_noise_levels` scaled back)."""
+        return self.unit_noise_levels(current) * self.layout.scale.view(-1)
+
+    def unit_noise_levels(self, current: torch.Tensor) -> torch.Tensor:
+        """Each cloud's estimated noise sigma (B,), in its unit frame.
 
         :func:`rpca_torch.selection.noise_sigma` of each cloud's filtered rows of ``current`` (B N, D),
         the estimate k="auto" chooses with (on a sphere of 5K to 50K points at 1-3 % noise, about
         0.9-1.1 sigma); 0 for a cloud too small to filter.
         """
         rows = current.detach().view(self.batch_size, self.num_points, -1)
-        sigma = [noise_sigma(rows[b, :n]) for b, n in enumerate(self.layout.active_lengths.tolist())]
-        return torch.stack(sigma) * self.layout.scale.view(-1)
+        return torch.stack([noise_sigma(rows[b, :n]) for b, n in enumerate(self.layout.active_lengths.tolist())])
 
     def sized(self, neighbours: torch.Tensor, sizes: torch.Tensor | None) -> torch.Tensor:
         """Neighbours (M, K) cut to their cloud's size (sizes (B,), k="auto"); unchanged for None."""

@@ -39,7 +39,6 @@ from .adaptive import cloud_medians
 from .batching import gather_centred, lengths_to_mask, to_padded
 from .functional import DenoisePlan, _Batch
 from .linalg import smallest_eigenpair, weighted_mean_cov
-from .selection import noise_sigma
 from .stages import robust_weights
 
 WEIGHTS_FILE = "weights/rpcanet.pt"
@@ -130,7 +129,7 @@ class RPCANet(nn.Module):
         rows = work.layout.rows
         normals = torch.zeros_like(current)
         for _ in range(self.iterations):
-            sigma = self._noise(work, current)  # (B,)
+            sigma = work.unit_noise_levels(current)  # (B,)
             neighbours = self._neighbourhoods(work, current, sigma)  # (M, k)
             sigma = sigma[work.cloud_of_row]
             moved, row_normals = self._pass(current, neighbours, rows, sigma)
@@ -160,12 +159,6 @@ class RPCANet(nn.Module):
             wide = work.neighbourhoods(current, self.k * widest)
             slots = torch.arange(self.k, device=current.device) * dilation[work.cloud_of_row, None]  # (M, k)
             return wide.gather(1, slots)
-
-    @staticmethod
-    def _noise(work: _Batch, current: torch.Tensor) -> torch.Tensor:
-        """Each cloud's noise sigma (B,) in its unit frame, from its filtered rows of ``current`` (B N, 3)."""
-        clouds = current.detach().view(work.batch_size, work.num_points, -1)
-        return torch.stack([noise_sigma(clouds[b, :n]) for b, n in enumerate(work.layout.active_lengths.tolist())])
 
     def _pass(self, table, neighbours, rows, sigma) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_step` on all M rows, NET_CHUNK_SIZE at a time: moved points and normals (M, 3)."""
