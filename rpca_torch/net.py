@@ -37,7 +37,7 @@ from torch import nn
 from . import _checks
 from .adaptive import cloud_medians
 from .batching import gather_centred, lengths_to_mask, to_padded
-from .functional import DenoisePlan, _Batch
+from .functional import DenoisePlan, RPCAResult, _Batch
 from .linalg import smallest_eigenpair, weighted_mean_cov
 from .stages import robust_weights
 
@@ -66,6 +66,8 @@ class RPCANet(nn.Module):
         iterations: passes (>= 1), neighbourhoods recomputed before each.
         hidden: channels of the per-neighbour networks (4,546 parameters at 32).
         max_dilation: the widest dilation d of a neighbourhood (1: always the k nearest).
+        return_normals: ``forward`` returns ``RPCAResult(points, normals)``, the normals of the last
+            pass's robust frames (sign arbitrary, as the filter's).
 
     Shape:
         - x: (N, 3), (B, N, 3) with optional ``lengths`` (B,), or packed (N, 3) with ``batch`` (N,).
@@ -87,30 +89,32 @@ class RPCANet(nn.Module):
         iterations: int = NET_ITERATIONS,
         hidden: int = NET_HIDDEN,
         max_dilation: int = NET_MAX_DILATION,
+        return_normals: bool = False,
     ) -> None:
         super().__init__()
         self.k = _checks.check_int(k, 3, "k")
         self.iterations = _checks.check_int(iterations, 1, "iterations")
         self.hidden = _checks.check_int(hidden, 1, "hidden")
         self.max_dilation = _checks.check_int(max_dilation, 1, "max_dilation")
+        self.return_normals = _checks.check_switch(return_normals, "return_normals")
         self.encoder = _NeighbourMLP(NEIGHBOUR_FEATURES, POINT_FEATURES, hidden, hidden)
         self.head = _NeighbourMLP(hidden, 2 * hidden + POINT_FEATURES, hidden, 2)
         nn.init.zeros_(self.head.rest.weight)  # start as the paper's pass: equal shares, no signed part
         nn.init.zeros_(self.head.rest.bias)
 
     @classmethod
-    def pretrained(cls) -> RPCANet:
+    def pretrained(cls, return_normals: bool = False) -> RPCANet:
         """The net with the weights shipped in the package (``benchmarks/train_net.py``), in eval mode."""
         with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
             saved = torch.load(f, map_location="cpu", weights_only=True)
-        net = cls(**saved["config"])
+        net = cls(**saved["config"], return_normals=return_normals)
         net.load_state_dict(saved["state_dict"])
         return net.eval()
 
     def forward(
         self, x: torch.Tensor, lengths: torch.Tensor | None = None, batch: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """Denoised x, in x's layout (see the class docstring)."""
+    ) -> torch.Tensor | RPCAResult:
+        """Denoised x, in x's layout (see the class docstring); with ``return_normals``, and its normals."""
         _checks.check_points(x)
         if x.shape[-1] != 3:
             raise ValueError(f"RPCANet denoises 3-D points (last dimension 3), got last dimension {x.shape[-1]}")
@@ -119,11 +123,12 @@ class RPCANet(nn.Module):
         padded, lengths, restore = to_padded(x, lengths, batch)
         _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
         if padded.numel() == 0:
-            return x.clone()
-        return restore(self._denoise_padded(padded, lengths))
+            return RPCAResult(x.clone(), torch.zeros_like(x)) if self.return_normals else x.clone()
+        points, normals = self._denoise_padded(padded, lengths)
+        return RPCAResult(restore(points), restore(normals)) if self.return_normals else restore(points)
 
-    def _denoise_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        """The passes on a validated padded batch x (B, N, 3) with lengths (B,): points (B, N, 3)."""
+    def _denoise_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The passes on a validated padded batch x (B, N, 3) with lengths (B,): points and normals (B, N, 3)."""
         work = _Batch(x, lengths, DenoisePlan.validated(k=self.k))
         current = work.layout.table  # (B N, 3) in each cloud's unit frame
         rows = work.layout.rows
@@ -135,7 +140,7 @@ class RPCANet(nn.Module):
             moved, row_normals = self._pass(current, neighbours, rows, sigma)
             current = work.on_rows(current, moved)
             normals = work.on_rows(normals, row_normals)
-        return work.restore(x, current, normals)[0]
+        return work.restore(x, current, normals)
 
     def _neighbourhoods(self, work: _Batch, current: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
         """(M, k) neighbours of the filtered rows of ``current`` (B N, 3): every d-th of the k d nearest.

@@ -35,21 +35,22 @@ def test_untrained_net_is_the_papers_pass(generator):
     torch.testing.assert_close(net(x), expected, atol=1e-9, rtol=0)
 
 
-def test_shapes_layouts_and_small_clouds(pretrained, generator):
+def test_shapes_layouts_and_small_clouds(generator, device):
     """Padded with lengths and packed with batch equal each cloud alone; clouds under 3 points pass through."""
-    clouds = [noisy_sphere(n, generator, 0.02).float() for n in (700, 400, 2)]
-    alone = [pretrained(c) for c in clouds[:2]] + [clouds[2]]
-    padded = torch.zeros(3, 700, 3)
+    net = RPCANet.pretrained().to(device)
+    clouds = [noisy_sphere(n, generator, 0.02).float().to(device) for n in (700, 400, 2)]
+    alone = [net(c) for c in clouds[:2]] + [clouds[2]]
+    padded = torch.zeros(3, 700, 3, device=device)
     for b, c in enumerate(clouds):
         padded[b, : len(c)] = c
-    lengths = torch.tensor([len(c) for c in clouds])
-    out = pretrained(padded, lengths=lengths)
-    packed = pretrained(torch.cat(clouds), batch=torch.repeat_interleave(torch.arange(3), lengths))
+    lengths = torch.tensor([len(c) for c in clouds], device=device)
+    out = net(padded, lengths=lengths)
+    packed = net(torch.cat(clouds), batch=torch.repeat_interleave(torch.arange(3, device=device), lengths))
     for b, c in enumerate(clouds):
         torch.testing.assert_close(out[b, : len(c)], alone[b], atol=1e-5, rtol=0)
-    assert torch.equal(out[0, :0], padded[0, :0]) and torch.equal(out[1, 400:], padded[1, 400:])  # padding kept
+    assert torch.equal(out[1, 400:], padded[1, 400:]) and torch.equal(out[2, 2:], padded[2, 2:])  # padding kept
     torch.testing.assert_close(packed, torch.cat(alone), atol=1e-5, rtol=0)
-    assert out.shape == padded.shape and out.dtype == padded.dtype
+    assert out.shape == padded.shape and out.dtype == padded.dtype and out.device == padded.device
 
 
 def test_equivariant_to_rotation_translation_scale_and_noncontiguous(generator):
@@ -75,6 +76,24 @@ def test_gradients_through_the_frame_the_eigen_solve_and_the_networks(generator)
     grads = [p.grad for p in net.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert all(float(g.abs().max()) > 0 for g in grads)
+
+
+def test_returns_unit_normals_with_the_same_points(pretrained, generator):
+    x = noisy_sphere(1500, generator, 0.01).float()
+    result = RPCANet.pretrained(return_normals=True)(x)
+    assert torch.equal(result.points, pretrained(x))
+    torch.testing.assert_close(result.normals.norm(dim=-1), torch.ones(1500), atol=1e-5, rtol=0)
+    radial = torch.nn.functional.normalize(result.points, dim=-1)
+    assert float((result.normals * radial).sum(-1).abs().mean()) > 0.99  # a sphere's normals are radial
+    empty = RPCANet(return_normals=True)(torch.zeros(0, 3))
+    assert empty.points.shape == empty.normals.shape == (0, 3)
+
+
+def test_compiled_equals_eager(pretrained, generator):
+    """torch.compile traces the networks and breaks its graph at the searches (about 40 s of compiling here)."""
+    x = noisy_sphere(1000, generator, 0.01).float()
+    with torch.no_grad():
+        torch.testing.assert_close(torch.compile(pretrained)(x), pretrained(x), atol=1e-5, rtol=0)
 
 
 def test_deterministic(pretrained, generator):
