@@ -112,8 +112,8 @@ class RPCADenoiser(nn.Module):
         estimate of their error: docs/auto_k.md) or "sharp" (k chosen the same way, for two
         passes of the sharp variant: docs/edges.md); keyword arguments override its settings.
         "learned" is not a configuration of this module: it returns
-        :meth:`rpca_torch.RPCANet.pretrained` (3-D only, the same layouts; docs/learned.md), which
-        takes no overrides.
+        :meth:`rpca_torch.RPCANet.pretrained` (its k chosen per cloud; 3-D only, the same layouts;
+        docs/rpcanet.md), which takes no overrides.
         """
         if name == LEARNED_PRESET:
             if overrides:

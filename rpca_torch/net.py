@@ -20,7 +20,9 @@ its neighbours), no bias correction. Its inputs are invariant to rotations, tran
 scaling, so its output is equivariant to them (exactly for clouds of up to NOISE_QUERIES points,
 whose sigma uses every point). The tangent axes are not used: on nearly flat neighbourhoods their
 order and signs are arbitrary and the eigen solver's gradient for them has no bound. The pass runs
-``iterations`` times with shared weights, neighbourhoods and sigma recomputed each time.
+``iterations`` times with shared weights, neighbourhoods and sigma recomputed each time. Trained at
+k = 48, it runs at any k; ``k="auto"`` (the default of :meth:`RPCANet.pretrained`) picks each
+cloud's size by the recorruption estimate of :mod:`rpca_torch.selection`.
 
 The shipped weights (``weights/rpcanet.pt``, with the training's record beside them) come from
 ``benchmarks/train_net.py``; its docstring names the data and the loss, docs/rpcanet.md the results.
@@ -28,6 +30,7 @@ The shipped weights (``weights/rpcanet.pt``, with the training's record beside t
 
 from __future__ import annotations
 
+import logging
 from importlib.resources import files
 from typing import NamedTuple
 
@@ -36,20 +39,37 @@ from torch import nn
 
 from . import _checks
 from .adaptive import cloud_medians
-from .batching import gather_centred, lengths_to_mask, to_padded
-from .functional import DenoisePlan, RPCAResult, _Batch
+from .batching import compute_dtype, gather_centred, lengths_to_mask, to_padded
+from .functional import DenoisePlan, RPCAResult, _Batch, _crops, _eager_under_compile
 from .linalg import smallest_eigenpair, weighted_mean_cov
+from .selection import noise_sigma, normal_residual, recorrupted
 from .stages import robust_weights
 
+_log = logging.getLogger("rpca_torch")
+
 WEIGHTS_FILE = "weights/rpcanet.pt"
-NET_K = 48
+NET_K = 48  # the size it was trained at
+# k="auto": per cloud, the size of least recorrupted error (rpca_torch.selection, as the filter's
+# k="auto"), tried in ascending order until every cloud's error has risen NET_K_RISES times in a row,
+# over NET_DRAWS draws. Compared on the quality benchmark's clouds (docs/rpcanet.md): one draw and
+# two rises took a median 1.8x preset("auto")'s time per cloud where two draws and every size took
+# 3.7x, for a geometric mean of the error 0.80x preset("auto")'s either way; stopping at the first
+# rise cost more than it saved (the error is flat at small k on dense clouds; noise stopped it early).
+NET_K_CANDIDATES = (16, 24, 32, 48, 64, 96)
+NET_K_RISES = 2
+NET_DRAWS = 1
 NET_ITERATIONS = 3
 NET_HIDDEN = 32
 # Neighbourhoods at least NET_RADIUS noise sigmas wide, by taking every d-th of the k d nearest, d <= NET_MAX_DILATION.
 NET_RADIUS = 3.0
 NET_MAX_DILATION = 4
-# Rows per chunk of the per-neighbour networks: at k = 48 and 32 channels about 25 MB per activation.
-NET_CHUNK_SIZE = 4096
+# The widest search a pass makes, k d neighbours a point (its (M, k d) indices are held whole): a
+# larger k dilates less (k = 96: d <= 2).
+NET_WIDEST = NET_K * NET_MAX_DILATION
+# Neighbours per chunk of the per-neighbour networks (2048 points at k = 48, 1024 at k = 96): at 32
+# channels about 12 MB per activation. 4096 points at k = 48 were as fast, and twice that at k = 96
+# 1.3x slower (200K points, benchmarks' noisy sphere; this machine's timings vary by 30 %).
+NET_CHUNK_NEIGHBOURS = 2048 * 48
 # Per neighbour: (h/s)^2, r^2/s^2 and count * w (the robust weight, 1 for equal weights); per point:
 # lambda_min / s^2, trace / s^2 (the frame's flatness and spread) and sigma / s, clamped (a
 # neighbourhood of coincident points has s = 0).
@@ -62,7 +82,10 @@ class RPCANet(nn.Module):
     """A learned correction of the robust-PCA pass, applied ``iterations`` times with shared weights.
 
     Args:
-        k: neighbourhood size (>= 3), the point itself included.
+        k: neighbourhood size (>= 3), the point itself included, or "auto": per cloud, the one of
+            NET_K_CANDIDATES whose output has the least recorrupted error (:mod:`rpca_torch.selection`;
+            the choice runs the net on each cloud's crop, with added noise, once per size tried, and
+            is made without gradients).
         iterations: passes (>= 1), neighbourhoods recomputed before each.
         hidden: channels of the per-neighbour networks (4,546 parameters at 32).
         max_dilation: the widest dilation d of a neighbourhood (1: always the k nearest).
@@ -85,14 +108,14 @@ class RPCANet(nn.Module):
 
     def __init__(
         self,
-        k: int = NET_K,
+        k: int | str = NET_K,
         iterations: int = NET_ITERATIONS,
         hidden: int = NET_HIDDEN,
         max_dilation: int = NET_MAX_DILATION,
         return_normals: bool = False,
     ) -> None:
         super().__init__()
-        self.k = _checks.check_int(k, 3, "k")
+        self.k = _checks.check_choice(k, ("auto",), "k") if isinstance(k, str) else _checks.check_int(k, 3, "k")
         self.iterations = _checks.check_int(iterations, 1, "iterations")
         self.hidden = _checks.check_int(hidden, 1, "hidden")
         self.max_dilation = _checks.check_int(max_dilation, 1, "max_dilation")
@@ -103,11 +126,14 @@ class RPCANet(nn.Module):
         nn.init.zeros_(self.head.rest.bias)
 
     @classmethod
-    def pretrained(cls, return_normals: bool = False) -> RPCANet:
-        """The net with the weights shipped in the package (``benchmarks/train_net.py``), in eval mode."""
+    def pretrained(cls, k: int | str = "auto", return_normals: bool = False) -> RPCANet:
+        """The net with the weights shipped in the package, in eval mode, at neighbourhood size ``k``.
+
+        The weights were trained at k = NET_K (``benchmarks/train_net.py``); ``k`` as in the constructor.
+        """
         with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
             saved = torch.load(f, map_location="cpu", weights_only=True)
-        net = cls(**saved["config"], return_normals=return_normals)
+        net = cls(**{**saved["config"], "k": k}, return_normals=return_normals)
         net.load_state_dict(saved["state_dict"])
         return net.eval()
 
@@ -124,31 +150,84 @@ class RPCANet(nn.Module):
         _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
         if padded.numel() == 0:
             return RPCAResult(x.clone(), torch.zeros_like(x)) if self.return_normals else x.clone()
-        points, normals = self._denoise_padded(padded, lengths)
+        sizes = None
+        if self.k == "auto":
+            sizes = self._chosen_sizes(padded.detach().to(compute_dtype(padded.dtype)), lengths)
+            for cloud, size in enumerate(sizes.tolist() if _log.isEnabledFor(logging.INFO) else []):
+                _log.info("RPCANet: cloud %d of %d: k = %d (k='auto')", cloud, len(sizes), size)
+        points, normals = self._denoise_padded(padded, lengths, sizes)
         return RPCAResult(restore(points), restore(normals)) if self.return_normals else restore(points)
 
-    def _denoise_padded(self, x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The passes on a validated padded batch x (B, N, 3) with lengths (B,): points and normals (B, N, 3)."""
-        work = _Batch(x, lengths, DenoisePlan.validated(k=self.k))
+    def _denoise_padded(
+        self, x: torch.Tensor, lengths: torch.Tensor, sizes: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Points and normals (B, N, 3) of the passes on a validated padded batch x (B, N, 3).
+
+        lengths (B,) real points per cloud; sizes (B,) each cloud's neighbourhood size (None: ``self.k``).
+        """
+        work = _Batch(x, lengths, DenoisePlan.validated(k=self.k if sizes is None else int(sizes.max())))
         current = work.layout.table  # (B N, 3) in each cloud's unit frame
         rows = work.layout.rows
         normals = torch.zeros_like(current)
         for _ in range(self.iterations):
             sigma = work.unit_noise_levels(current)  # (B,)
-            neighbours = self._neighbourhoods(work, current, sigma)  # (M, k)
+            neighbours = self._neighbourhoods(work, current, sigma, sizes)  # (M, k)
             sigma = sigma[work.cloud_of_row]
             moved, row_normals = self._pass(current, neighbours, rows, sigma)
             current = work.on_rows(current, moved)
             normals = work.on_rows(normals, row_normals)
         return work.restore(x, current, normals)
 
-    def _neighbourhoods(self, work: _Batch, current: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    @_eager_under_compile  # torch.compile sees one opaque call, not a graph per size tried
+    def _chosen_sizes(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """k="auto": each cloud's size (B,) of least recorrupted error, for x (B, N, 3) with lengths (B,).
+
+        Every size runs on all clouds' crops at once; a cloud settles once its error has risen
+        NET_K_RISES times in a row; a cloud too small to filter, or without noise, keeps the first size.
+        """
+        with torch.no_grad():
+            crops, crop_lengths, counted = _crops(x, lengths)
+            sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+            draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(NET_DRAWS)]
+            least = torch.full_like(sigma, torch.inf)
+            sizes = torch.full(sigma.shape, NET_K_CANDIDATES[0], dtype=torch.long, device=x.device)
+            rises = torch.zeros_like(sizes)
+            settled = torch.zeros_like(sizes, dtype=torch.bool)  # a settled cloud's size is final, as if alone
+            for k in NET_K_CANDIDATES:
+                trial = torch.full_like(sizes, k)
+                error = torch.full_like(least, torch.nan)
+                active = (~settled).nonzero()[:, 0]  # only the clouds still choosing run this size
+                error[active] = torch.stack(
+                    [
+                        normal_residual(
+                            *self._denoise_padded(first[active], crop_lengths[active], trial[active]),
+                            second[active],
+                            counted[active],
+                        )
+                        for first, second in draws
+                    ]
+                ).mean(0)
+                better = (error < least) & ~settled
+                least, sizes = torch.where(better, error, least), torch.where(better, trial, sizes)
+                rises = torch.where(better, 0, rises + 1)
+                settled |= (rises >= NET_K_RISES) | error.isnan() | (sigma == 0)
+                if bool(settled.all()):
+                    break
+            return sizes
+
+    def _neighbourhoods(
+        self, work: _Batch, current: torch.Tensor, sigma: torch.Tensor, sizes: torch.Tensor | None
+    ) -> torch.Tensor:
         """(M, k) neighbours of the filtered rows of ``current`` (B N, 3): every d-th of the k d nearest.
 
-        d per cloud: the least integer (at most ``max_dilation``) for which the neighbourhood's radius, about
-        sqrt(d) times the cloud's median distance to the k-th nearest, reaches NET_RADIUS sigma (B,).
+        k is each cloud's size (sizes (B,); None: ``self.k``; rows of smaller clouds end in -1). d per
+        cloud: the least integer, at most ``max_dilation`` and NET_WIDEST / k, for which the
+        neighbourhood's radius, about sqrt(d) times the cloud's median distance to the k-th nearest,
+        reaches NET_RADIUS sigma (B,).
         """
-        nearest = work.neighbourhoods(current, self.k)
+        size = torch.full_like(work.layout.active_lengths, self.k) if sizes is None else sizes  # (B,)
+        width = int(size.max())
+        nearest = work.sized(work.neighbourhoods(current, width), sizes)
         if self.max_dilation == 1:
             return nearest
         with torch.no_grad():
@@ -157,21 +236,24 @@ class RPCANet(nn.Module):
             reach = (current[farthest] - current[work.layout.rows]).norm(dim=-1)
             reach = cloud_medians(reach, work.cloud_of_row, work.batch_size)
             wanted = (NET_RADIUS * sigma / reach.clamp_min(torch.finfo(current.dtype).tiny)).square().ceil()
-            dilation = wanted.clamp(1, self.max_dilation).long()  # (B,)
-            widest = int(dilation.max()) if len(dilation) else 1
-            if widest == 1:
+            limit = (NET_WIDEST // size).clamp(1, self.max_dilation)
+            dilation = torch.minimum(wanted.clamp(1, self.max_dilation).long(), limit)  # (B,)
+            if bool((dilation == 1).all()):
                 return nearest
-            wide = work.neighbourhoods(current, self.k * widest)
-            slots = torch.arange(self.k, device=current.device) * dilation[work.cloud_of_row, None]  # (M, k)
-            return wide.gather(1, slots)
+            del nearest, farthest, reach  # the wide search takes their place (at 10^6 points, ~1 GB)
+            search = int((size * dilation).max())
+            wide = work.neighbourhoods(current, search)
+            slots = torch.arange(width, device=current.device) * dilation[work.cloud_of_row, None]  # (M, k)
+            return work.sized(wide.gather(1, slots.clamp_(max=search - 1)), sizes)
 
     def _pass(self, table, neighbours, rows, sigma) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`_step` on all M rows, NET_CHUNK_SIZE at a time: moved points and normals (M, 3)."""
+        """:meth:`_step` on all M rows, NET_CHUNK_NEIGHBOURS neighbours at a time: moved points and normals (M, 3)."""
+        if len(rows) == 0:  # no cloud of 3 points or more
+            return table[rows], table[rows]
+        size = max(1, NET_CHUNK_NEIGHBOURS // neighbours.shape[1])
         chunks = [
-            self._step(
-                table, neighbours[i : i + NET_CHUNK_SIZE], rows[i : i + NET_CHUNK_SIZE], sigma[i : i + NET_CHUNK_SIZE]
-            )
-            for i in range(0, len(rows), NET_CHUNK_SIZE)
+            self._step(table, neighbours[i : i + size], rows[i : i + size], sigma[i : i + size])
+            for i in range(0, len(rows), size)
         ]
         return torch.cat([c[0] for c in chunks]), torch.cat([c[1] for c in chunks])
 

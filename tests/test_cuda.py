@@ -60,14 +60,18 @@ def test_knn_points_on_cuda_matches_cpu(cloud):
 
 
 def test_rpcanet_on_cuda_matches_cpu_with_gradients(cloud):
+    """At a given k; k="auto" picks the same size on both devices and then runs it."""
     from rpca_torch import RPCANet
 
-    net = RPCANet.pretrained()
+    net = RPCANet.pretrained(k=48)
     x = cloud.float()
     expected = net(x)
     net = net.cuda()
     moved = x.cuda().requires_grad_()
     out = net(moved)
     torch.testing.assert_close(out.cpu(), expected, rtol=0, atol=1e-4)
+    chooser = RPCANet.pretrained()
+    on_cpu = chooser._chosen_sizes(x[None], torch.tensor([len(x)]))
+    assert torch.equal(chooser.cuda()._chosen_sizes(x[None].cuda(), torch.tensor([len(x)]).cuda()).cpu(), on_cpu)
     out.square().sum().backward()
     assert moved.grad.device.type == "cuda" and torch.isfinite(moved.grad).all()

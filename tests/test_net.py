@@ -9,13 +9,23 @@ import pytest
 import torch
 from helpers import data_path, noisy_sphere
 
-from rpca_torch import RPCADenoiser, RPCANet, knn, rpca_denoise
-from rpca_torch.net import WEIGHTS_FILE
+from rpca_torch import RPCADenoiser, RPCANet, knn, knn_points, rpca_denoise
+from rpca_torch.data import load_points
+from rpca_torch.net import NET_K, NET_K_CANDIDATES, WEIGHTS_FILE
 
 
 @pytest.fixture(scope="module")
 def pretrained():
     return RPCANet.pretrained()
+
+
+def tangent_plane_error(clean: torch.Tensor, normals: torch.Tensor, points: torch.Tensor) -> float:
+    """Mean squared distance of points (N, 3) to the tangent planes of their nearest clean points (M, 3).
+
+    normals: (M, 3) unit normals of the clean points.
+    """
+    nearest = knn_points(points.double()[None], clean[None], K=1).idx[0, :, 0]
+    return float(((points.double() - clean[nearest]) * normals[nearest]).sum(-1).square().mean())
 
 
 def radial_error(points: torch.Tensor) -> float:
@@ -36,14 +46,18 @@ def test_untrained_net_is_the_papers_pass(generator):
 
 
 def test_shapes_layouts_and_small_clouds(generator, device):
-    """Padded with lengths and packed with batch equal each cloud alone; clouds under 3 points pass through."""
+    """Padded with lengths and packed with batch equal each cloud alone, each at the size k="auto" chose
+    for it (two sizes here); clouds under 3 points pass through."""
     net = RPCANet.pretrained().to(device)
-    clouds = [noisy_sphere(n, generator, 0.02).float().to(device) for n in (700, 400, 2)]
-    alone = [net(c) for c in clouds[:2]] + [clouds[2]]
+    clouds = [noisy_sphere(n, generator, sigma).float().to(device) for n, sigma in ((700, 0.002), (400, 0.08), (2, 0))]
+    alone = [net(c) for c in clouds]
+    assert torch.equal(alone[2], clouds[2])
     padded = torch.zeros(3, 700, 3, device=device)
     for b, c in enumerate(clouds):
         padded[b, : len(c)] = c
     lengths = torch.tensor([len(c) for c in clouds], device=device)
+    sizes = net._chosen_sizes(padded, lengths)
+    assert sizes[0] != sizes[1] and set(sizes.tolist()) <= set(NET_K_CANDIDATES)
     out = net(padded, lengths=lengths)
     packed = net(torch.cat(clouds), batch=torch.repeat_interleave(torch.arange(3, device=device), lengths))
     for b, c in enumerate(clouds):
@@ -54,9 +68,10 @@ def test_shapes_layouts_and_small_clouds(generator, device):
 
 
 def test_equivariant_to_rotation_translation_scale_and_noncontiguous(generator):
-    """Its inputs are invariants of the frame, so moving the cloud moves the output the same way."""
+    """Its inputs are invariants of the frame, so moving the cloud moves the output the same way (at a
+    given k; k="auto" draws fixed noise for its choice, which a rotation does not turn with the cloud)."""
     x = noisy_sphere(2000, generator, 0.02)
-    net = RPCANet.pretrained().double()
+    net = RPCANet.pretrained(k=NET_K).double()
     r, shift, scale = rotation(generator), torch.tensor([3.0, -1.0, 0.5], dtype=torch.float64), 7.5
     moved = net((x @ r.T * scale + shift).T.contiguous().T)  # a non-contiguous view
     torch.testing.assert_close(moved, net(x) @ r.T * scale + shift, atol=1e-7 * scale, rtol=0)
@@ -90,7 +105,8 @@ def test_returns_unit_normals_with_the_same_points(pretrained, generator):
 
 
 def test_compiled_equals_eager(pretrained, generator):
-    """torch.compile traces the networks and breaks its graph at the searches (about 40 s of compiling here)."""
+    """torch.compile traces the networks and breaks its graph at the searches and around k="auto"'s
+    choice, which runs eagerly (about 40 s of compiling here)."""
     x = noisy_sphere(1000, generator, 0.01).float()
     with torch.no_grad():
         torch.testing.assert_close(torch.compile(pretrained)(x), pretrained(x), atol=1e-5, rtol=0)
@@ -112,6 +128,8 @@ def test_refuses_what_it_cannot_denoise(pretrained):
         pretrained(torch.rand(100, 2))
     with pytest.raises(ValueError, match="k must be an integer >= 3"):
         RPCANet(k=2)
+    with pytest.raises(ValueError, match="k must be one of 'auto'"):
+        RPCANet(k="adaptive")
     with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
         RPCANet(iterations=0)
     with pytest.raises(ValueError, match="NaN or Inf"):
@@ -158,3 +176,35 @@ def test_on_a_held_out_cad_mesh_it_beats_the_papers_defaults(pretrained):
         return float(point_to_mesh_distance(points.double(), mesh.vertices, mesh.faces).total)
 
     assert p2m(pretrained(noisy)) < 0.7 * p2m(rpca_denoise(noisy, 16).points)
+
+
+def test_auto_size_keeps_thin_parts_where_the_trained_size_flattens_them(pretrained):
+    """PU-Net's casting (5K points, thin walls; no training shape) at 1 % noise: k="auto" picks a smaller
+    size, whose tangent-plane error to the clean cloud is below 0.6x the trained k = 48's (0.46-0.48x
+    for three draws of the noise)."""
+    clean, normals = load_points(data_path("punet_mc5k", "casting.xyz"))
+    centre = (clean.amax(0) + clean.amin(0)) / 2
+    clean, normals = (
+        (clean - centre) / (clean - centre).norm(dim=-1).max(),
+        normals / normals.norm(dim=-1, keepdim=True),
+    )
+    noisy = (
+        clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(5), dtype=clean.dtype)
+    ).float()
+
+    fixed = RPCANet.pretrained(k=NET_K)
+    with torch.no_grad():
+        chosen = int(pretrained._chosen_sizes(noisy[None], torch.tensor([len(noisy)]))[0])
+        auto_error, fixed_error = (tangent_plane_error(clean, normals, net(noisy)) for net in (pretrained, fixed))
+    assert chosen < NET_K
+    assert auto_error < 0.6 * fixed_error
+
+
+def test_auto_size_is_logged_per_cloud(pretrained, generator, caplog):
+    x = torch.stack([noisy_sphere(300, generator, sigma).float() for sigma in (0.002, 0.05)])
+    with caplog.at_level("INFO", logger="rpca_torch"):
+        pretrained(x)
+    sizes = pretrained._chosen_sizes(x, torch.tensor([300, 300])).tolist()
+    assert [r.getMessage() for r in caplog.records] == [
+        f"RPCANet: cloud {b} of 2: k = {size} (k='auto')" for b, size in enumerate(sizes)
+    ]
