@@ -4,9 +4,9 @@
 
 A study for docs/auto_k.md and docs/rpcanet.md (prints a Markdown table). Noisy unit spheres
 (benchmarks/_common.py), float32, each size and method in a fresh child process so that its peak
-memory (VmHWM) is its own: the paper's defaults, preset("learned") (RPCANet), and preset("auto") with,
-apart, its choice alone (``auto_k``), which is the trials on the cloud (or its crop) and the noise
-estimate; the chosen k is printed.
+memory (VmHWM) is its own: the paper's defaults, preset("learned") (RPCANet) and preset("auto"),
+each of the last two with, apart, its choice alone (``auto_k``; RPCANet's ``_chosen_sizes``), which is
+the trials on the cloud (or its crop) and the noise estimate; the chosen k is printed.
 """
 
 from __future__ import annotations
@@ -33,8 +33,12 @@ out = dict()
 with torch.no_grad():
     start = time.perf_counter(); run(x); out["seconds"] = time.perf_counter() - start
     out["peak_mb"] = peak_mb()
+    start = time.perf_counter()
     if {method!r} == "auto":
-        start = time.perf_counter(); out["k"] = int(auto_k(x)); out["choice"] = time.perf_counter() - start
+        out["k"] = int(auto_k(x))
+    elif {method!r} == "learned":
+        out["k"] = int(run._chosen_sizes(x[None], torch.tensor([len(x)]))[0])
+    out["choice"] = time.perf_counter() - start
 print(json.dumps(out))
 """
 )
@@ -55,7 +59,8 @@ def main() -> None:
     args = parser.parse_args()
     print(
         "| points | paper (s) | preset('learned') (s) | preset('auto') (s) | learned / paper | auto / paper "
-        "| learned / auto | auto's choice alone (s) | k chosen | peak MB paper / learned / auto |"
+        "| learned / auto | choice alone, learned / auto (s) | k chosen, learned / auto "
+        "| peak MB paper / learned / auto |"
     )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.sizes:
@@ -63,7 +68,8 @@ def main() -> None:
         print(
             f"| {n:,} | {paper['seconds']:.2f} | {learned['seconds']:.2f} | {auto['seconds']:.2f} | "
             f"{learned['seconds'] / paper['seconds']:.1f}x | {auto['seconds'] / paper['seconds']:.1f}x | "
-            f"{learned['seconds'] / auto['seconds']:.2f}x | {auto['choice']:.2f} | {auto['k']} | "
+            f"{learned['seconds'] / auto['seconds']:.2f}x | {learned['choice']:.2f} / {auto['choice']:.2f} | "
+            f"{learned['k']} / {auto['k']} | "
             f"{paper['peak_mb']:.0f} / {learned['peak_mb']:.0f} / {auto['peak_mb']:.0f} |",
             flush=True,
         )

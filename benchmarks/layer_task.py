@@ -34,6 +34,7 @@ from _common import DATA, ROOT
 
 from rpca_torch import RPCADenoiser, RPCANet, estimate_normals, rpca_denoise
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
+from rpca_torch.net import NET_K
 
 TRAIN, TEST = ("stanford-bunny.obj", "cow.obj"), ("spot.obj", "fandisk.obj", "Icosahedron.off")
 POINTS, K = 10_000, 16
@@ -84,7 +85,7 @@ def fit(layer: torch.nn.Module, lr: float, train, steps: int, seed: int) -> torc
 
 def layers(train, steps: int, seed: int) -> dict:
     torch.manual_seed(seed)
-    pretrained = RPCANet.pretrained()
+    pretrained = RPCANet.pretrained(k=NET_K)  # a layer in a training loop: the trained size, no choice per step
     return {
         "(a) no denoiser": lambda x: x,
         "(b) paper filter, frozen": lambda x: rpca_denoise(x, K).points,

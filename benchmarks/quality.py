@@ -65,8 +65,9 @@ CGAL_BILATERAL_K = 120
 PCL_TUTORIAL_RADIUS_SHARE = 0.03 / 0.2502
 DEFAULTS, ORACLE = "what a user gets", "oracle k"
 # The last full run's 95 min (76 for the oracle rows, 17 for the rest), plus the 8 more that the two
-# presets' rows took with k="auto"'s trials (11 min against about 3): an estimate, not a full run.
-FROM_SCRATCH_MINUTES = 103
+# presets' rows took with k="auto"'s trials (11 min against about 3), plus preset('learned')'s row
+# (about 9 min with its own choice of k, in an 11 min run beside preset('auto')'s): an estimate.
+FROM_SCRATCH_MINUTES = 112
 
 
 def rpca(**switches):
