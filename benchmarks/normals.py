@@ -14,6 +14,13 @@ fraction itself. The Poisson-disk samples (point-cloud-utils) depend on what the
 before, so another script sees other samples and the cow's fractions move by about 0.02; both
 methods see the same samples here.
 
+Two columns say what limits any orientation of these normals: "opposite" is the share of points
+with a neighbour, among their 16 nearest, whose true normal points away from theirs (t_i . t_j < 0:
+the other side of a thin part, a leg or an ear, or a face across an edge sharper than 90 degrees);
+"bound" is the outward fraction of the k = 16 normals
+when each takes the sign of the 32-NN normal turned outward by the truth, the best that
+orient='mst' (which follows such a guide) could give if its propagation made no mistake.
+
 PyTorch3D does not install here (no wheel for this torch); its ``estimate_pointcloud_normals`` is
 the plain PCA of the k nearest neighbours (its published code path: covariance of the centred
 neighbourhood, eigenvector of the smallest eigenvalue), which is ``robust=False`` here.
@@ -52,6 +59,19 @@ def angles(estimated: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.acos((estimated.double() * true).sum(-1).abs().clamp(max=1.0)))
 
 
+def limits(noisy: torch.Tensor, true: torch.Tensor) -> tuple[float, float]:
+    """(opposite, bound) of the docstring, for noisy (N, 3) points with true unit normals (N, 3)."""
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(noisy.double().numpy()).query(noisy.double().numpy(), 16)
+    facing = (true[:, None] * true[torch.as_tensor(idx)]).sum(-1)  # (N, 16)
+    opposite = float((facing < 0).any(1).double().mean())
+    normals, guide = estimate_normals(noisy, 16).double(), estimate_normals(noisy, 32).double()
+    guide = guide * torch.sign((guide * true).sum(-1, keepdim=True))
+    followed = torch.where((normals * guide).sum(-1, keepdim=True) >= 0, normals, -normals)
+    return opposite, float(((followed * true).sum(-1) > 0).double().mean())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "normals.md")
@@ -73,7 +93,7 @@ def main() -> None:
             noisy = (
                 clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
             ).float()
-            row = {"mesh": name, "points": n}
+            row = {"mesh": name, "points": n, "limits": limits(noisy, true)}
             for method, fn in {**methods, **orienters}.items():
                 seconds = timed(lambda fn=fn, noisy=noisy: fn(noisy), 3)
                 normals = fn(noisy)
@@ -105,16 +125,21 @@ def main() -> None:
         lines.append(f"| {n:,} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "Orientation: consistent fraction (outward fraction), and time (normals included):",
+        "Orientation: consistent fraction (outward fraction), and time (normals included). What limits any "
+        "orientation of these normals: opposite, the share of points with a neighbour among their 16 nearest "
+        "whose true normal points away from theirs (the other side of a thin part, or a face across an edge "
+        "sharper than 90°); bound, the outward fraction "
+        "if each normal took the sign of the 32-NN normal turned outward by the truth (what orient='mst', "
+        "which follows such a guide, could reach with a faultless propagation):",
         "",
-        "| mesh | points | " + " | ".join(orienters) + " |",
-        "|---|---:|" + "---:|" * len(orienters),
+        "| mesh | points | " + " | ".join(orienters) + " | opposite | bound |",
+        "|---|---:|" + "---:|" * (len(orienters) + 2),
     ]
     for r in rows:
         lines.append(
             f"| {r['mesh']} | {r['points']:,} | "
             + " | ".join(f"{max(r[m][3], 1 - r[m][3]):.4f} ({r[m][3]:.4f}), {r[m][2]:.2f} s" for m in orienters)
-            + " |"
+            + f" | {r['limits'][0]:.4f} | {r['limits'][1]:.4f} |"
         )
     args.output.write_text("\n".join(lines) + "\n")
     print(args.output.read_text())
