@@ -809,10 +809,11 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
         passes = torch.full_like(sizes, counts[0])
         for count in counts:
             best_here, rises = torch.full_like(sigma, math.inf), torch.zeros_like(sizes)
+            settled = torch.zeros_like(sizes, dtype=torch.bool)  # a settled cloud's choice is final, as if alone
             for k in plan.candidates:
                 trial = DenoisePlan.validated(**{**given, "k": k, "iterations": count})
                 error = _recorrupted_error(draws, crop_lengths, counted, trial)
-                better = error < least
+                better = (error < least) & ~settled
                 least, sizes, passes = (
                     torch.where(better, error, least),
                     torch.where(better, k, sizes),
@@ -822,7 +823,7 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
                 rises = torch.where((error < best_here) | ~past_nothing, 0, rises + 1)
                 best_here = torch.minimum(best_here, torch.nan_to_num(error, nan=math.inf))
                 # Nothing to choose for a cloud too small to filter or without noise: the first trial stands.
-                settled = (rises >= AUTO_K_RISES) | error.isnan() | (sigma == 0)
+                settled |= (rises >= AUTO_K_RISES) | error.isnan() | (sigma == 0)
                 if bool(settled.all()):
                     break
         return sizes, passes
