@@ -37,10 +37,11 @@ BRUTE_CHUNK_ELEMENTS = 1 << 24
 # benchmarks/knn_backends.py, see docs/knn_backends.md.
 CPU_TORCH_CLUSTER_MAX_POINTS = 1024
 CPU_BRUTE_MAX_POINTS = 256
-# cKDTree queries of fewer points run in one thread: starting the workers costs more than they
-# save (2048 points, k = 16: 3.4 ms in one thread against 4.8 ms with all, this 2-core CPU; the
-# threads win from about 8192 points).
-KDTREE_THREADS_MIN_POINTS = 8192
+# cKDTree queries of fewer results (queries x k) run in one thread: starting the workers costs more
+# than they save. On this 2-core CPU, 2048 points at k = 16 once took 3.4 ms in one thread against
+# 4.8 ms with both; on another day 4.1 against 3.6 ms, and from 65536 results on the threads won by
+# 1.6-1.9x every time (1024-4096 points, k = 8-64).
+KDTREE_THREADS_MIN_RESULTS = 65536
 # On CUDA without torch-cluster, the cloud size from which the O(N k) grid search replaces the
 # O(N^2) brute force. An estimate, not a measurement: no GPU was lent to this project (a GPU run
 # of benchmarks/knn_backends.py through .ci/gpu_check.sh measures the crossover).
@@ -290,7 +291,7 @@ def tree_query(points: np.ndarray, queries: np.ndarray, k: int, library: str) ->
         return dist, idx.astype(np.int64)  # its indices are uint32
     from scipy.spatial import cKDTree
 
-    workers = -1 if len(queries) >= KDTREE_THREADS_MIN_POINTS else 1
+    workers = -1 if len(queries) * k >= KDTREE_THREADS_MIN_RESULTS else 1
     return cKDTree(points).query(queries, k=k, workers=workers)
 
 

@@ -159,18 +159,24 @@ class RPCANet(nn.Module):
         return RPCAResult(restore(points), restore(normals)) if self.return_normals else restore(points)
 
     def _denoise_padded(
-        self, x: torch.Tensor, lengths: torch.Tensor, sizes: torch.Tensor | None
+        self,
+        x: torch.Tensor,
+        lengths: torch.Tensor,
+        sizes: torch.Tensor | None,
+        first_sigma: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Points and normals (B, N, 3) of the passes on a validated padded batch x (B, N, 3).
 
-        lengths (B,) real points per cloud; sizes (B,) each cloud's neighbourhood size (None: ``self.k``).
+        lengths (B,) real points per cloud; sizes (B,) each cloud's neighbourhood size (None: ``self.k``);
+        first_sigma (B,) the first pass's noise estimates, if known (:func:`_unit_noise_levels` of x).
         """
         work = _Batch(x, lengths, DenoisePlan.validated(k=self.k if sizes is None else int(sizes.max())))
         current = work.layout.table  # (B N, 3) in each cloud's unit frame
         rows = work.layout.rows
         normals = torch.zeros_like(current)
-        for _ in range(self.iterations):
-            sigma = work.unit_noise_levels(current)  # (B,)
+        first_sigma = work.unit_noise_levels(current) if first_sigma is None else first_sigma
+        for iteration in range(self.iterations):
+            sigma = work.unit_noise_levels(current) if iteration else first_sigma  # (B,)
             neighbours = self._neighbourhoods(work, current, sigma, sizes)  # (M, k)
             sigma = sigma[work.cloud_of_row]
             moved, row_normals = self._pass(current, neighbours, rows, sigma)
@@ -189,6 +195,7 @@ class RPCANet(nn.Module):
             crops, crop_lengths, counted = _crops(x, lengths)
             sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
             draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(NET_DRAWS)]
+            draw_sigmas = [_unit_noise_levels(first, crop_lengths) for first, _ in draws]  # the same for every size
             least = torch.full_like(sigma, torch.inf)
             sizes = torch.full(sigma.shape, NET_K_CANDIDATES[0], dtype=torch.long, device=x.device)
             rises = torch.zeros_like(sizes)
@@ -200,11 +207,13 @@ class RPCANet(nn.Module):
                 error[active] = torch.stack(
                     [
                         normal_residual(
-                            *self._denoise_padded(first[active], crop_lengths[active], trial[active]),
+                            *self._denoise_padded(
+                                first[active], crop_lengths[active], trial[active], first_sigma[active]
+                            ),
                             second[active],
                             counted[active],
                         )
-                        for first, second in draws
+                        for (first, second), first_sigma in zip(draws, draw_sigmas, strict=True)
                     ]
                 ).mean(0)
                 better = (error < least) & ~settled
@@ -275,13 +284,20 @@ class RPCANet(nn.Module):
         context = frame.context.to(dtype)
         encoded = self.encoder(even, context)  # (m, k, H)
         mask = frame.mask[..., None]
-        pooled = torch.cat(
-            [(encoded * mask).sum(1) / mask.sum(1), encoded.masked_fill(~mask, -torch.inf).amax(1), context], -1
-        )
+        complete = bool(frame.mask.all())  # no empty slot: the maxima and the softmax need no mask (same values)
+        most = encoded if complete else encoded.masked_fill(~mask, -torch.inf)
+        pooled = torch.cat([(encoded * mask).sum(1) / mask.sum(1), most.amax(1), context], -1)
         logits, signed = self.head(encoded, pooled).to(table.dtype).unbind(-1)  # (m, k) each
-        share = torch.softmax(logits.masked_fill(~frame.mask, -torch.inf), -1) + signed * frame.mask / mask.sum(1)
+        logits = logits if complete else logits.masked_fill(~frame.mask, -torch.inf)
+        share = torch.softmax(logits, -1) + signed * frame.mask / mask.sum(1)
         delta = (share * frame.height).sum(-1) * frame.scale
         return point + delta[:, None] * frame.normal, frame.normal
+
+
+def _unit_noise_levels(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Each cloud's noise estimate (B,) in its unit frame, as a first pass on x (B, N, 3), lengths (B,), sees it."""
+    work = _Batch(x, lengths, DenoisePlan.validated(k=NET_K))
+    return work.unit_noise_levels(work.layout.table)
 
 
 class _NeighbourMLP(nn.Module):

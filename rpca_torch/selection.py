@@ -30,6 +30,10 @@ from .neighbors import knn_points
 NOISE_SIZES = (8, 12, 16, 24, 32, 48, 64, 96, 128)
 NOISE_RADIUS = 4.0
 NOISE_QUERIES = 4096
+# The first search's width; an estimate that needs more searches again, NOISE_SIZES[-1] wide. In
+# RPCANet's passes on 6 of the quality benchmark's 5K clouds (PU-Net's, at 1 and 3 %), 88 of 117
+# estimates stopped at the first size (8); a 128-wide search of 4096 points costs 4.5x a 16-wide one.
+NOISE_FIRST_SEARCH = 16
 # Recorruption: alpha, the draws averaged and the seed of the first draw: fixed, so the choice is
 # deterministic and the same on every device, and not a small number, which test data is often
 # drawn with (a draw equal to the data's own noise would make the two halves dependent).
@@ -69,10 +73,13 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
         return points.new_zeros(())
     queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
     widest = min(NOISE_SIZES[-1], count)
-    found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
-    offsets = found.knn[0] - points[queries][:, None]  # (S, K, D); slot 0 the query itself
-    radius = found.dists[0].sqrt()
+    searched = 0
     for size in [s for s in NOISE_SIZES if s < widest] + [widest]:
+        if size > searched:  # most clouds stop at the first sizes: search wide only when they do not
+            searched = min(NOISE_FIRST_SEARCH, widest) if searched == 0 else widest
+            found = knn_points(points[queries][None], points[None], K=searched, return_nn=True)
+            offsets = found.knn[0] - points[queries][:, None]  # (S, K, D); slot 0 the query itself
+            radius = found.dists[0].sqrt()
         local = offsets[:, :size]
         centred = local - local.mean(1, keepdim=True)
         normal = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors[..., 0]  # (S, D)

@@ -6,13 +6,15 @@ import pytest
 import torch
 from helpers import noisy_unit_sphere
 
-from rpca_torch import RPCADenoiser, auto_k, rpca_denoise
+from rpca_torch import RPCADenoiser, auto_k, rpca_denoise, selection
 from rpca_torch.data import plane, sphere, torus
 from rpca_torch.functional import AUTO_K_CANDIDATES, DenoisePlan, _recorrupted_error
 from rpca_torch.selection import (
     CROP_CORE_SHARE,
     CROP_PATCH_POINTS,
     CROP_PATCHES,
+    NOISE_FIRST_SEARCH,
+    NOISE_SIZES,
     RECORRUPTION_DRAWS,
     crop,
     noise_sigma,
@@ -62,6 +64,20 @@ class TestEstimates:
         x = plane(20000, generator=g).points
         estimate = float(noise_sigma(x + sigma * torch.randn(x.shape, generator=g)))
         assert abs(estimate / sigma - 1) < 0.1, estimate / sigma
+
+    @pytest.mark.parametrize(("sigma", "searches"), [(0.002, [NOISE_FIRST_SEARCH]), (0.03, [NOISE_FIRST_SEARCH, 128])])
+    def test_noise_sigma_narrow_first_search_changes_nothing(self, sigma, searches, monkeypatch):
+        """Searching NOISE_FIRST_SEARCH wide first, and wider only where needed, gives one wide search's estimate."""
+        g = torch.Generator().manual_seed(0)
+        x = plane(20000, generator=g).points
+        x = x + sigma * torch.randn(x.shape, generator=g)
+        widths = []
+        search = selection.knn_points
+        monkeypatch.setattr(selection, "knn_points", lambda *a, **kw: widths.append(kw["K"]) or search(*a, **kw))
+        narrow_first = noise_sigma(x)
+        assert widths == searches  # stops within the first search / needs the wide one (r_128 < 4 sigma)
+        monkeypatch.setattr(selection, "NOISE_FIRST_SEARCH", NOISE_SIZES[-1])
+        assert torch.equal(noise_sigma(x), narrow_first)
 
     def test_noise_sigma_of_a_clean_cloud_is_about_zero(self):
         x = sphere(5000, generator=torch.Generator().manual_seed(0)).points.double()
