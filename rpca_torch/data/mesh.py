@@ -55,6 +55,10 @@ def sample_mesh(mesh: Mesh, n: int, method: str = "poisson", seed: int = 0) -> t
     method: "uniform" (area-weighted random) or "poisson" (Poisson-disk: evenly
     spaced, as the point-cloud denoising benchmarks sample; point-cloud-utils
     returns about n samples, so it asks for a few more and keeps a random n).
+    seed: point-cloud-utils' ``random_seed``; any seed but 0 fixes the sample. For 0,
+    the default, it draws from its own stream instead, which a fresh process starts
+    alike: the same sequence of calls gives the same samples (the benchmarks' seed-0
+    samples are reproducible run to run so), but each sample depends on the calls before it.
     """
     import point_cloud_utils as pcu
 
