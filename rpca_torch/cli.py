@@ -41,12 +41,15 @@ from .data.io import (
     write_cloud,
 )
 from .functional import CloudDecision, DenoiseOptions, rpca_denoise
-from .module import PRESETS
+from .module import LEARNED_PRESET, PRESETS
+from .net import RPCANet
 from .survey import unit_frame
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 # The options a --preset sets; the command line's own flags for them override it.
 PRESET_OPTIONS = ("k", "iterations", "sharpness_angle")
+# --preset learned is RPCANet with its trained weights: of the filter's options only --k applies.
+LEARNED_OPTIONS = {"k": "auto", "iterations": None, "sharpness_angle": None}
 
 
 @dataclass(frozen=True)
@@ -102,10 +105,12 @@ def _filter_arguments(group) -> None:
     defaults = DenoiseOptions()
     group.add_argument(
         "--preset",
-        choices=sorted(PRESETS),
+        choices=sorted([*PRESETS, LEARNED_PRESET]),
         default="paper",
         help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
-        "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them)",
+        "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them); learned: RPCANet, "
+        "the small network shipped with its weights, its k chosen per cloud (--k overrides it; the filter's "
+        "other options do not apply)",
     )
     group.add_argument(
         "--k",
@@ -274,10 +279,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line on ``argv`` (None: sys.argv); the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    preset = {name: getattr(DenoiseOptions(), name) for name in PRESET_OPTIONS} | PRESETS[args.preset]
+    if args.preset == LEARNED_PRESET:
+        _check_learned(parser, args)
+    preset = LEARNED_OPTIONS if args.preset == LEARNED_PRESET else PRESETS[args.preset]
+    preset = {name: getattr(DenoiseOptions(), name) for name in PRESET_OPTIONS} | preset
     for name in PRESET_OPTIONS:
         setattr(args, name, getattr(args, name, preset[name]))
-    if args.k != "auto" and args.k < 3 or args.iterations != "auto" and args.iterations < 1:
+    if args.k != "auto" and args.k < 3 or args.iterations not in ("auto", None) and args.iterations < 1:
         parser.error("--k must be >= 3 or auto and --iterations >= 1 or auto")
     if args.sharpness_angle is not None and not 0 < args.sharpness_angle < 90:
         parser.error(f"--sharpness-angle must be in (0, 90) degrees, got {args.sharpness_angle}")
@@ -291,6 +299,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rpca-denoise: {error}", file=sys.stderr)
         return EXIT_USAGE
     return execute(run, args)
+
+
+def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, naming them, the filter's options that --preset learned (RPCANet) does not have."""
+    defaults = DenoiseOptions()
+    given = [f"--{name.replace('_', '-')}" for name in ("iterations", "sharpness_angle") if hasattr(args, name)]
+    given += [
+        flag
+        for flag, differs in (
+            ("--weighting", args.weighting != defaults.weighting),
+            ("--no-shift", args.no_shift),
+            ("--no-shrink", args.no_shrink),
+            ("--no-bias-correction", args.no_bias_correction),
+            ("--knn-backend", args.knn_backend != defaults.knn_backend),
+            ("--seamless", args.seamless),
+        )
+        if differs
+    ]
+    if given:
+        parser.error(
+            f"--preset learned runs RPCANet with its trained weights and passes; of the filter's options only --k "
+            f"applies, not {', '.join(given)}"
+        )
 
 
 def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -642,7 +673,9 @@ def _existing_outputs(jobs: list[Job], args: argparse.Namespace):
 
 
 def _switches(args: argparse.Namespace) -> dict:
-    """The filter's options from the command line (besides k)."""
+    """The filter's options from the command line (besides k); for --preset learned, only that."""
+    if args.preset == LEARNED_PRESET:
+        return {"preset": LEARNED_PRESET}
     return dict(
         weighting=args.weighting,
         shift=not args.no_shift,
@@ -867,7 +900,11 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):
         padded[b, : len(cloud.points)] = torch.as_tensor((cloud.points - centre) / radius, dtype=dtype)
     with _decisions() as decisions:
-        res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
+        if switches.get("preset") == LEARNED_PRESET:
+            with torch.no_grad():
+                res = RPCANet.pretrained(k, return_normals=True).to(device)(padded.to(device), lengths.to(device))
+        else:
+            res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):

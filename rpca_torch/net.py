@@ -40,7 +40,7 @@ from torch import nn
 from . import _checks
 from .adaptive import cloud_medians
 from .batching import compute_dtype, gather_centred, lengths_to_mask, to_padded
-from .functional import DenoisePlan, RPCAResult, _Batch, _crops, _eager_under_compile
+from .functional import CloudDecision, DenoisePlan, RPCAResult, _Batch, _crops, _eager_under_compile
 from .linalg import smallest_eigenpair, weighted_mean_cov
 from .selection import noise_sigma, normal_residual, recorrupted
 from .stages import robust_weights
@@ -153,10 +153,23 @@ class RPCANet(nn.Module):
         sizes = None
         if self.k == "auto":
             sizes = self._chosen_sizes(padded.detach().to(compute_dtype(padded.dtype)), lengths)
-            for cloud, size in enumerate(sizes.tolist() if _log.isEnabledFor(logging.INFO) else []):
-                _log.info("RPCANet: cloud %d of %d: k = %d (k='auto')", cloud, len(sizes), size)
-        points, normals = self._denoise_padded(padded, lengths, sizes)
-        return RPCAResult(restore(points), restore(normals)) if self.return_normals else restore(points)
+        passes = self._denoise_padded(padded, lengths, sizes)
+        if _log.isEnabledFor(logging.INFO):
+            self._log_decisions(lengths, sizes, passes.noise)
+        points, normals = restore(passes.points), restore(passes.normals)
+        return RPCAResult(points, normals) if self.return_normals else points
+
+    def _log_decisions(self, lengths: torch.Tensor, sizes: torch.Tensor | None, noise: torch.Tensor) -> None:
+        """One INFO record per filtered cloud, as the filter's: its :class:`CloudDecision` (no bias correction).
+
+        lengths (B,) points per cloud, sizes (B,) the chosen sizes (None: fixed k), noise (B,) the first
+        pass's estimates in the input's units.
+        """
+        for cloud, count in enumerate(lengths.tolist()):
+            if count >= 3:
+                size = int(sizes[cloud]) if sizes is not None else None
+                decision = CloudDecision(cloud, len(lengths), size, self.iterations, float(noise[cloud]), None, False)
+                _log.info("%s", decision.describe(), extra={"decision": decision})
 
     def _denoise_padded(
         self,
@@ -164,8 +177,8 @@ class RPCANet(nn.Module):
         lengths: torch.Tensor,
         sizes: torch.Tensor | None,
         first_sigma: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Points and normals (B, N, 3) of the passes on a validated padded batch x (B, N, 3).
+    ) -> _Passes:
+        """The passes on a validated padded batch x (B, N, 3).
 
         lengths (B,) real points per cloud; sizes (B,) each cloud's neighbourhood size (None: ``self.k``);
         first_sigma (B,) the first pass's noise estimates, if known (:func:`_unit_noise_levels` of x).
@@ -182,7 +195,7 @@ class RPCANet(nn.Module):
             moved, row_normals = self._pass(current, neighbours, rows, sigma)
             current = work.on_rows(current, moved)
             normals = work.on_rows(normals, row_normals)
-        return work.restore(x, current, normals)
+        return _Passes(*work.restore(x, current, normals), first_sigma * work.layout.scale.view(-1))
 
     @_eager_under_compile  # torch.compile sees one opaque call, not a graph per size tried
     def _chosen_sizes(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -209,7 +222,7 @@ class RPCANet(nn.Module):
                         normal_residual(
                             *self._denoise_padded(
                                 first[active], crop_lengths[active], trial[active], first_sigma[active]
-                            ),
+                            )[:2],
                             second[active],
                             counted[active],
                         )
@@ -298,6 +311,14 @@ def _unit_noise_levels(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
     """Each cloud's noise estimate (B,) in its unit frame, as a first pass on x (B, N, 3), lengths (B,), sees it."""
     work = _Batch(x, lengths, DenoisePlan.validated(k=NET_K))
     return work.unit_noise_levels(work.layout.table)
+
+
+class _Passes(NamedTuple):
+    """What :meth:`RPCANet._denoise_padded` returns."""
+
+    points: torch.Tensor  # (B, N, 3)
+    normals: torch.Tensor  # (B, N, 3) of the last pass's frames
+    noise: torch.Tensor  # (B,) the first pass's noise estimate, in the input's units
 
 
 class _NeighbourMLP(nn.Module):

@@ -14,11 +14,13 @@ import pytest
 import torch
 from helpers import noisy_sphere_array
 
-from rpca_torch import rpca_denoise
+from rpca_torch import RPCANet, rpca_denoise
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PRESET_OPTIONS, main
 from rpca_torch.data.io import read_cloud
 from rpca_torch.functional import AUTO_K_CANDIDATES as PRESETS_AUTO_CANDIDATES
 from rpca_torch.module import PRESETS
+from rpca_torch.net import NET_ITERATIONS
+from rpca_torch.survey import unit_frame
 
 
 def expected(points, **kwargs):
@@ -214,6 +216,31 @@ def test_preset_sharp_and_its_angle(scans, tmp_path, capsys):
             main([str(scans / "a.xyz"), "-o", str(tmp_path / "bad"), "-q", "--sharpness-angle", bad])
         assert stop.value.code == EXIT_USAGE
     assert "--sharpness-angle" in capsys.readouterr().err
+
+
+def test_preset_learned_runs_the_shipped_net(scans, tmp_path, capsys):
+    """RPCANet.pretrained() on the file in its unit frame, its size chosen (or --k's); the filter's options refused."""
+    points = read_cloud(scans / "a.xyz").points
+    centre, radius = unit_frame(points.min(0), points.max(0))
+    unit = torch.as_tensor((points - centre) / radius)
+    for extra, k in (([], "auto"), (["--k", "24"], 24)):
+        out, report = tmp_path / f"out{k}", tmp_path / f"report{k}.json"
+        command = [str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "learned", "--dtype", "float64"]
+        assert main([*command, "--report", str(report), *extra]) == EXIT_OK
+        net = RPCANet.pretrained(k)
+        with torch.no_grad():
+            ref = net(unit).numpy() * radius + centre
+            size = int(net._chosen_sizes(unit[None], torch.tensor([len(unit)]))[0]) if k == "auto" else k
+        np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
+        (record,) = read_report(report)
+        assert (record["k"], record["passes"], record["bias_correction"]) == (size, NET_ITERATIONS, False)
+        assert 0 < record["noise"] < radius
+    for bad in (["--iterations", "2"], ["--sharpness-angle", "30"], ["--no-shift"], ["--weighting", "uniform"]):
+        with pytest.raises(SystemExit) as stop:
+            main([str(scans / "a.xyz"), "-o", str(tmp_path / "bad"), "-q", "--preset", "learned", *bad])
+        assert stop.value.code == EXIT_USAGE
+        assert f"only --k applies, not {bad[0]}" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 def test_every_preset_option_has_a_flag():

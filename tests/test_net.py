@@ -11,7 +11,7 @@ from helpers import data_path, noisy_sphere
 
 from rpca_torch import RPCADenoiser, RPCANet, knn, knn_points, rpca_denoise
 from rpca_torch.data import load_points
-from rpca_torch.net import NET_K, NET_K_CANDIDATES, WEIGHTS_FILE
+from rpca_torch.net import NET_ITERATIONS, NET_K, NET_K_CANDIDATES, WEIGHTS_FILE
 
 
 @pytest.fixture(scope="module")
@@ -200,11 +200,25 @@ def test_auto_size_keeps_thin_parts_where_the_trained_size_flattens_them(pretrai
     assert auto_error < 0.6 * fixed_error
 
 
-def test_auto_size_is_logged_per_cloud(pretrained, generator, caplog):
-    x = torch.stack([noisy_sphere(300, generator, sigma).float() for sigma in (0.002, 0.05)])
+def test_decisions_are_logged_per_cloud(pretrained, generator, caplog):
+    """As the filter's: one CloudDecision per filtered cloud (the chosen size, the passes, the noise in x's units)."""
+    x = torch.stack([noisy_sphere(300, generator, sigma).float() for sigma in (0.002, 0.05)] + [torch.zeros(300, 3)])
+    lengths = torch.tensor([300, 300, 2])  # the last cloud passes through: no record
     with caplog.at_level("INFO", logger="rpca_torch"):
-        pretrained(x)
-    sizes = pretrained._chosen_sizes(x, torch.tensor([300, 300])).tolist()
-    assert [r.getMessage() for r in caplog.records] == [
-        f"RPCANet: cloud {b} of 2: k = {size} (k='auto')" for b, size in enumerate(sizes)
+        pretrained(x, lengths)
+        RPCANet.pretrained(k=NET_K)(x, lengths)
+        pretrained(10.0 * x, lengths)
+    sizes = pretrained._chosen_sizes(x, lengths).tolist()
+    decisions = [r.decision for r in caplog.records]
+    assert [(d.cloud, d.num_clouds, d.k, d.passes, d.bias_correction) for d in decisions] == [
+        (0, 3, sizes[0], NET_ITERATIONS, False),
+        (1, 3, sizes[1], NET_ITERATIONS, False),
+        (0, 3, None, NET_ITERATIONS, False),
+        (1, 3, None, NET_ITERATIONS, False),
+        (0, 3, sizes[0], NET_ITERATIONS, False),
+        (1, 3, sizes[1], NET_ITERATIONS, False),
     ]
+    assert [r.getMessage() for r in caplog.records] == [d.describe() for d in decisions]
+    assert 0.5 < decisions[1].noise / 0.05 < 1.5
+    for unit, scaled in zip(decisions[:2], decisions[4:], strict=True):
+        assert scaled.noise == pytest.approx(10.0 * unit.noise, rel=1e-4)  # in the input's units
