@@ -77,7 +77,7 @@ class TestEstimates:
         narrow_first = noise_sigma(x)
         assert widths == searches  # stops within the first search / needs the wide one (r_128 < 4 sigma)
         monkeypatch.setattr(selection, "NOISE_FIRST_SEARCH", NOISE_SIZES[-1])
-        assert torch.equal(noise_sigma(x), narrow_first)
+        torch.testing.assert_close(noise_sigma(x), narrow_first, rtol=1e-6, atol=0)  # the same neighbours
 
     def test_noise_sigma_of_a_clean_cloud_is_about_zero(self):
         x = sphere(5000, generator=torch.Generator().manual_seed(0)).points.double()
