@@ -11,6 +11,7 @@ finished before it).
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import importlib.util
 import json
@@ -902,7 +903,7 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
     with _decisions() as decisions:
         if switches.get("preset") == LEARNED_PRESET:
             with torch.no_grad():
-                res = RPCANet.pretrained(k, return_normals=True).to(device)(padded.to(device), lengths.to(device))
+                res = _learned_net(k, device)(padded.to(device), lengths.to(device))
         else:
             res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
@@ -914,6 +915,12 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
             raise OverflowError("the denoised coordinates exceed the float64 range")
         out.append((denoised, normals[b, :n] if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
     return out
+
+
+@functools.cache
+def _learned_net(k: int | str, device: torch.device) -> RPCANet:
+    """--preset learned's net, its weights read once per process."""
+    return RPCANet.pretrained(k, return_normals=True).to(device)
 
 
 @contextmanager

@@ -32,7 +32,7 @@ NOISE_RADIUS = 4.0
 NOISE_QUERIES = 4096
 # The first search's width; an estimate that needs more searches again, NOISE_SIZES[-1] wide. In
 # RPCANet's passes on 6 of the quality benchmark's 5K clouds (PU-Net's, at 1 and 3 %), 88 of 117
-# estimates stopped at the first size (8); a 128-wide search of 4096 points costs 4.5x a 16-wide one.
+# estimates stopped at the first size (8); a 128-wide search of 5000 points took 4.5x a 16-wide one.
 NOISE_FIRST_SEARCH = 16
 # Recorruption: alpha, the draws averaged and the seed of the first draw: fixed, so the choice is
 # deterministic and the same on every device, and not a small number, which test data is often
