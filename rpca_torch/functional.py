@@ -881,39 +881,125 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
         plan: the call's plan; each trial runs it with a fixed size and pass count.
 
     Every trial runs on all clouds at once, on their crops; a cloud too small to filter keeps the
-    smallest candidate (and the first pass count).
+    smallest candidate (and the first pass count). Each pass count walks the sizes on its own
+    :class:`_Ladder`; the counts still walking share each size's passes (:meth:`_TrialDraw.errors`).
     """
-    if x.shape[0] == 0:
-        return lengths.new_zeros(0), lengths.new_zeros(0)
+    counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
+    if x.numel() == 0:  # no cloud, or none with a point: nothing to choose
+        return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, counts[0])
     with torch.no_grad():
         crops, crop_lengths, counted = _crops(x, lengths)
         sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
-        draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(RECORRUPTION_DRAWS)]
-        counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
+        widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts)})
+        draws = [
+            _TrialDraw(*recorrupted(crops, crop_lengths, sigma, draw), crop_lengths, counted, widest)
+            for draw in range(RECORRUPTION_DRAWS)
+        ]
+        ladders = {count: _Ladder(sigma) for count in counts}
+        tried = []  # (count, k, error (B,), the clouds still choosing before it (B,))
+        for k in plan.candidates:
+            walking = [count for count in counts if not bool(ladders[count].settled.all())]
+            if not walking:
+                break
+            errors = torch.stack([draw.errors(k, walking) for draw in draws]).mean(0)  # (counts, B)
+            tried += [
+                (count, k, error, ladders[count].step(error)) for count, error in zip(walking, errors, strict=True)
+            ]
         least = torch.full_like(sigma, math.inf)
         sizes = torch.full(sigma.shape, plan.candidates[0], dtype=torch.long, device=x.device)
         passes = torch.full_like(sizes, counts[0])
-        for count in counts:
-            best_here, rises = torch.full_like(sigma, math.inf), torch.zeros_like(sizes)
-            settled = torch.zeros_like(sizes, dtype=torch.bool)  # a settled cloud's choice is final, as if alone
-            for k in plan.candidates:
-                trial = DenoisePlan.validated(**{**given, "k": k, "iterations": count})
-                error = _recorrupted_error(draws, crop_lengths, counted, trial)
-                better = (error < least) & ~settled
-                least, sizes, passes = (
-                    torch.where(better, error, least),
-                    torch.where(better, k, sizes),
-                    torch.where(better, count, passes),
-                )
-                past_nothing = best_here < AUTO_K_MARGIN * identity_error(sigma)
-                rises = torch.where((error < best_here) | ~past_nothing, 0, rises + 1)
-                best_here = torch.minimum(best_here, torch.nan_to_num(error, nan=math.inf))
-                # Nothing to choose for a cloud too small to filter or without noise: the first trial stands.
-                settled |= (rises >= AUTO_K_RISES) | error.isnan() | (sigma == 0)
-                if bool(settled.all()):
-                    break
+        for count, k, error, choosing in sorted(tried, key=lambda trial: counts.index(trial[0])):
+            better = (error < least) & choosing  # a tie goes to fewer passes, then to the smaller size
+            least, sizes, passes = (
+                torch.where(better, error, least),
+                torch.where(better, k, sizes),
+                torch.where(better, count, passes),
+            )
         return sizes, passes
+
+
+class _Ladder:
+    """One pass count's walk up the candidate sizes (k="auto"), for each cloud (B,) of a batch.
+
+    A cloud settles, and its choice for this count is final, once its error has risen
+    AUTO_K_RISES times in a row after a size that beat leaving the cloud as it is by AUTO_K_MARGIN,
+    or at once when it is too small to filter (error NaN) or has no noise (sigma 0): then the
+    first trial stands.
+    """
+
+    def __init__(self, sigma: torch.Tensor) -> None:
+        self.sigma = sigma  # (B,)
+        self.nothing = AUTO_K_MARGIN * identity_error(sigma)
+        self.best = torch.full_like(sigma, math.inf)
+        self.rises = torch.zeros(sigma.shape, dtype=torch.long, device=sigma.device)
+        self.settled = torch.zeros_like(self.rises, dtype=torch.bool)
+
+    def step(self, error: torch.Tensor) -> torch.Tensor:
+        """Take one size's error (B,); returns which clouds were still choosing before it (B,) bool."""
+        choosing = ~self.settled
+        past_nothing = self.best < self.nothing
+        self.rises = torch.where((error < self.best) | ~past_nothing, 0, self.rises + 1)
+        self.best = torch.minimum(self.best, torch.nan_to_num(error, nan=math.inf))
+        self.settled = self.settled | (self.rises >= AUTO_K_RISES) | error.isnan() | (self.sigma == 0)
+        return choosing
+
+
+class _TrialDraw:
+    """One recorruption draw of the crops, laid out once for every trial of k="auto".
+
+    Args:
+        first: (B, C, D) the filtered half of the draw (y1).
+        second: (B, C, D) the other half (y2), the target.
+        lengths: (B,) each crop's points.
+        counted: (B, C) bool, the rows whose error counts.
+        plan: the trials' plan at the widest candidate size and the most passes.
+
+    The first search is made once, as wide as the widest size: its neighbours are sorted, so a
+    smaller size's are its first columns.
+    """
+
+    def __init__(self, first, second, lengths, counted, plan: DenoisePlan) -> None:
+        self.first, self.target, self.counted = first, second, counted
+        self.batch = _Batch(first, lengths, plan)
+        self.widest = self.batch.neighbourhoods(self.batch.layout.table)
+
+    def errors(self, k: int, counts: list[int]) -> torch.Tensor:
+        """The recorrupted error (len(counts), B) of the filter at size k after each pass count.
+
+        The run of c passes is the first c passes of a longer one, and its bias correction's pass
+        F(P_c) is pass c + 1 before its step, so one chain of max(counts) (+ 1) passes serves every
+        count; each result equals that of :func:`_denoise_padded` with that count (tested).
+        """
+        batch, plan = self.batch, self.batch.plan
+        width = min(k, batch.num_points)
+        neighbours = self.widest[:, :width].contiguous()
+        current = batch.layout.table
+        ahead = batch.filter_pass(current, neighbours)  # F of the current points
+        errors = []
+        for t in range(max(counts)):
+            filtered, normals = ahead
+            current = stepped(current, filtered, 1.0 if plan.params.steps is None else plan.params.steps[t])
+            if plan.recompute_knn:
+                neighbours = batch.neighbourhoods(current, width)
+            ahead = batch.filter_pass(current, neighbours) if plan.bias_correction or t + 1 < max(counts) else None
+            if t + 1 in counts:
+                errors.append(self._error(current, normals, neighbours, ahead))
+        return torch.stack(errors)
+
+    def _error(self, current, normals, neighbours, ahead) -> torch.Tensor:
+        """The error (B,) of the passes' points ``current`` (B C, D), bias-corrected by ``ahead``: F(current)."""
+        batch, plan = self.batch, self.batch.plan
+        if plan.bias_correction:
+            second, normals = ahead
+            if plan.bias_correction == "auto":
+                corrected = batch.noise_ratio(current, neighbours) < AUTO_BIAS_RATIO
+                beta = batch.on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
+                current = current + beta * (current - second)
+            else:
+                current = bias_corrected(current, second, plan.params.bias)
+        points, normals = batch.restore(self.first, current, normals)
+        return normal_residual(points, normals, self.target, self.counted)
 
 
 def _crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -927,19 +1013,6 @@ def _crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.
         crops[b, : len(index)] = x[b, index]
         counted[b, : len(index)] = core
     return crops, crop_lengths, counted
-
-
-def _recorrupted_error(draws, crop_lengths, counted, trial: DenoisePlan) -> torch.Tensor:
-    """Per cloud (B,), the trial plan's recorrupted error averaged over the draws.
-
-    draws: the (y1, y2) pairs of :func:`rpca_torch.selection.recorrupted`, each (B, C, D), of the
-    crops with lengths crop_lengths (B,); counted (B, C) the rows whose error counts.
-    """
-    errors = []
-    for first, second in draws:
-        points, normals = _denoise_padded(first, crop_lengths, trial, final=False)
-        errors.append(normal_residual(points, normals, second, counted))
-    return torch.stack(errors).mean(0)
 
 
 def stepped(current: torch.Tensor, filtered: torch.Tensor, step: Strength) -> torch.Tensor:

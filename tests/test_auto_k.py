@@ -8,7 +8,7 @@ from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise, selection
 from rpca_torch.data import plane, sphere, torus
-from rpca_torch.functional import AUTO_K_CANDIDATES, DenoisePlan, _recorrupted_error
+from rpca_torch.functional import AUTO_K_CANDIDATES, DenoisePlan, FilterParams, _denoise_padded, _TrialDraw
 from rpca_torch.selection import (
     CROP_CORE_SHARE,
     CROP_PATCH_POINTS,
@@ -112,8 +112,42 @@ class TestEstimates:
         true = [float((rpca_denoise(x, k).points.norm(dim=-1) - 1).square().mean()) for k in sizes]
         counted, lengths = torch.ones(1, 3000, dtype=torch.bool), torch.tensor([3000])
         draws = [recorrupted(x[None], lengths, noise_sigma(x)[None], draw) for draw in range(RECORRUPTION_DRAWS)]
-        estimated = [float(_recorrupted_error(draws, lengths, counted, DenoisePlan.validated(k=k))) for k in sizes]
+        trials = [_TrialDraw(*draw, lengths, counted, DenoisePlan.validated(k=sizes[-1])) for draw in draws]
+        estimated = [float(torch.stack([t.errors(k, [1]) for t in trials]).mean()) for k in sizes]
         assert sorted(range(3), key=true.__getitem__) == sorted(range(3), key=estimated.__getitem__), (true, estimated)
+
+    @pytest.mark.parametrize(
+        "options",
+        [
+            {},
+            {"bias_correction": False},
+            {"bias_correction": "auto"},
+            {"recompute_knn": False},
+            {"params": FilterParams(bias=0.5, steps=[1.0, 0.7, 0.5])},
+            {"sharpness_angle": 20.0},
+        ],
+        ids=["paper", "no-correction", "auto-correction", "one-search", "steps", "sharp"],
+    )
+    def test_shared_trials_equal_separate_runs(self, options):
+        """One chain of passes scores every pass count, at every size, as separate runs of the filter would."""
+        _, quiet = noisy_unit_sphere(1200, 0.01, seed=4)
+        _, loud = noisy_unit_sphere(900, 0.03, seed=5)
+        x = torch.zeros(2, 1200, 3)
+        x[0], x[1, :900] = quiet, loud
+        lengths = torch.tensor([1200, 900])
+        counted = torch.arange(1200) < lengths[:, None]
+        first, second = recorrupted(x, lengths, torch.tensor([0.01, 0.03]), 0)
+        draw = _TrialDraw(first, second, lengths, counted, DenoisePlan.validated(**options, k=48, iterations=3))
+        for k in (8, 24, 48):
+            shared = draw.errors(k, [1, 2, 3])
+            for row, count in enumerate((1, 2, 3)):
+                params = options.get("params", FilterParams())
+                steps = None if params.steps is None else params.steps[:count]  # one step per pass
+                run = DenoisePlan.validated(
+                    **{**options, "params": params._replace(steps=steps)}, k=k, iterations=count
+                )
+                alone = normal_residual(*_denoise_padded(first, lengths, run, final=False), second, counted)
+                assert torch.equal(shared[row], alone), (k, count, shared[row], alone)
 
     def test_crop_of_a_large_cloud(self):
         x = torch.rand(CROP_PATCHES * CROP_PATCH_POINTS + 1000, 3, generator=torch.Generator().manual_seed(0))
