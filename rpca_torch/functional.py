@@ -24,7 +24,7 @@ from .adaptive import (
     prefix_eigenvalues,
     truncate,
 )
-from .batching import cloud_frame, compute_dtype, gather_centred, lengths_to_mask, to_padded
+from .batching import cloud_frame, compute_dtype, gather_centred, gather_rows, lengths_to_mask, to_padded
 from .interop import is_pointclouds
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
@@ -314,7 +314,8 @@ def _sharp_update(
     safe = neighbours.clamp(min=0)
     for _ in range(SHARP_VARIANCE_RINGS):  # the noise scale: the most planar fit within these rings
         table = variances.new_full(points.shape[:1], math.inf).index_put((owners,), variances)
-        variances = (table[safe] if mask is None else torch.where(mask, table[safe], math.inf)).amin(1)
+        near = gather_rows(table, safe)
+        variances = (near if mask is None else torch.where(mask, near, math.inf)).amin(1)
     chunks = [slice(start, start + chunk_size) for start in range(0, len(neighbours), chunk_size)]
     normals = _bilateral_rounds(points, owners, safe, mask, normals, variances, chunks, sharpness_angle)
     table = points.new_zeros(points.shape).index_put((owners,), normals)
@@ -324,7 +325,11 @@ def _sharp_update(
         near_normals, weights, _ = _agreement(
             points, table, normals, variances, safe, mask, rows, width, sharpness_angle
         )
-        moved.append(planes_projection(points[owners[rows]], points[safe[rows, :width]], near_normals, weights))
+        moved.append(
+            planes_projection(
+                gather_rows(points, owners[rows]), gather_rows(points, safe[rows, :width]), near_normals, weights
+            )
+        )
     return torch.cat(moved), normals
 
 
@@ -374,10 +379,10 @@ def _sharp_output_normals(points: torch.Tensor, neighbours: torch.Tensor, plan: 
     normals = torch.cat(
         [
             best_plane(
-                points[owners[rows]],
-                tables[0][safe[rows]],
-                tables[1][safe[rows]],
-                variance_table[safe[rows]],
+                gather_rows(points, owners[rows]),
+                gather_rows(tables[0], safe[rows]),
+                gather_rows(tables[1], safe[rows]),
+                gather_rows(variance_table, safe[rows]),
                 None if mask is None else mask[rows],
                 SHARP_OUTPUT_RESIDUAL_WEIGHT,
             )
@@ -399,11 +404,12 @@ def _agreement(points, normal_table, normals, variances, safe, mask, rows: slice
     the point's.
     """
     near = safe[rows, :width]
-    near_normals = normal_table[near]
+    near_normals = gather_rows(normal_table, near)
     psi, signs = normal_agreement(normals[rows], near_normals, None if mask is None else mask[rows, :width], angle)
     if variances is None:
         return near_normals, psi, signs
-    rho = plane_agreement(points[near[:, 0]], points[near], near_normals, variances[rows], SHARP_RESIDUAL_SCALE)
+    near_points = gather_rows(points, near)
+    rho = plane_agreement(near_points[:, 0], near_points, near_normals, variances[rows], SHARP_RESIDUAL_SCALE)
     return near_normals, psi * rho, signs
 
 

@@ -1,6 +1,6 @@
 import torch
 
-from rpca_torch.batching import lengths_to_mask, packed_to_padded, padded_to_packed
+from rpca_torch.batching import gather_rows, lengths_to_mask, packed_to_padded, padded_to_packed
 
 
 def test_round_trip_with_empty_clouds(generator):
@@ -32,3 +32,12 @@ def test_gradients_flow_through_both_directions(generator):
 
 def test_mask():
     assert lengths_to_mask(torch.tensor([0, 2]), 3).tolist() == [[False] * 3, [True, True, False]]
+
+
+def test_gather_rows_equals_advanced_indexing(generator):
+    """One index_select gives table[index] for tables of any trailing shape, empty indices included."""
+    index = torch.randint(0, 50, (7, 5), generator=generator)
+    for table in (torch.randn(50, generator=generator), torch.randn(50, 3, generator=generator)):
+        assert torch.equal(gather_rows(table, index), table[index])
+        assert torch.equal(gather_rows(table, index[:, 0]), table[index[:, 0]])
+        assert gather_rows(table, index[:0]).shape == table[index[:0]].shape
