@@ -868,14 +868,24 @@ def _denoise_padded(
     current, normals = state.current, state.normals
     if plan.bias_correction:
         second, normals = batch.filter_pass(current, batch.sized(state.neighbours, state.sizes))
-        if plan.bias_correction == "auto":
-            beta = batch.on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
-            current = current + beta * (current - second)
-        else:
-            current = bias_corrected(current, second, plan.params.bias)
+        current = _corrected(batch, current, second, corrected)
     if final and plan.sharpness_angle is not None:
         normals = batch.output_normals(current)
     return batch.restore(x, current, normals)
+
+
+def _corrected(
+    batch: _Batch, current: torch.Tensor, second: torch.Tensor, corrected: torch.Tensor | None
+) -> torch.Tensor:
+    """The bootstrap correction of the passes' points ``current`` (B N, D) by their next pass ``second``.
+
+    With bias_correction="auto" only on the rows ``corrected`` (M,) bool marks (their noise ratio
+    ended below AUTO_BIAS_RATIO); otherwise on every row by :func:`bias_corrected` (``corrected`` may be None).
+    """
+    if batch.plan.bias_correction == "auto":
+        beta = batch.on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
+        return current + beta * (current - second)
+    return bias_corrected(current, second, batch.plan.params.bias)
 
 
 def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
@@ -998,12 +1008,9 @@ class _TrialDraw:
         batch, plan = self.batch, self.batch.plan
         if plan.bias_correction:
             second, normals = ahead
-            if plan.bias_correction == "auto":
-                corrected = batch.noise_ratio(current, neighbours) < AUTO_BIAS_RATIO
-                beta = batch.on_rows(torch.zeros_like(current[:, :1]), corrected.to(current.dtype)[:, None])
-                current = current + beta * (current - second)
-            else:
-                current = bias_corrected(current, second, plan.params.bias)
+            auto = plan.bias_correction == "auto"
+            corrected = batch.noise_ratio(current, neighbours) < AUTO_BIAS_RATIO if auto else None
+            current = _corrected(batch, current, second, corrected)
         points, normals = batch.restore(self.first, current, normals)
         return normal_residual(points, normals, self.target, self.counted)
 
