@@ -59,6 +59,9 @@ AUTO_K_CANDIDATES = (8, 12, 16, 24, 32, 48, 64, 96)
 AUTO_PASSES = (1, 2)
 AUTO_K_RISES = 2
 AUTO_K_MARGIN = 0.98
+# Of the trials within AUTO_TOLERANCE x that error of the least, the least smoothing wins (_least_within);
+# 0, the least error, by benchmarks/calibrate_tolerance.py on synthetic shapes (docs/auto_k.md).
+AUTO_TOLERANCE = 0.0
 # iterations="auto": a cloud is done when its noise ratio (noise level over neighbourhood radius)
 # falls below AUTO_NOISE_RATIO, or stalls (falls by less than 1 - AUTO_STALL in a pass) below
 # AUTO_BIAS_RATIO, within AUTO_MAX_ITERATIONS passes; bias_correction="auto" corrects a cloud whose
@@ -889,20 +892,35 @@ def _corrected(
 
 
 def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
-    """k="auto": each cloud's size and pass count (B,) of least recorrupted error (:mod:`rpca_torch.selection`).
+    """k="auto": each cloud's size and pass count (B,), chosen from its trials by :func:`_least_within`.
 
     Args:
         x: (B, N, D) the padded batch, detached, in its compute dtype.
         lengths: (B,) real points per cloud.
         plan: the call's plan; each trial runs it with a fixed size and pass count.
-
-    Every trial runs on all clouds at once, on their crops; a cloud too small to filter keeps the
-    smallest candidate (and the first pass count). Each pass count walks the sizes on its own
-    :class:`_Ladder`; the counts still walking share each size's passes (:meth:`_TrialDraw.errors`).
     """
     counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
     if x.numel() == 0:  # no cloud, or none with a point: nothing to choose
         return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, counts[0])
+    sigma, tried = _trials(x, lengths, plan, counts)
+    return _least_within(tried, counts, sigma, AUTO_TOLERANCE, plan.candidates[0])
+
+
+def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: tuple[int, ...]) -> tuple:
+    """k="auto"'s trials: each cloud's noise estimate sigma (B,) and the trials tried.
+
+    Args:
+        x: (B, N, D) the padded batch (not empty), detached, in its compute dtype.
+        lengths: (B,) real points per cloud.
+        plan: the call's plan.
+        counts: the pass counts to try, ascending.
+
+    Returns sigma and a list of (count, k, error (B,), choosing (B,) bool: the clouds for which
+    this trial counts), in the order tried. Every trial runs on all clouds at once, on their
+    crops; a cloud too small to filter keeps the smallest candidate (and the first pass count).
+    Each pass count walks the sizes on its own :class:`_Ladder`; the counts still walking share
+    each size's passes (:meth:`_TrialDraw.errors`).
+    """
     with torch.no_grad():
         crops, crop_lengths, counted = _crops(x, lengths)
         sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
@@ -913,7 +931,7 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
             for draw in range(RECORRUPTION_DRAWS)
         ]
         ladders = {count: _Ladder(sigma) for count in counts}
-        tried = []  # (count, k, error (B,), the clouds still choosing before it (B,))
+        tried = []
         for k in plan.candidates:
             walking = [count for count in counts if not bool(ladders[count].settled.all())]
             if not walking:
@@ -922,17 +940,36 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
             tried += [
                 (count, k, error, ladders[count].step(error)) for count, error in zip(walking, errors, strict=True)
             ]
-        least = torch.full_like(sigma, math.inf)
-        sizes = torch.full(sigma.shape, plan.candidates[0], dtype=torch.long, device=x.device)
-        passes = torch.full_like(sizes, counts[0])
-        for count, k, error, choosing in sorted(tried, key=lambda trial: counts.index(trial[0])):
-            better = (error < least) & choosing  # a tie goes to fewer passes, then to the smaller size
-            least, sizes, passes = (
-                torch.where(better, error, least),
-                torch.where(better, k, sizes),
-                torch.where(better, count, passes),
-            )
-        return sizes, passes
+    return sigma, tried
+
+
+def _least_within(tried: list, counts: tuple[int, ...], sigma: torch.Tensor, tolerance: float, first_k: int):
+    """Per cloud, the size and pass count (B,) of the least smoothing among the trials near the least error.
+
+    Args:
+        tried: :func:`_trials`' list of (count, k, error (B,), choosing (B,) bool).
+        counts: the pass counts tried, ascending.
+        sigma: (B,) the noise estimates.
+        tolerance: a trial is near the least error when within ``tolerance`` times the error of
+            leaving the cloud as it is (:func:`rpca_torch.selection.identity_error`) of it.
+        first_k: the size a cloud without any finite error keeps.
+
+    Among the near trials, fewer passes win, then the smaller size; at tolerance 0 this is the
+    trial of least error, a tie going the same way.
+    """
+    in_order = sorted(tried, key=lambda trial: counts.index(trial[0]))  # stable: sizes ascending
+    least = torch.full_like(sigma, math.inf)
+    for _, _, error, choosing in in_order:
+        least = torch.where(choosing & (error < least), error, least)
+    bound = least + tolerance * identity_error(sigma)
+    sizes = torch.full(sigma.shape, first_k, dtype=torch.long, device=sigma.device)
+    passes = torch.full_like(sizes, counts[0])
+    open_ = least.isfinite()
+    for count, k, error, choosing in in_order:
+        take = open_ & choosing & (error <= bound)
+        sizes, passes = torch.where(take, k, sizes), torch.where(take, count, passes)
+        open_ = open_ & ~take
+    return sizes, passes
 
 
 class _Ladder:

@@ -8,7 +8,14 @@ from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, rpca_denoise, selection
 from rpca_torch.data import plane, sphere, torus
-from rpca_torch.functional import AUTO_K_CANDIDATES, DenoisePlan, FilterParams, _denoise_padded, _TrialDraw
+from rpca_torch.functional import (
+    AUTO_K_CANDIDATES,
+    DenoisePlan,
+    FilterParams,
+    _denoise_padded,
+    _least_within,
+    _TrialDraw,
+)
 from rpca_torch.selection import (
     CROP_CORE_SHARE,
     CROP_PATCH_POINTS,
@@ -148,6 +155,26 @@ class TestEstimates:
                 )
                 alone = normal_residual(*_denoise_padded(first, lengths, run, final=False), second, counted)
                 assert torch.equal(shared[row], alone), (k, count, shared[row], alone)
+
+    def test_least_within_by_hand(self):
+        """At tolerance 0 the least error wins; with a tolerance, the least smoothing near it (fewer passes,
+        then the smaller size); a trial a cloud no longer chooses from, or an error NaN, never counts."""
+        sigma = torch.tensor([1.0, 1.0, 1.0])
+        yes, no = torch.tensor([True, True, True]), torch.tensor([True, False, True])
+        nan = float("nan")
+        tried = [  # (count, k, error (B,), choosing (B,)) in the order tried: sizes, then counts per size
+            (1, 8, torch.tensor([5.0, 2.0, nan]), yes),
+            (2, 8, torch.tensor([4.0, 3.0, nan]), yes),
+            (1, 16, torch.tensor([4.3, 1.0, nan]), no),
+            (2, 16, torch.tensor([4.2, 2.5, nan]), yes),
+        ]
+        nothing = float(selection.identity_error(sigma[:1]))  # 6.25 at alpha = 0.5
+        sizes, passes = _least_within(tried, (1, 2), sigma, 0.0, 8)
+        assert sizes.tolist() == [8, 8, 8] and passes.tolist() == [2, 1, 1]
+        sizes, passes = _least_within(tried, (1, 2), sigma, 0.5 / nothing, 8)
+        assert sizes.tolist() == [16, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 4.3 within 0.5 of 4.0
+        sizes, passes = _least_within(tried, (1, 2), sigma, 1.0 / nothing, 8)
+        assert sizes.tolist() == [8, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 5.0 within 1 of 4.0
 
     def test_crop_of_a_large_cloud(self):
         x = torch.rand(CROP_PATCHES * CROP_PATCH_POINTS + 1000, 3, generator=torch.Generator().manual_seed(0))
