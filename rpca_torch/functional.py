@@ -60,8 +60,10 @@ AUTO_PASSES = (1, 2)
 AUTO_K_RISES = 2
 AUTO_K_MARGIN = 0.98
 # Of the trials within AUTO_TOLERANCE x that error of the least, the least smoothing wins (_least_within);
-# 0, the least error, by benchmarks/calibrate_tolerance.py on synthetic shapes (docs/auto_k.md).
-AUTO_TOLERANCE = 0.0
+# the sharp variant's least is its best (SHARP_TOLERANCE). Both calibrated on synthetic shapes only by
+# benchmarks/calibrate_tolerance.py (docs/auto_k.md).
+AUTO_TOLERANCE = 0.0025
+SHARP_TOLERANCE = 0.0
 # iterations="auto": a cloud is done when its noise ratio (noise level over neighbourhood radius)
 # falls below AUTO_NOISE_RATIO, or stalls (falls by less than 1 - AUTO_STALL in a pass) below
 # AUTO_BIAS_RATIO, within AUTO_MAX_ITERATIONS passes; bias_correction="auto" corrects a cloud whose
@@ -903,7 +905,8 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
     if x.numel() == 0:  # no cloud, or none with a point: nothing to choose
         return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, counts[0])
     sigma, tried = _trials(x, lengths, plan, counts)
-    return _least_within(tried, counts, sigma, AUTO_TOLERANCE, plan.candidates[0])
+    tolerance = AUTO_TOLERANCE if plan.sharpness_angle is None else SHARP_TOLERANCE
+    return _least_within(tried, counts, sigma, tolerance, plan.candidates[0])
 
 
 def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: tuple[int, ...]) -> tuple:

@@ -6,7 +6,7 @@ import pytest
 import torch
 from helpers import noisy_unit_sphere
 
-from rpca_torch import RPCADenoiser, auto_k, rpca_denoise, selection
+from rpca_torch import RPCADenoiser, auto_k, functional, rpca_denoise, selection
 from rpca_torch.data import plane, sphere, torus
 from rpca_torch.functional import (
     AUTO_K_CANDIDATES,
@@ -175,6 +175,19 @@ class TestEstimates:
         assert sizes.tolist() == [16, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 4.3 within 0.5 of 4.0
         sizes, passes = _least_within(tried, (1, 2), sigma, 1.0 / nothing, 8)
         assert sizes.tolist() == [8, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 5.0 within 1 of 4.0
+
+    def test_each_variant_takes_its_own_tolerance(self, monkeypatch):
+        """AUTO_TOLERANCE governs the paper's filter and SHARP_TOLERANCE the sharp variant: a tolerance that
+        takes in every trial leaves the first (the smallest size, one pass), the other variant's choice as it was."""
+        _, noisy = noisy_unit_sphere(1500, 0.03)
+        sharp = {"iterations": 2, "sharpness_angle": 20.0}
+        before = auto_k(noisy), auto_k(noisy, **sharp)
+        assert before[0] > AUTO_K_CANDIDATES[0] and before[1] > AUTO_K_CANDIDATES[0]
+        monkeypatch.setattr(functional, "AUTO_TOLERANCE", 1e9)
+        assert auto_k(noisy) == AUTO_K_CANDIDATES[0] and auto_k(noisy, **sharp) == before[1]
+        monkeypatch.setattr(functional, "AUTO_TOLERANCE", 0.0)
+        monkeypatch.setattr(functional, "SHARP_TOLERANCE", 1e9)
+        assert auto_k(noisy, **sharp) == AUTO_K_CANDIDATES[0]
 
     def test_crop_of_a_large_cloud(self):
         x = torch.rand(CROP_PATCHES * CROP_PATCH_POINTS + 1000, 3, generator=torch.Generator().manual_seed(0))
