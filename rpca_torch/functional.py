@@ -51,8 +51,8 @@ DEFAULT_CHUNK_SIZE = 1 << 16
 DEFAULT_K_CANDIDATES = (8, 12, 16, 24, 32, 48)  # k="adaptive"; k="auto" has AUTO_K_CANDIDATES
 K_MODES = ("auto", "adaptive")
 # k="auto" (rpca_torch.selection): per cloud, the candidate size and pass count (with
-# iterations="auto"; else the given count) of least recorrupted error; the sizes are tried in
-# ascending order until, for every cloud, the error has risen AUTO_K_RISES times in a row after a
+# iterations="auto"; else the given count) of least recorrupted error, or near it (AUTO_TOLERANCE);
+# the sizes are tried in ascending order until, for every cloud, the error has risen AUTO_K_RISES times in a row after a
 # size that beat leaving the cloud as it is by AUTO_K_MARGIN (a filter that does nothing scores
 # identity_error; at sizes too small for the noise the error is flat near it and may rise by chance).
 AUTO_K_CANDIDATES = (8, 12, 16, 24, 32, 48, 64, 96)
@@ -60,7 +60,7 @@ AUTO_PASSES = (1, 2)
 AUTO_K_RISES = 2
 AUTO_K_MARGIN = 0.98
 # Of the trials within AUTO_TOLERANCE x that error of the least, the least smoothing wins (_least_within);
-# the sharp variant's least is its best (SHARP_TOLERANCE). Both calibrated on synthetic shapes only by
+# the sharp variant takes the least (SHARP_TOLERANCE = 0). Both calibrated on synthetic shapes only by
 # benchmarks/calibrate_tolerance.py (docs/auto_k.md).
 AUTO_TOLERANCE = 0.0025
 SHARP_TOLERANCE = 0.0
@@ -127,8 +127,9 @@ class DenoiseOptions:
     k: neighbourhood size, an integer >= 3 (a cloud with fewer points uses
         all of them); "auto": per cloud, the one of ``k_candidates`` (default
         AUTO_K_CANDIDATES), for every pass and the bias correction's, whose error the
-        recorruption estimate of :mod:`rpca_torch.selection` finds least, every other option as
-        given (:func:`auto_k` reports it); or "adaptive": per point, the best of
+        recorruption estimate of :mod:`rpca_torch.selection` finds least (or, of those within
+        AUTO_TOLERANCE of it, the one that smooths least), every other option as given
+        (:func:`auto_k` reports it); or "adaptive": per point, the best of
         ``k_candidates`` (default DEFAULT_K_CANDIDATES) by ``k_criterion``.
     weighting: "inverse" (the paper's 1/d weights) or "uniform" (classic PCA).
     shift: apply the feature-preserving shift along the normal (off: p' = p_w).
