@@ -217,7 +217,8 @@ class TestCube:
         assert corner_error(rpca_denoise(noisy, k=16, iterations=2, sharpness_angle=ANGLE).points) < 0.6 * corner_error(
             rpca_denoise(noisy, k=16).points
         )
-        assert corner_error(RPCADenoiser.preset("sharp")(noisy)) < 0.6 * corner_error(
+        # 0.70x: preset("auto") smooths the corners less since its tolerance (0.51x before, docs/auto_k.md)
+        assert corner_error(RPCADenoiser.preset("sharp")(noisy)) < 0.8 * corner_error(
             RPCADenoiser.preset("auto")(noisy)
         )
 
