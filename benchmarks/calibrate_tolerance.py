@@ -31,7 +31,7 @@ import trimesh
 
 from rpca_torch import rpca_denoise
 from rpca_torch.data.mesh import Mesh, normalise_mesh, sample_mesh
-from rpca_torch.functional import AUTO_PASSES, DenoisePlan, _least_within, _trials
+from rpca_torch.functional import DenoisePlan, _least_within, _pass_counts, _trials
 from rpca_torch.metrics import point_to_mesh_distance
 from rpca_torch.module import PRESETS
 
@@ -70,8 +70,8 @@ def p2m(points: torch.Tensor, mesh: Mesh) -> float:
 def cloud_trials(noisy: torch.Tensor, mesh: Mesh, preset: str) -> dict:
     """The trials of the preset on one cloud: their estimates and true errors, and the paper's error."""
     options = {name: value for name, value in PRESETS[preset].items() if name != "k"}
-    counts = AUTO_PASSES if options["iterations"] == "auto" else (options["iterations"],)
     plan = DenoisePlan.validated(k="auto", **options)
+    counts = _pass_counts(plan)
     sigma, tried = _trials(noisy[None], torch.tensor([len(noisy)]), plan, counts)
     trials = [
         {

@@ -902,12 +902,17 @@ def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) ->
         lengths: (B,) real points per cloud.
         plan: the call's plan; each trial runs it with a fixed size and pass count.
     """
-    counts = AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
+    counts = _pass_counts(plan)
     if x.numel() == 0:  # no cloud, or none with a point: nothing to choose
         return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, counts[0])
     sigma, tried = _trials(x, lengths, plan, counts)
     tolerance = AUTO_TOLERANCE if plan.sharpness_angle is None else SHARP_TOLERANCE
     return _least_within(tried, counts, sigma, tolerance, plan.candidates[0])
+
+
+def _pass_counts(plan: DenoisePlan) -> tuple[int, ...]:
+    """The pass counts k="auto" tries: AUTO_PASSES with iterations="auto", else the given count."""
+    return AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
 
 
 def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: tuple[int, ...]) -> tuple:
