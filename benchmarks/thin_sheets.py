@@ -5,7 +5,7 @@
 The thin shapes of benchmarks/calibrate_tolerance.py (a thin-walled tube, a plate, a thinner
 plate; 5K and 10K Poisson-disk points, unit sphere, Gaussian noise of 1, 2, 3 % of the radius).
 Per cloud: sigma^ (rpca_torch.selection.noise_sigma) over the true sigma, and the two-way P2M
-(x 1e4) of preset('auto') as it is and of the same search given the true sigma, beside the
+(x 1e4) of preset('auto') as it is and given the true sigma (its ``noise`` option), beside the
 paper's defaults. About 3 minutes on 2 cores.
 """
 
@@ -14,7 +14,6 @@ from __future__ import annotations
 import torch
 from calibrate_tolerance import NOISES, THIN, p2m, shapes
 
-import rpca_torch.functional as functional
 from rpca_torch import rpca_denoise
 from rpca_torch.data.mesh import sample_mesh
 from rpca_torch.module import PRESETS
@@ -23,13 +22,7 @@ from rpca_torch.selection import noise_sigma
 
 def auto_given(noisy: torch.Tensor, sigma: float | None) -> torch.Tensor:
     """preset('auto')'s output (N, 3), its choice made with the noise estimate, or with sigma given."""
-    if sigma is None:
-        return rpca_denoise(noisy, **PRESETS["auto"]).points
-    functional.noise_sigma = lambda points: torch.tensor(sigma, dtype=points.dtype, device=points.device)
-    try:
-        return rpca_denoise(noisy, **PRESETS["auto"]).points
-    finally:
-        functional.noise_sigma = noise_sigma
+    return rpca_denoise(noisy, **PRESETS["auto"], noise=sigma).points
 
 
 def main() -> None:

@@ -16,6 +16,7 @@ import glob
 import importlib.util
 import json
 import logging
+import math
 import multiprocessing
 import os
 import signal
@@ -133,6 +134,14 @@ def _filter_arguments(group) -> None:
         metavar="DEGREES",
         help="keep edges whose faces meet at more than about this angle, in (0, 90) (default: the preset's, "
         "20 for sharp, none otherwise)",
+    )
+    group.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        metavar="SIGMA",
+        help="the noise's standard deviation in the files' units, where known (a scanner's range noise): --k auto "
+        "chooses with it instead of estimating it from each file (which takes thin walls for noise)",
     )
     group.add_argument(
         "--weighting",
@@ -290,6 +299,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--k must be >= 3 or auto and --iterations >= 1 or auto")
     if args.sharpness_angle is not None and not 0 < args.sharpness_angle < 90:
         parser.error(f"--sharpness-angle must be in (0, 90) degrees, got {args.sharpness_angle}")
+    if args.noise is not None and not (args.k == "auto" and math.isfinite(args.noise) and args.noise > 0):
+        parser.error(
+            f"--noise needs --k auto (or --preset auto or sharp) and a number > 0; got {args.noise}, --k {args.k}"
+        )
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
     if args.seamless:
@@ -314,6 +327,7 @@ def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
             ("--no-shrink", args.no_shrink),
             ("--no-bias-correction", args.no_bias_correction),
             ("--knn-backend", args.knn_backend != defaults.knn_backend),
+            ("--noise", args.noise is not None),
             ("--seamless", args.seamless),
         )
         if differs
@@ -685,6 +699,7 @@ def _switches(args: argparse.Namespace) -> dict:
         knn_backend=args.knn_backend,
         iterations=args.iterations,
         sharpness_angle=args.sharpness_angle,
+        noise=args.noise,
     )
 
 
@@ -905,7 +920,9 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
             with torch.no_grad():
                 res = _learned_net(k, device)(padded.to(device), lengths.to(device))
         else:
-            res = rpca_denoise(padded.to(device), k, lengths.to(device), **switches)
+            given = switches.get("noise")  # in the files' units; each cloud is filtered in its own unit frame
+            noise = None if given is None else [given / radius for _, radius in frames]
+            res = rpca_denoise(padded.to(device), k, lengths.to(device), **{**switches, "noise": noise})
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):

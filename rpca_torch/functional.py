@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import numbers
 from collections.abc import Sequence
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, fields, replace
@@ -159,6 +160,11 @@ class DenoiseOptions:
         own plane); the normals returned are re-estimated on the output points, each point taking
         the best of its neighbours' fits (:func:`rpca_torch.stages.best_plane`). Needs ``shift``,
         ``shrink`` and their strengths at the paper's values.
+    noise: None (estimated per cloud, :func:`rpca_torch.selection.noise_sigma`), or the noise's
+        standard deviation in the input's units where it is known (a scanner's range noise), one
+        number for every cloud or a sequence of one per cloud (B,): k="auto" then scores its trials
+        with it. Needs k="auto". On thin walls the
+        estimate reads the two sheets as one noisier sheet, and a known sigma avoids that (docs/auto_k.md).
     params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
     """
 
@@ -175,6 +181,7 @@ class DenoiseOptions:
     k_candidates: Sequence[int] | None = None
     k_criterion: KCriterion = "residual"
     sharpness_angle: float | None = None
+    noise: float | Sequence[float] | None = None
     params: FilterParams = PAPER_PARAMS
 
 
@@ -204,8 +211,9 @@ class CloudDecision:
     cloud, num_clouds: the cloud's index in the batch, and the batch size.
     k: the neighbourhood size of the last pass where k="auto" chose it, else None.
     passes: passes of F kept before the bias correction.
-    noise: the input's estimated noise sigma, in the input's units (:meth:`_Batch.noise_levels`:
-        the height differences of tangential neighbour pairs, :func:`rpca_torch.selection.noise_sigma`).
+    noise: the input's noise sigma, in the input's units: the given ``noise``, else estimated
+        (:meth:`_Batch.noise_levels`: the height differences of tangential neighbour pairs,
+        :func:`rpca_torch.selection.noise_sigma`).
     noise_ratio: the noise ratio after the passes, where an "auto" rule estimated it, else None.
     bias_correction: whether the correction was applied.
     """
@@ -604,6 +612,7 @@ class DenoisePlan:
                 f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps"
             )
         sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
+        noise = _checked_noise(o.noise, o.k, k_mode)
         chunk_size = _checks.check_int(o.chunk_size, 1, "chunk_size")
         normalised = replace(
             o,
@@ -615,6 +624,7 @@ class DenoisePlan:
             iterations=iterations,
             chunk_size=chunk_size,
             sharpness_angle=sharpness_angle,
+            noise=noise,
             k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))),
             params=params,
         )
@@ -640,6 +650,23 @@ def _checked_sizes(k, k_candidates, k_criterion) -> tuple[int, str, tuple[int, .
 # The weights' exponent beyond which (floor / d)^alpha underflows for ordinary neighbourhoods;
 # RPCADenoiser(learnable=True) clamps its parameter to the same range.
 MAX_WEIGHT_EXPONENT = 4.0
+
+
+def _checked_noise(noise, k, k_mode: str) -> float | tuple[float, ...] | None:
+    """Check a given noise sigma: None, a number > 0 (as a float) or a sequence of them (a tuple), with k="auto"."""
+    if noise is None:
+        return None
+    many = isinstance(noise, SequenceABC) and not isinstance(noise, (str, bytes))
+    for value in noise if many else (noise,):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(
+                f"noise must be None, a number or a sequence of numbers (sigmas), got {type(value).__name__} {value!r}"
+            )
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"noise must be finite and > 0 (a sigma in the input's units), got {value}")
+    if k_mode != "auto":
+        raise ValueError(f"noise is what k='auto' scores its trials with: it needs k='auto', got k={k!r}")
+    return tuple(map(float, noise)) if many else float(noise)
 
 
 def _checked_sharpness(angle, shift: bool, shrink: bool, params: FilterParams) -> float | None:
@@ -754,7 +781,9 @@ class _Batch:
         return idx
 
     def noise_levels(self, current: torch.Tensor) -> torch.Tensor:
-        """Each cloud's estimated noise sigma (B,), in the input's units (:meth:`unit_noise_levels` scaled back)."""
+        """Each cloud's noise sigma (B,), in the input's units: the given ``noise``, else estimated."""
+        if self.plan.options.noise is not None:
+            return given_noise(self.plan.options.noise, self.batch_size, current)
         return self.unit_noise_levels(current) * self.layout.scale.view(-1)
 
     def unit_noise_levels(self, current: torch.Tensor) -> torch.Tensor:
@@ -932,9 +961,9 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     """
     with torch.no_grad():
         crops, crop_lengths, counted = _crops(x, lengths)
-        sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+        sigma = _trial_noise(crops, crop_lengths, plan.options.noise)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
-        widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts)})
+        widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts), "noise": None})
         draws = [
             _TrialDraw(*recorrupted(crops, crop_lengths, sigma, draw), crop_lengths, counted, widest)
             for draw in range(RECORRUPTION_DRAWS)
@@ -950,6 +979,20 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
                 (count, k, error, ladders[count].step(error)) for count, error in zip(walking, errors, strict=True)
             ]
     return sigma, tried
+
+
+def _trial_noise(crops: torch.Tensor, crop_lengths: torch.Tensor, given) -> torch.Tensor:
+    """Each cloud's noise sigma (B,) for the trials: the given ones, or estimated on its crop (B, C, D)."""
+    if given is not None:
+        return given_noise(given, len(crop_lengths), crops)
+    return torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+
+
+def given_noise(given: float | tuple[float, ...], batch_size: int, like: torch.Tensor) -> torch.Tensor:
+    """The validated ``noise`` option as one sigma per cloud (B,), in ``like``'s dtype and device."""
+    if isinstance(given, tuple) and len(given) != batch_size:
+        raise ValueError(f"noise gives {len(given)} sigmas for a batch of {batch_size} clouds: give one per cloud")
+    return torch.as_tensor(given, dtype=like.dtype, device=like.device).expand(batch_size).clone()
 
 
 def _least_within(tried: list, counts: tuple[int, ...], sigma: torch.Tensor, tolerance: float, first_k: int):

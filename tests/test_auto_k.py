@@ -7,6 +7,7 @@ import torch
 from helpers import noisy_unit_sphere
 
 from rpca_torch import RPCADenoiser, auto_k, functional, rpca_denoise, selection
+from rpca_torch.batching import compute_dtype
 from rpca_torch.data import plane, sphere, torus
 from rpca_torch.functional import (
     AUTO_K_CANDIDATES,
@@ -197,6 +198,69 @@ class TestEstimates:
         small = x[:5000]
         index, core = crop(small)
         assert torch.equal(index, torch.arange(5000)) and bool(core.all())
+
+
+class TestKnownNoise:
+    """noise=: k="auto" scores its trials with a sigma the user knows instead of estimating it."""
+
+    def test_the_estimate_given_changes_nothing(self):
+        x = noisy_unit_sphere(5000, 0.02)[1]
+        estimate = float(noise_sigma(x.to(compute_dtype(x.dtype))))  # the whole cloud is its own crop
+        assert torch.equal(RPCADenoiser.preset("auto")(x), RPCADenoiser.preset("auto", noise=estimate)(x))
+
+    def test_a_thin_plate_given_its_noise_keeps_both_sheets(self):
+        """Two sheets 3 sigma apart read as one sheet of about 1.8 sigma; the known sigma keeps them apart
+        (measured: 2.36x the paper's error with the estimate, 1.00x given sigma, k 64 against 24)."""
+        g = torch.Generator().manual_seed(0)
+        thickness, sigma = 0.03, 0.01
+        top, bottom = plane(2500, 0.7, g).points, plane(2500, 0.7, g).points
+        top[:, 2] += thickness / 2
+        bottom[:, 2] -= thickness / 2
+        x = torch.cat([top, bottom])
+        x = x + sigma * torch.randn(x.shape, generator=g)
+
+        def error(points):  # mean squared distance to the nearer sheet
+            outside = (points[:, :2].abs() - 0.7).clamp_min(0)
+            return ((points[:, 2].abs() - thickness / 2).square() + outside.square().sum(-1)).mean()
+
+        paper = error(rpca_denoise(x).points)
+        estimated = error(RPCADenoiser.preset("auto")(x))
+        given = error(RPCADenoiser.preset("auto", noise=sigma)(x))
+        assert given < 1.1 * paper and given < 0.6 * estimated, (given, paper, estimated)
+        assert int(auto_k(x, iterations="auto", noise=sigma)) < int(auto_k(x, iterations="auto"))
+
+    def test_one_per_cloud_of_a_batch(self):
+        """A sequence gives each cloud its own sigma: the batch equals each cloud alone with its own."""
+        clouds = [noisy_unit_sphere(1500, 0.01, seed=1)[1], 3.0 * noisy_unit_sphere(1000, 0.03, seed=2)[1]]
+        noise = (0.01, 0.09)
+        padded, lengths = torch.nn.utils.rnn.pad_sequence(clouds, batch_first=True), torch.tensor([1500, 1000])
+        batch = rpca_denoise(padded, "auto", lengths, noise=noise).points
+        for cloud, sigma, out, n in zip(clouds, noise, batch, lengths, strict=True):
+            torch.testing.assert_close(out[:n], rpca_denoise(cloud, "auto", noise=sigma).points)
+        with pytest.raises(ValueError, match="3 sigmas for a batch of 2 clouds"):
+            rpca_denoise(padded, "auto", lengths, noise=(0.01, 0.02, 0.03))
+
+    def test_it_is_what_the_log_reports(self, caplog):
+        with caplog.at_level(logging.INFO, logger="rpca_torch"):
+            rpca_denoise(noisy_unit_sphere(2000, 0.01)[1], "auto", noise=0.0123)
+        assert [r.decision.noise for r in caplog.records] == [pytest.approx(0.0123)]
+
+    @pytest.mark.parametrize(
+        "options, error, match",
+        [
+            ({"k": 16, "noise": 0.01}, ValueError, "needs k='auto', got k=16"),
+            ({"k": "adaptive", "noise": 0.01}, ValueError, "needs k='auto'"),
+            ({"k": "auto", "noise": 0.0}, ValueError, "> 0"),
+            ({"k": "auto", "noise": float("nan")}, ValueError, "> 0"),
+            ({"k": "auto", "noise": True}, TypeError, "a number"),
+            ({"k": "auto", "noise": "0.01"}, TypeError, "a number"),
+            ({"k": "auto", "noise": torch.tensor(0.01)}, TypeError, "a number"),
+            ({"k": "auto", "noise": [0.01, -1.0]}, ValueError, "> 0"),
+        ],
+    )
+    def test_bad_noise(self, options, error, match):
+        with pytest.raises(error, match=match):
+            rpca_denoise(noisy_unit_sphere(100, 0.01)[1], **options)
 
 
 class TestLayouts:

@@ -199,6 +199,23 @@ def test_preset_auto_chooses_k_and_passes(scans, tmp_path, capsys):
     assert "--k" in capsys.readouterr().err
 
 
+def test_a_known_noise_goes_to_k_auto(scans, tmp_path, capsys):
+    """--noise: the sigma --k auto chooses with, as --report says; refused where nothing would use it."""
+    points = read_cloud(scans / "a.xyz").points
+    centre = (points.max(0) + points.min(0)) / 2
+    out, report = tmp_path / "out", tmp_path / "r.json"
+    common = [str(scans / "a.xyz"), "-o", str(out), "-q", "--dtype", "float64"]
+    assert main([*common, "--preset", "auto", "--noise", "0.02", "--report", str(report)]) == EXIT_OK
+    ref = rpca_denoise(torch.as_tensor(points - centre), **PRESETS["auto"], noise=0.02).points.numpy() + centre
+    np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
+    assert read_report(report)[0]["noise"] == 0.02
+    for bad in (["--noise", "0.02"], ["--preset", "auto", "--noise", "0"], ["--preset", "learned", "--noise", "0.02"]):
+        with pytest.raises(SystemExit) as stop:
+            main([*common, "--overwrite", *bad])
+        assert stop.value.code == EXIT_USAGE
+    assert "--noise" in capsys.readouterr().err
+
+
 def test_preset_sharp_and_its_angle(scans, tmp_path, capsys):
     points = read_cloud(scans / "a.xyz").points
     centre = (points.max(0) + points.min(0)) / 2

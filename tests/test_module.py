@@ -59,6 +59,7 @@ NON_DEFAULT = {
     "k_candidates": (8, 12),
     "k_criterion": "eigenentropy",
     "sharpness_angle": 30.0,
+    "noise": 0.01,
     "params": FilterParams(weight_exponent=2.0),
 }
 
@@ -70,7 +71,7 @@ def test_every_option_is_declared_once_and_reaches_the_filter(cloud, monkeypatch
     defaults = DenoiseOptions()
     for name in OPTION_NAMES:
         value = NON_DEFAULT[name]
-        extra = {"shift": True, "shrink": True} if name == "sharpness_angle" else {}
+        extra = {"sharpness_angle": {"shift": True, "shrink": True}, "noise": {"k": "auto"}}.get(name, {})
         module = RPCADenoiser(**{name: value, **extra}) if name != "k" else RPCADenoiser(value)
         assert getattr(module, name) == value and getattr(defaults, name) != value, name
         assert f"{name}={value!r}" in repr(module), name
