@@ -161,10 +161,10 @@ class DenoiseOptions:
         the best of its neighbours' fits (:func:`rpca_torch.stages.best_plane`). Needs ``shift``,
         ``shrink`` and their strengths at the paper's values.
     noise: None (estimated per cloud, :func:`rpca_torch.selection.noise_sigma`), or the noise's
-        standard deviation in the input's units where it is known (a scanner's range noise), one
-        number for every cloud or a sequence of one per cloud (B,): k="auto" then scores its trials
-        with it. Needs k="auto". On thin walls the
-        estimate reads the two sheets as one noisier sheet, and a known sigma avoids that (docs/auto_k.md).
+        standard deviation in the input's units where it is known (a scanner's range noise): one
+        number for every cloud, or one per cloud (B,) as a sequence, 1-D tensor or array. k="auto"
+        then scores its trials with it; needs k="auto". On thin walls the estimate reads the two
+        sheets as one noisier sheet, which a known sigma avoids (docs/auto_k.md).
     params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
     """
 
@@ -656,6 +656,8 @@ def _checked_noise(noise, k, k_mode: str) -> float | tuple[float, ...] | None:
     """Check a given noise sigma: None, a number > 0 (as a float) or a sequence of them (a tuple), with k="auto"."""
     if noise is None:
         return None
+    if hasattr(noise, "ndim") and hasattr(noise, "tolist") and noise.ndim == 1:  # a 1-D tensor or array
+        noise = tuple(noise.tolist())
     many = isinstance(noise, SequenceABC) and not isinstance(noise, (str, bytes))
     for value in noise if many else (noise,):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -783,7 +785,7 @@ class _Batch:
     def noise_levels(self, current: torch.Tensor) -> torch.Tensor:
         """Each cloud's noise sigma (B,), in the input's units: the given ``noise``, else estimated."""
         if self.plan.options.noise is not None:
-            return given_noise(self.plan.options.noise, self.batch_size, current)
+            return _given_noise(self.plan.options.noise, self.batch_size, current)
         return self.unit_noise_levels(current) * self.layout.scale.view(-1)
 
     def unit_noise_levels(self, current: torch.Tensor) -> torch.Tensor:
@@ -984,11 +986,11 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
 def _trial_noise(crops: torch.Tensor, crop_lengths: torch.Tensor, given) -> torch.Tensor:
     """Each cloud's noise sigma (B,) for the trials: the given ones, or estimated on its crop (B, C, D)."""
     if given is not None:
-        return given_noise(given, len(crop_lengths), crops)
+        return _given_noise(given, len(crop_lengths), crops)
     return torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
 
 
-def given_noise(given: float | tuple[float, ...], batch_size: int, like: torch.Tensor) -> torch.Tensor:
+def _given_noise(given: float | tuple[float, ...], batch_size: int, like: torch.Tensor) -> torch.Tensor:
     """The validated ``noise`` option as one sigma per cloud (B,), in ``like``'s dtype and device."""
     if isinstance(given, tuple) and len(given) != batch_size:
         raise ValueError(f"noise gives {len(given)} sigmas for a batch of {batch_size} clouds: give one per cloud")

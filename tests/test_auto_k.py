@@ -237,6 +237,8 @@ class TestKnownNoise:
         batch = rpca_denoise(padded, "auto", lengths, noise=noise).points
         for cloud, sigma, out, n in zip(clouds, noise, batch, lengths, strict=True):
             torch.testing.assert_close(out[:n], rpca_denoise(cloud, "auto", noise=sigma).points)
+        as_tensor = rpca_denoise(padded, "auto", lengths, noise=torch.tensor(noise)).points
+        assert torch.equal(as_tensor, batch)
         with pytest.raises(ValueError, match="3 sigmas for a batch of 2 clouds"):
             rpca_denoise(padded, "auto", lengths, noise=(0.01, 0.02, 0.03))
 
