@@ -550,9 +550,11 @@ def score_denoise(rows, mesh_groups, names) -> list:
         "Poisson-disk samples of 10K and 50K points, unit sphere, Gaussian noise of 1, 2, 3 % of the radius, "
         "P2M as PyTorch3D's point_mesh_face_distance. The published rows are PU-Net's 20 test meshes, not ours: "
         f"ours are {', '.join(SCORE_DENOISE_MESHES)} (both in that test set) and, below them, all 5 meshes here. "
-        "The learned methods were trained on PU-Net's training meshes; nothing of ours saw Icosahedron or fandisk "
-        f"(other samples of {', '.join(TRAINING_MESHES)} calibrated k='auto'; RPCANet, preset('learned'), was "
-        "trained on bunny and cow and validated on spot).",
+        "The learned methods were trained on PU-Net's training meshes; nothing of ours was trained or tuned on "
+        "Icosahedron or fandisk alone: RPCANet, preset('learned'), was trained on bunny and cow and validated on "
+        "spot; k='auto''s tolerance was calibrated on synthetic shapes, and the one constant of its noise estimate "
+        "picked after looking at data, the 4-sigma radius, on sigma^/sigma over all of this benchmark's clouds "
+        "(docs/auto_k.md).",
         "",
         f"| method | meshes | {head} |",
         "|---|---|" + "---:|" * len(columns),
