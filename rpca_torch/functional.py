@@ -29,7 +29,16 @@ from .batching import cloud_frame, compute_dtype, gather_centred, gather_rows, l
 from .interop import is_pointclouds
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
-from .selection import RECORRUPTION_DRAWS, crop, identity_error, noise_sigma, normal_residual, recorrupted
+from .selection import (
+    NOISE_RADIUS,
+    RECORRUPTION_DRAWS,
+    crop,
+    identity_error,
+    median_radii,
+    noise_sigma,
+    normal_residual,
+    recorrupted,
+)
 from .stages import (
     Strength,
     best_plane,
@@ -55,7 +64,8 @@ K_MODES = ("auto", "adaptive")
 # iterations="auto"; else the given count) of least recorrupted error, or near it (AUTO_TOLERANCE);
 # the sizes are tried in ascending order until, for every cloud, the error has risen AUTO_K_RISES times in a row after a
 # size that beat leaving the cloud as it is by AUTO_K_MARGIN (a filter that does nothing scores
-# identity_error; at sizes too small for the noise the error is flat near it and may rise by chance).
+# identity_error; at sizes too small for the noise the error is flat near it and may rise by chance),
+# rises counted only where the median neighbourhood radius reaches selection.NOISE_RADIUS sigma (_Ladder).
 AUTO_K_CANDIDATES = (8, 12, 16, 24, 32, 48, 64, 96)
 AUTO_PASSES = (1, 2)
 AUTO_K_RISES = 2
@@ -970,15 +980,17 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
             _TrialDraw(*recorrupted(crops, crop_lengths, sigma, draw), crop_lengths, counted, widest)
             for draw in range(RECORRUPTION_DRAWS)
         ]
+        radii = torch.stack([median_radii(crops[b, :n], plan.candidates) for b, n in enumerate(crop_lengths.tolist())])
         ladders = {count: _Ladder(sigma) for count in counts}
         tried = []
-        for k in plan.candidates:
+        for size, k in enumerate(plan.candidates):
             walking = [count for count in counts if not bool(ladders[count].settled.all())]
             if not walking:
                 break
             errors = torch.stack([draw.errors(k, walking) for draw in draws]).mean(0)  # (counts, B)
             tried += [
-                (count, k, error, ladders[count].step(error)) for count, error in zip(walking, errors, strict=True)
+                (count, k, error, ladders[count].step(error, radii[:, size]))
+                for count, error in zip(walking, errors, strict=True)
             ]
     return sigma, tried
 
@@ -1031,8 +1043,10 @@ class _Ladder:
 
     A cloud settles, and its choice for this count is final, once its error has risen
     AUTO_K_RISES times in a row after a size that beat leaving the cloud as it is by AUTO_K_MARGIN,
-    or at once when it is too small to filter (error NaN) or has no noise (sigma 0): then the
-    first trial stands.
+    at sizes whose neighbourhoods reach NOISE_RADIUS sigma (a smaller ball is mostly noise, its
+    fitted planes too: the error there may dip and rise by chance, and on a dense cloud at high
+    noise it did, leaving k at 12 where 96 was 4.9x better); or at once when it is too small to
+    filter (error NaN) or has no noise (sigma 0): then the first trial stands.
     """
 
     def __init__(self, sigma: torch.Tensor) -> None:
@@ -1042,11 +1056,12 @@ class _Ladder:
         self.rises = torch.zeros(sigma.shape, dtype=torch.long, device=sigma.device)
         self.settled = torch.zeros_like(self.rises, dtype=torch.bool)
 
-    def step(self, error: torch.Tensor) -> torch.Tensor:
-        """Take one size's error (B,); returns which clouds were still choosing before it (B,) bool."""
+    def step(self, error: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
+        """Take one size's error (B,) and median radius (B,); returns which clouds were still choosing (B,) bool."""
         choosing = ~self.settled
         past_nothing = self.best < self.nothing
-        self.rises = torch.where((error < self.best) | ~past_nothing, 0, self.rises + 1)
+        narrow = radius < NOISE_RADIUS * self.sigma
+        self.rises = torch.where((error < self.best) | ~past_nothing | narrow, 0, self.rises + 1)
         self.best = torch.minimum(self.best, torch.nan_to_num(error, nan=math.inf))
         self.settled = self.settled | (self.rises >= AUTO_K_RISES) | error.isnan() | (self.sigma == 0)
         return choosing

@@ -93,6 +93,22 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
     return sigma
 
 
+def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:
+    """Per size (S,), the median over NOISE_QUERIES sampled points of the distance to their k-th nearest.
+
+    Args:
+        points: (N, D) one cloud; a size above N is measured at N (0 for an empty cloud).
+        sizes: the neighbourhood sizes k, ascending, each counting the point itself.
+    """
+    count = len(points)
+    if count == 0:
+        return points.new_zeros(len(sizes))
+    queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
+    widest = min(sizes[-1], count)
+    radius = knn_points(points[queries][None], points[None], K=widest).dists[0].sqrt()  # (S, widest)
+    return torch.stack([radius[:, min(k, widest) - 1].median() for k in sizes])
+
+
 def crop(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Where to measure a cloud's error: the rows of its crop and which of them count.
 

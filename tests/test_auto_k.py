@@ -14,6 +14,7 @@ from rpca_torch.functional import (
     DenoisePlan,
     FilterParams,
     _denoise_padded,
+    _Ladder,
     _least_within,
     _TrialDraw,
 )
@@ -176,6 +177,20 @@ class TestEstimates:
         assert sizes.tolist() == [16, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 4.3 within 0.5 of 4.0
         sizes, passes = _least_within(tried, (1, 2), sigma, 1.0 / nothing, 8)
         assert sizes.tolist() == [8, 8, 8] and passes.tolist() == [1, 1, 1]  # cloud 0: 5.0 within 1 of 4.0
+
+    def test_ladder_counts_rises_only_where_the_neighbourhood_outgrows_the_noise(self):
+        """A dip and two rises in balls narrower than NOISE_RADIUS sigma settle nothing; the same past it do."""
+        sigma = torch.tensor([0.01, 0.01])
+        nothing = float(selection.identity_error(sigma)[0])
+        ladder = _Ladder(sigma)
+        narrow, wide = torch.tensor([0.02, 0.05]), torch.tensor([0.05, 0.05])  # NOISE_RADIUS sigma is 0.04
+        for error in (0.97, 0.94, 0.975, 0.974):  # the dip at the second size, as on a dense cloud at 3 %
+            ladder.step(torch.full((2,), error * nothing), narrow)
+        assert ladder.settled.tolist() == [False, True]
+        ladder.step(torch.full((2,), 0.9 * nothing), wide)
+        ladder.step(torch.full((2,), 0.95 * nothing), wide)
+        ladder.step(torch.full((2,), 0.96 * nothing), wide)
+        assert ladder.settled.tolist() == [True, True]
 
     def test_each_variant_takes_its_own_tolerance(self, monkeypatch):
         """AUTO_TOLERANCE governs the paper's filter and SHARP_TOLERANCE the sharp variant: a tolerance that
