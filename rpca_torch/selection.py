@@ -94,7 +94,7 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
 
 
 def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:
-    """Per size (S,), the median over NOISE_QUERIES sampled points of the distance to their k-th nearest.
+    """Per size (len(sizes),), the median over NOISE_QUERIES sampled points of the distance to their k-th nearest.
 
     Args:
         points: (N, D) one cloud; a size above N is measured at N (0 for an empty cloud).
@@ -105,7 +105,7 @@ def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:
         return points.new_zeros(len(sizes))
     queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
     widest = min(sizes[-1], count)
-    radius = knn_points(points[queries][None], points[None], K=widest).dists[0].sqrt()  # (S, widest)
+    radius = knn_points(points[queries][None], points[None], K=widest).dists[0].sqrt()  # (Q, widest)
     return torch.stack([radius[:, min(k, widest) - 1].median() for k in sizes])
 
 

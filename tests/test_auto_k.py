@@ -88,6 +88,14 @@ class TestEstimates:
         monkeypatch.setattr(selection, "NOISE_FIRST_SEARCH", NOISE_SIZES[-1])
         torch.testing.assert_close(noise_sigma(x), narrow_first, rtol=1e-6, atol=0)  # the same neighbours
 
+    def test_median_radii_equal_a_brute_force_reference(self):
+        """Each size's median distance to the k-th nearest (the point itself first); past N, at N."""
+        x = noisy_unit_sphere(500, 0.01)[1]
+        kth = torch.cdist(x, x).sort(1).values  # (N, N): every point is a query below NOISE_QUERIES points
+        sizes = (8, 16, 96, 600)
+        expected = torch.stack([kth[:, min(k, 500) - 1].median() for k in sizes])
+        torch.testing.assert_close(selection.median_radii(x, sizes), expected)
+
     def test_noise_sigma_of_a_clean_cloud_is_about_zero(self):
         x = sphere(5000, generator=torch.Generator().manual_seed(0)).points.double()
         assert float(noise_sigma(x)) < 1e-3  # the curvature term alone: about 2e-4 here
