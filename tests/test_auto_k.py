@@ -91,7 +91,7 @@ class TestEstimates:
     def test_median_radii_equal_a_brute_force_reference(self):
         """Each size's median distance to the k-th nearest (the point itself first); past N, at N."""
         x = noisy_unit_sphere(500, 0.01)[1]
-        kth = torch.cdist(x, x).sort(1).values  # (N, N): every point is a query below NOISE_QUERIES points
+        kth = torch.cdist(x, x, compute_mode="donot_use_mm_for_euclid_dist").sort(1).values  # every point a query
         sizes = (8, 16, 96, 600)
         expected = torch.stack([kth[:, min(k, 500) - 1].median() for k in sizes])
         torch.testing.assert_close(selection.median_radii(x, sizes), expected)
