@@ -7,7 +7,8 @@ the unit sphere, Gaussian noise of 1, 2, 3 % of the radius, the first draw of be
 and its score (P2S: mean squared distance to the clean point's tangent plane, x 1e4). Per cloud:
 the paper's defaults, preset('auto') as a user gets it (sigma estimated, rpca_torch.selection.noise_sigma),
 and the same preset with ``noise`` given as the true sigma and as 0.8 and 1.25 times it (a sensor's
-figure is rarely exact). About 8 minutes on 2 cores.
+figure is rarely exact); then preset('learned') (RPCANet, whose size choice takes the same option)
+estimating sigma and given it. About 14 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ GIVEN = (1.0, 0.8, 1.25)  # the noise given, in true sigmas
 
 
 def main() -> None:
-    columns = ["estimated"] + [f"given {g:g} sigma" for g in GIVEN]
+    columns = ["estimated"] + [f"given {g:g} sigma" for g in GIVEN] + ["learned, estimated", "learned, given sigma"]
     print("cloud            sigma^/sigma   paper " + " ".join(f"{c:>16}" for c in columns))
     ratios = {c: [] for c in columns}
     for path in sorted((DATA / "punet_mc5k").glob("*.xyz")):
@@ -38,6 +39,8 @@ def main() -> None:
             paper = score(rpca_denoise(noisy, 16).points)
             noise = [None] + [g * sigma for g in GIVEN]
             errors = [score(RPCADenoiser.preset("auto", noise=n)(noisy)) for n in noise]
+            with torch.no_grad():
+                errors += [score(RPCADenoiser.preset("learned", noise=n)(noisy)) for n in (None, sigma)]
             for column, error in zip(columns, errors, strict=True):
                 ratios[column].append(error / paper)
             print(

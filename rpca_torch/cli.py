@@ -11,7 +11,6 @@ finished before it).
 from __future__ import annotations
 
 import argparse
-import functools
 import glob
 import importlib.util
 import json
@@ -111,8 +110,8 @@ def _filter_arguments(group) -> None:
         default="paper",
         help="paper: the paper's method; auto: k and passes chosen from each cloud; sharp: the same k rule, two passes "
         "of the edge-keeping variant (--k, --iterations and --sharpness-angle override them); learned: RPCANet, "
-        "the small network shipped with its weights, its k chosen per cloud (--k overrides it; the filter's "
-        "other options do not apply)",
+        "the small network shipped with its weights, its k chosen per cloud (--k overrides it, --noise applies; "
+        "the filter's other options do not)",
     )
     group.add_argument(
         "--k",
@@ -141,7 +140,8 @@ def _filter_arguments(group) -> None:
         default=None,
         metavar="SIGMA",
         help="the noise's standard deviation in the files' units, where known (a scanner's range noise): --k auto "
-        "chooses with it instead of estimating it from each file (which takes thin walls for noise)",
+        "(and --preset learned's size choice) chooses with it instead of estimating it from each file (which takes "
+        "thin walls for noise)",
     )
     group.add_argument(
         "--weighting",
@@ -327,7 +327,6 @@ def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
             ("--no-shrink", args.no_shrink),
             ("--no-bias-correction", args.no_bias_correction),
             ("--knn-backend", args.knn_backend != defaults.knn_backend),
-            ("--noise", args.noise is not None),
             ("--seamless", args.seamless),
         )
         if differs
@@ -335,7 +334,7 @@ def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     if given:
         parser.error(
             f"--preset learned runs RPCANet with its trained weights and passes; of the filter's options only --k "
-            f"applies, not {', '.join(given)}"
+            f"and --noise apply, not {', '.join(given)}"
         )
 
 
@@ -688,9 +687,9 @@ def _existing_outputs(jobs: list[Job], args: argparse.Namespace):
 
 
 def _switches(args: argparse.Namespace) -> dict:
-    """The filter's options from the command line (besides k); for --preset learned, only that."""
+    """The filter's options from the command line (besides k); for --preset learned, that and the noise."""
     if args.preset == LEARNED_PRESET:
-        return {"preset": LEARNED_PRESET}
+        return {"preset": LEARNED_PRESET, "noise": args.noise}
     return dict(
         weighting=args.weighting,
         shift=not args.no_shift,
@@ -915,13 +914,14 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
     for b, (cloud, (centre, radius)) in enumerate(zip(clouds, frames, strict=True)):
         padded[b, : len(cloud.points)] = torch.as_tensor((cloud.points - centre) / radius, dtype=dtype)
+    given = switches.get("noise")  # in the files' units; each cloud is filtered in its own unit frame
+    noise = None if given is None else [given / radius for _, radius in frames]
     with _decisions() as decisions:
         if switches.get("preset") == LEARNED_PRESET:
+            net = RPCANet.pretrained(k, return_normals=True, noise=noise).to(device)
             with torch.no_grad():
-                res = _learned_net(k, device)(padded.to(device), lengths.to(device))
+                res = net(padded.to(device), lengths.to(device))
         else:
-            given = switches.get("noise")  # in the files' units; each cloud is filtered in its own unit frame
-            noise = None if given is None else [given / radius for _, radius in frames]
             res = rpca_denoise(padded.to(device), k, lengths.to(device), **{**switches, "noise": noise})
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()
     out = []
@@ -932,12 +932,6 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
             raise OverflowError("the denoised coordinates exceed the float64 range")
         out.append((denoised, normals[b, :n] if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
     return out
-
-
-@functools.cache
-def _learned_net(k: int | str, device: torch.device) -> RPCANet:
-    """--preset learned's net, its weights read once per process."""
-    return RPCANet.pretrained(k, return_normals=True).to(device)
 
 
 @contextmanager

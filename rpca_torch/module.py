@@ -113,14 +113,15 @@ class RPCADenoiser(nn.Module):
         passes of the sharp variant: docs/edges.md); keyword arguments override its settings.
         "learned" is not a configuration of this module: it returns
         :meth:`rpca_torch.RPCANet.pretrained` (its k chosen per cloud; 3-D only, the same layouts;
-        docs/rpcanet.md), which takes no overrides.
+        docs/rpcanet.md), which takes one override, ``noise`` (as this module's).
         """
         if name == LEARNED_PRESET:
-            if overrides:
+            if set(overrides) - {"noise"}:
                 raise ValueError(
-                    f"preset('learned') is the shipped RPCANet and takes no overrides; got {sorted(overrides)}"
+                    "preset('learned') is the shipped RPCANet and takes no overrides but noise; "
+                    f"got {sorted(overrides)}"
                 )
-            return RPCANet.pretrained()
+            return RPCANet.pretrained(**overrides)
         if name not in PRESETS:
             names = ", ".join(map(repr, [*PRESETS, LEARNED_PRESET]))
             raise ValueError(f"preset must be one of {names}; got {name!r}")

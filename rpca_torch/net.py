@@ -30,6 +30,7 @@ The shipped weights (``weights/rpcanet.pt``, with the training's record beside t
 
 from __future__ import annotations
 
+import functools
 import logging
 from importlib.resources import files
 from typing import NamedTuple
@@ -40,7 +41,16 @@ from torch import nn
 from . import _checks
 from .adaptive import cloud_medians
 from .batching import compute_dtype, gather_centred, lengths_to_mask, to_padded
-from .functional import CloudDecision, DenoisePlan, RPCAResult, _Batch, _crops, _eager_under_compile
+from .functional import (
+    CloudDecision,
+    DenoisePlan,
+    RPCAResult,
+    _Batch,
+    _checked_noise,
+    _crops,
+    _eager_under_compile,
+    _given_noise,
+)
 from .linalg import smallest_eigenpair, weighted_mean_cov
 from .selection import noise_sigma, normal_residual, recorrupted
 from .stages import robust_weights
@@ -91,6 +101,10 @@ class RPCANet(nn.Module):
         max_dilation: the widest dilation d of a neighbourhood (1: always the k nearest).
         return_normals: ``forward`` returns ``RPCAResult(points, normals)``, the normals of the last
             pass's robust frames (sign arbitrary, as the filter's).
+        noise: with k="auto", the noise's standard deviation in the input's units where it is known:
+            one for every cloud, or one per cloud of a batch (a sequence, or a 1-D tensor or array).
+            The size choice scores its trials with it instead of estimating it (as the filter's
+            ``noise``: docs/auto_k.md); the net's own inputs still use its estimate of each pass.
 
     Shape:
         - x: (N, 3), (B, N, 3) with optional ``lengths`` (B,), or packed (N, 3) with ``batch`` (N,).
@@ -113,9 +127,11 @@ class RPCANet(nn.Module):
         hidden: int = NET_HIDDEN,
         max_dilation: int = NET_MAX_DILATION,
         return_normals: bool = False,
+        noise: float | tuple[float, ...] | None = None,
     ) -> None:
         super().__init__()
         self.k = _checks.check_choice(k, ("auto",), "k") if isinstance(k, str) else _checks.check_int(k, 3, "k")
+        self.noise = _checked_noise(noise, self.k, "auto" if self.k == "auto" else "fixed")
         self.iterations = _checks.check_int(iterations, 1, "iterations")
         self.hidden = _checks.check_int(hidden, 1, "hidden")
         self.max_dilation = _checks.check_int(max_dilation, 1, "max_dilation")
@@ -126,14 +142,16 @@ class RPCANet(nn.Module):
         nn.init.zeros_(self.head.rest.bias)
 
     @classmethod
-    def pretrained(cls, k: int | str = "auto", return_normals: bool = False) -> RPCANet:
+    def pretrained(
+        cls, k: int | str = "auto", return_normals: bool = False, noise: float | tuple[float, ...] | None = None
+    ) -> RPCANet:
         """The net with the weights shipped in the package, in eval mode, at neighbourhood size ``k``.
 
-        The weights were trained at k = NET_K (``benchmarks/train_net.py``); ``k`` as in the constructor.
+        The weights were trained at k = NET_K (``benchmarks/train_net.py``); ``k``, ``return_normals``
+        and ``noise`` as in the constructor.
         """
-        with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
-            saved = torch.load(f, map_location="cpu", weights_only=True)
-        net = cls(**{**saved["config"], "k": k}, return_normals=return_normals)
+        saved = _shipped_weights()
+        net = cls(**{**saved["config"], "k": k}, return_normals=return_normals, noise=noise)
         net.load_state_dict(saved["state_dict"])
         return net.eval()
 
@@ -155,15 +173,16 @@ class RPCANet(nn.Module):
             sizes = self._chosen_sizes(padded.detach().to(compute_dtype(padded.dtype)), lengths)
         passes = self._denoise_padded(padded, lengths, sizes)
         if _log.isEnabledFor(logging.INFO):
-            self._log_decisions(lengths, sizes, passes.noise)
+            noise = passes.noise if self.noise is None else _given_noise(self.noise, len(lengths), passes.noise)
+            self._log_decisions(lengths, sizes, noise)
         points, normals = restore(passes.points), restore(passes.normals)
         return RPCAResult(points, normals) if self.return_normals else points
 
     def _log_decisions(self, lengths: torch.Tensor, sizes: torch.Tensor | None, noise: torch.Tensor) -> None:
         """One INFO record per filtered cloud, as the filter's: its :class:`CloudDecision` (no bias correction).
 
-        lengths (B,) points per cloud, sizes (B,) the chosen sizes (None: fixed k), noise (B,) the first
-        pass's estimates in the input's units.
+        lengths (B,) points per cloud, sizes (B,) the chosen sizes (None: fixed k), noise (B,) the given
+        sigmas (``noise``), else the first pass's estimates, in the input's units.
         """
         for cloud, count in enumerate(lengths.tolist()):
             if count >= 3:
@@ -206,7 +225,10 @@ class RPCANet(nn.Module):
         """
         with torch.no_grad():
             crops, crop_lengths, counted = _crops(x, lengths)
-            sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+            if self.noise is None:
+                sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+            else:
+                sigma = _given_noise(self.noise, len(crop_lengths), crops)
             draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(NET_DRAWS)]
             draw_sigmas = [_unit_noise_levels(first, crop_lengths) for first, _ in draws]  # the same for every size
             least = torch.full_like(sigma, torch.inf)
@@ -305,6 +327,13 @@ class RPCANet(nn.Module):
         share = torch.softmax(logits, -1) + signed * frame.mask / mask.sum(1)
         delta = (share * frame.height).sum(-1) * frame.scale
         return point + delta[:, None] * frame.normal, frame.normal
+
+
+@functools.cache
+def _shipped_weights() -> dict:
+    """The shipped weights file's config and state_dict, read once per process (load_state_dict copies them)."""
+    with files("rpca_torch").joinpath(WEIGHTS_FILE).open("rb") as f:
+        return torch.load(f, map_location="cpu", weights_only=True)
 
 
 def _unit_noise_levels(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from rpca_torch.data import gaussian_noise, sphere
+from rpca_torch.data import gaussian_noise, plane, sphere
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
@@ -84,6 +84,23 @@ def noisy_unit_sphere(n: int, sigma: float, seed: int = 0, dtype=torch.float32):
     g = torch.Generator().manual_seed(seed)
     clean = unit_sphere(n, g, dtype)
     return clean, gaussian_noise(clean, sigma, g)
+
+
+def thin_plate(seed: int = 0, thickness: float = 0.03, sigma: float = 0.01):
+    """(noisy (5000, 3), error): two square sheets of 2500 points, half-width 0.7, ``thickness`` apart, with
+    Gaussian noise of ``sigma``; error(points) is the mean squared distance to the nearer sheet."""
+    g = torch.Generator().manual_seed(seed)
+    top, bottom = plane(2500, 0.7, g).points, plane(2500, 0.7, g).points
+    top[:, 2] += thickness / 2
+    bottom[:, 2] -= thickness / 2
+    x = torch.cat([top, bottom])
+    x = x + sigma * torch.randn(x.shape, generator=g)
+
+    def error(points: torch.Tensor) -> float:
+        outside = (points[:, :2].abs() - 0.7).clamp_min(0)
+        return float(((points[:, 2].abs() - thickness / 2).square() + outside.square().sum(-1)).mean())
+
+    return x, error
 
 
 def noisy_sphere_array(n: int, seed: int = 0, sigma: float = 0.01) -> np.ndarray:

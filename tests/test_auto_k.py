@@ -4,7 +4,7 @@ import logging
 
 import pytest
 import torch
-from helpers import noisy_unit_sphere
+from helpers import noisy_unit_sphere, thin_plate
 
 from rpca_torch import RPCADenoiser, auto_k, functional, rpca_denoise, selection
 from rpca_torch.batching import compute_dtype
@@ -234,18 +234,8 @@ class TestKnownNoise:
     def test_a_thin_plate_given_its_noise_keeps_both_sheets(self):
         """Two sheets 3 sigma apart read as one sheet of about 1.8 sigma; the known sigma keeps them apart
         (measured: 2.36x the paper's error with the estimate, 1.00x given sigma, k 64 against 24)."""
-        g = torch.Generator().manual_seed(0)
-        thickness, sigma = 0.03, 0.01
-        top, bottom = plane(2500, 0.7, g).points, plane(2500, 0.7, g).points
-        top[:, 2] += thickness / 2
-        bottom[:, 2] -= thickness / 2
-        x = torch.cat([top, bottom])
-        x = x + sigma * torch.randn(x.shape, generator=g)
-
-        def error(points):  # mean squared distance to the nearer sheet
-            outside = (points[:, :2].abs() - 0.7).clamp_min(0)
-            return ((points[:, 2].abs() - thickness / 2).square() + outside.square().sum(-1)).mean()
-
+        sigma = 0.01
+        x, error = thin_plate(sigma=sigma)
         paper = error(rpca_denoise(x).points)
         estimated = error(RPCADenoiser.preset("auto")(x))
         given = error(RPCADenoiser.preset("auto", noise=sigma)(x))

@@ -209,7 +209,11 @@ def test_a_known_noise_goes_to_k_auto(scans, tmp_path, capsys):
     ref = rpca_denoise(torch.as_tensor(points - centre), **PRESETS["auto"], noise=0.02).points.numpy() + centre
     np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
     assert read_report(report)[0]["noise"] == 0.02
-    for bad in (["--noise", "0.02"], ["--preset", "auto", "--noise", "0"], ["--preset", "learned", "--noise", "0.02"]):
+    for bad in (
+        ["--noise", "0.02"],
+        ["--preset", "auto", "--noise", "0"],
+        ["--preset", "learned", "--k", "48", "--noise", "0.02"],
+    ):
         with pytest.raises(SystemExit) as stop:
             main([*common, "--overwrite", *bad])
         assert stop.value.code == EXIT_USAGE
@@ -236,27 +240,30 @@ def test_preset_sharp_and_its_angle(scans, tmp_path, capsys):
 
 
 def test_preset_learned_runs_the_shipped_net(scans, tmp_path, capsys):
-    """RPCANet.pretrained() on the file in its unit frame, its size chosen (or --k's); the filter's options refused."""
+    """RPCANet.pretrained() on the file in its unit frame, its size chosen (or --k's, or chosen with --noise's
+    sigma, in the file's units); the filter's options refused."""
     points = read_cloud(scans / "a.xyz").points
     centre, radius = unit_frame(points.min(0), points.max(0))
     unit = torch.as_tensor((points - centre) / radius)
-    for extra, k in (([], "auto"), (["--k", "24"], 24)):
-        out, report = tmp_path / f"out{k}", tmp_path / f"report{k}.json"
+    for run, (extra, k, noise) in enumerate(
+        (([], "auto", None), (["--k", "24"], 24, None), (["--noise", "0.02"], "auto", 0.02))
+    ):
+        out, report = tmp_path / f"out{run}", tmp_path / f"report{run}.json"
         command = [str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "learned", "--dtype", "float64"]
         assert main([*command, "--report", str(report), *extra]) == EXIT_OK
-        net = RPCANet.pretrained(k)
+        net = RPCANet.pretrained(k, noise=None if noise is None else noise / radius)
         with torch.no_grad():
             ref = net(unit).numpy() * radius + centre
             size = int(net._chosen_sizes(unit[None], torch.tensor([len(unit)]))[0]) if k == "auto" else k
         np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
         (record,) = read_report(report)
         assert (record["k"], record["passes"], record["bias_correction"]) == (size, NET_ITERATIONS, False)
-        assert 0 < record["noise"] < radius
+        assert 0 < record["noise"] < radius if noise is None else record["noise"] == pytest.approx(noise)
     for bad in (["--iterations", "2"], ["--sharpness-angle", "30"], ["--no-shift"], ["--weighting", "uniform"]):
         with pytest.raises(SystemExit) as stop:
             main([str(scans / "a.xyz"), "-o", str(tmp_path / "bad"), "-q", "--preset", "learned", *bad])
         assert stop.value.code == EXIT_USAGE
-        assert f"only --k applies, not {bad[0]}" in capsys.readouterr().err
+        assert f"only --k and --noise apply, not {bad[0]}" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 

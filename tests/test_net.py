@@ -7,11 +7,13 @@ from importlib.resources import files
 
 import pytest
 import torch
-from helpers import data_path, noisy_sphere
+from helpers import data_path, noisy_sphere, thin_plate
 
 from rpca_torch import RPCADenoiser, RPCANet, knn, knn_points, rpca_denoise
+from rpca_torch.batching import compute_dtype
 from rpca_torch.data import load_points
 from rpca_torch.net import NET_ITERATIONS, NET_K, NET_K_CANDIDATES, WEIGHTS_FILE
+from rpca_torch.selection import noise_sigma
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +149,7 @@ def test_shipped_weights_are_small_and_load_by_the_preset(pretrained, generator)
     x = noisy_sphere(800, generator, 0.02).float()
     learned = RPCADenoiser.preset("learned")
     assert isinstance(learned, RPCANet) and torch.equal(learned(x), pretrained(x))
-    with pytest.raises(ValueError, match="takes no overrides"):
+    with pytest.raises(ValueError, match="takes no overrides but noise"):
         RPCADenoiser.preset("learned", k=8)
 
 
@@ -222,3 +224,51 @@ def test_decisions_are_logged_per_cloud(pretrained, generator, caplog):
     assert 0.5 < decisions[1].noise / 0.05 < 1.5
     for unit, scaled in zip(decisions[:2], decisions[4:], strict=True):
         assert scaled.noise == pytest.approx(10.0 * unit.noise, rel=1e-4)  # in the input's units
+
+
+class TestKnownNoise:
+    """noise=: the size choice scores its trials with a sigma the user knows, as the filter's k="auto" does."""
+
+    def test_the_estimate_given_changes_nothing(self, pretrained, generator):
+        x = noisy_sphere(3000, generator, 0.02).float()
+        estimate = float(noise_sigma(x.to(compute_dtype(x.dtype))))  # the whole cloud is its own crop
+        with torch.no_grad():
+            assert torch.equal(pretrained(x), RPCANet.pretrained(noise=estimate)(x))
+
+    def test_a_thin_plate_given_its_noise_is_flattened_less(self, pretrained):
+        """Two sheets 3 sigma apart, whose estimate reads them as one noisier sheet (measured over four
+        draws: 0.64-0.67x the error with the estimate)."""
+        x, error = thin_plate(sigma=0.01)
+        with torch.no_grad():
+            estimated, given = error(pretrained(x)), error(RPCANet.pretrained(noise=0.01)(x))
+        assert given < 0.75 * estimated, (given, estimated)
+
+    def test_one_per_cloud_of_a_batch_and_the_preset_takes_it(self, generator):
+        clouds = [noisy_sphere(1500, generator, 0.01).float(), 3.0 * noisy_sphere(1000, generator, 0.03).float()]
+        noise = (0.01, 0.09)
+        padded, lengths = torch.nn.utils.rnn.pad_sequence(clouds, batch_first=True), torch.tensor([1500, 1000])
+        with torch.no_grad():
+            batch = RPCANet.pretrained(noise=noise)(padded, lengths)
+            for cloud, sigma, out, n in zip(clouds, noise, batch, lengths, strict=True):
+                torch.testing.assert_close(out[:n], RPCANet.pretrained(noise=sigma)(cloud))
+            assert torch.equal(RPCANet.pretrained(noise=torch.tensor(noise))(padded, lengths), batch)
+            assert torch.equal(RPCADenoiser.preset("learned", noise=noise)(padded, lengths), batch)
+            with pytest.raises(ValueError, match="3 sigmas for a batch of 2 clouds"):
+                RPCANet.pretrained(noise=(0.01, 0.02, 0.03))(padded, lengths)
+
+    def test_it_is_what_the_log_reports(self, generator, caplog):
+        with caplog.at_level("INFO", logger="rpca_torch"), torch.no_grad():
+            RPCANet.pretrained(noise=0.0123)(noisy_sphere(800, generator, 0.01).float())
+        assert [r.decision.noise for r in caplog.records] == [pytest.approx(0.0123)]
+
+    @pytest.mark.parametrize(
+        "options, error, match",
+        [
+            ({"k": NET_K, "noise": 0.01}, ValueError, f"needs k='auto', got k={NET_K}"),
+            ({"noise": 0.0}, ValueError, "> 0"),
+            ({"noise": True}, TypeError, "a number"),
+        ],
+    )
+    def test_bad_noise(self, options, error, match):
+        with pytest.raises(error, match=match):
+            RPCANet(**options)
