@@ -301,7 +301,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--sharpness-angle must be in (0, 90) degrees, got {args.sharpness_angle}")
     if args.noise is not None and not (args.k == "auto" and math.isfinite(args.noise) and args.noise > 0):
         parser.error(
-            f"--noise needs --k auto (or --preset auto or sharp) and a number > 0; got {args.noise}, --k {args.k}"
+            f"--noise needs --k auto (or --preset auto, sharp or learned) and a number > 0; got {args.noise}, "
+            f"--k {args.k}"
         )
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")

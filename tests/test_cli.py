@@ -258,7 +258,10 @@ def test_preset_learned_runs_the_shipped_net(scans, tmp_path, capsys):
         np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-9)
         (record,) = read_report(report)
         assert (record["k"], record["passes"], record["bias_correction"]) == (size, NET_ITERATIONS, False)
-        assert 0 < record["noise"] < radius if noise is None else record["noise"] == pytest.approx(noise)
+        if noise is None:
+            assert 0 < record["noise"] < radius
+        else:
+            assert record["noise"] == pytest.approx(noise)
     for bad in (["--iterations", "2"], ["--sharpness-angle", "30"], ["--no-shift"], ["--weighting", "uniform"]):
         with pytest.raises(SystemExit) as stop:
             main([str(scans / "a.xyz"), "-o", str(tmp_path / "bad"), "-q", "--preset", "learned", *bad])
