@@ -50,9 +50,10 @@ from .functional import (
     _crops,
     _eager_under_compile,
     _given_noise,
+    _trial_noise,
 )
 from .linalg import smallest_eigenpair, weighted_mean_cov
-from .selection import noise_sigma, normal_residual, recorrupted
+from .selection import normal_residual, recorrupted
 from .stages import robust_weights
 
 _log = logging.getLogger("rpca_torch")
@@ -225,10 +226,7 @@ class RPCANet(nn.Module):
         """
         with torch.no_grad():
             crops, crop_lengths, counted = _crops(x, lengths)
-            if self.noise is None:
-                sigma = torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
-            else:
-                sigma = _given_noise(self.noise, len(crop_lengths), crops)
+            sigma = _trial_noise(crops, crop_lengths, self.noise)
             draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(NET_DRAWS)]
             draw_sigmas = [_unit_noise_levels(first, crop_lengths) for first, _ in draws]  # the same for every size
             least = torch.full_like(sigma, torch.inf)
