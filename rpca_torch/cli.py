@@ -135,6 +135,14 @@ def _filter_arguments(group) -> None:
         "20 for sharp, none otherwise)",
     )
     group.add_argument(
+        "--spread",
+        type=int,
+        default=defaults.spread,
+        metavar="ROUNDS",
+        help="rounds of tangential repulsion after the filter, which even out the output's spacing "
+        f"(default {defaults.spread}: none, the paper; docs/beyond_the_paper.md)",
+    )
+    group.add_argument(
         "--noise",
         type=float,
         default=None,
@@ -304,6 +312,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"--noise needs --k auto (or --preset auto, sharp or learned) and a number > 0; got {args.noise}, "
             f"--k {args.k}"
         )
+    if args.spread < 0:
+        parser.error(f"--spread must be >= 0 rounds, got {args.spread}")
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
     if args.seamless:
@@ -328,6 +338,7 @@ def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
             ("--no-shrink", args.no_shrink),
             ("--no-bias-correction", args.no_bias_correction),
             ("--knn-backend", args.knn_backend != defaults.knn_backend),
+            ("--spread", args.spread != defaults.spread),
             ("--seamless", args.seamless),
         )
         if differs
@@ -347,6 +358,8 @@ def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             "the sharp variant's wider rings) would differ across a border; to see the k that --preset auto picks, "
             "run it on one tile with --report, then pass that --k"
         )
+    if args.spread:
+        parser.error("--seamless cannot take --spread: its rounds reach beyond a tile's halo")
     if args.knn_backend not in ("auto", "kdtree", "pykdtree"):
         parser.error(f"--seamless searches its halos with a k-d tree; --knn-backend {args.knn_backend} does not apply")
     if args.batch_size != 1 or args.workers or args.preview is not None:
@@ -700,6 +713,7 @@ def _switches(args: argparse.Namespace) -> dict:
         iterations=args.iterations,
         sharpness_angle=args.sharpness_angle,
         noise=args.noise,
+        spread=args.spread,
     )
 
 

@@ -49,6 +49,7 @@ from .stages import (
     planes_projection,
     robust_weights,
     shrink_back,
+    spread_step,
 )
 
 _log = logging.getLogger("rpca_torch")
@@ -100,6 +101,11 @@ SHARP_VARIANCE_RINGS = 3
 SHARP_OUTPUT_FIT = 32
 SHARP_OUTPUT_CANDIDATES = 96
 SHARP_OUTPUT_RESIDUAL_WEIGHT = 0.5
+# spread: each round pushes a point by its SPREAD_NEIGHBOURS nearest (found once, on the output), through
+# a Gaussian of SPREAD_WIDTH times its cloud's median distance to the nearest (stages.spread_step). Set in
+# one-off runs on the meshes and PU-Net clouds of benchmarks/quality.py, not held out (docs/beyond_the_paper.md).
+SPREAD_NEIGHBOURS = 8
+SPREAD_WIDTH = 1.5
 
 
 class FilterParams(NamedTuple):
@@ -175,6 +181,13 @@ class DenoiseOptions:
         number for every cloud, or one per cloud (B,) as a sequence, 1-D tensor or array. k="auto"
         then scores its trials with it; needs k="auto". On thin walls the estimate reads the two
         sheets as one noisier sheet, which a known sigma avoids (docs/auto_k.md).
+    spread: rounds of tangential repulsion after the last pass and the bias correction (0: none, the
+        paper), which even out the output's spacing: each point moves away from its nearest
+        neighbours within its tangent plane, along the surface (:func:`rpca_torch.stages.spread_step`,
+        WLOP's repulsion). The points' distance to the surface stays about the same; the surface's
+        coverage improves (the triangle-to-point half of a two-way P2M, Chamfer), and on sparse
+        clouds at low noise the one-way distance grows a little (docs/beyond_the_paper.md). The normals
+        returned are the last pass's.
     params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
     """
 
@@ -192,6 +205,7 @@ class DenoiseOptions:
     k_criterion: KCriterion = "residual"
     sharpness_angle: float | None = None
     noise: float | Sequence[float] | None = None
+    spread: int = 0
     params: FilterParams = PAPER_PARAMS
 
 
@@ -624,6 +638,7 @@ class DenoisePlan:
         sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
         noise = _checked_noise(o.noise, o.k, k_mode)
         chunk_size = _checks.check_int(o.chunk_size, 1, "chunk_size")
+        spread = _checks.check_int(o.spread, 0, "spread")
         normalised = replace(
             o,
             k=k if k_mode == "fixed" else o.k,
@@ -635,6 +650,7 @@ class DenoisePlan:
             chunk_size=chunk_size,
             sharpness_angle=sharpness_angle,
             noise=noise,
+            spread=spread,
             k_candidates=None if o.k_candidates is None else tuple(sorted(set(o.k_candidates))),
             params=params,
         )
@@ -849,6 +865,37 @@ class _Batch:
         neighbours = _search(current, self.layout, SHARP_OUTPUT_CANDIDATES, self.plan.knn_backend)
         return self.on_rows(torch.zeros_like(current), _sharp_output_normals(current, neighbours, self.plan))
 
+    def spread(self, current: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
+        """``current`` (B N, D) after ``plan.spread`` rounds of :func:`rpca_torch.stages.spread_step` on its rows.
+
+        The neighbours are searched once, on ``current``; each round moves every row from the positions of
+        the round before. The kernel width is SPREAD_WIDTH times the cloud's median distance to the nearest.
+        """
+        rows, chunk = self.layout.rows, self.plan.chunk_size
+        if rows.numel() == 0:
+            return current
+        neighbours = _search(current, self.layout, SPREAD_NEIGHBOURS + 1, self.plan.knn_backend)[:, 1:]
+        mask = neighbours >= 0
+        safe = neighbours.clamp(min=0)
+        # a filtered cloud has D >= 2 points besides each one: column 0 is never empty
+        nearest = (current[safe[:, 0]] - current[rows]).norm(dim=-1)
+        width = SPREAD_WIDTH * cloud_medians(nearest, self.cloud_of_row, self.batch_size)[self.cloud_of_row]
+        complete = bool(mask.all())
+        row_normals = normals[rows]
+        for _ in range(self.plan.spread):
+            moved = [
+                spread_step(
+                    current[rows[i : i + chunk]],
+                    current[safe[i : i + chunk]],
+                    row_normals[i : i + chunk],
+                    width[i : i + chunk],
+                    None if complete else mask[i : i + chunk],
+                )
+                for i in range(0, len(rows), chunk)
+            ]
+            current = self.on_rows(current, torch.cat(moved))
+        return current
+
     def noise_ratio(self, current: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
         """Per row (M,), its cloud's noise level (MAD_TO_SIGMA median plane residual) over its median radius."""
         residual, radius = noise_scale(current.detach(), neighbours)
@@ -918,6 +965,8 @@ def _denoise_padded(
         current = _corrected(batch, current, second, corrected)
     if final and plan.sharpness_angle is not None:
         normals = batch.output_normals(current)
+    if final and plan.spread:
+        current = batch.spread(current, normals)
     return batch.restore(x, current, normals)
 
 

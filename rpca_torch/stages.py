@@ -226,3 +226,65 @@ def best_plane(
     best = torch.where(known, score.detach(), math.inf).argmin(-1, keepdim=True)
     winner = torch.gather(normals, -2, best[..., None].expand(*best.shape, normals.shape[-1])).squeeze(-2)
     return winner * known.any(-1, keepdim=True).to(winner.dtype)
+
+
+def spread_step(
+    point: torch.Tensor, neighbours: torch.Tensor, normal: torch.Tensor, width: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """One round of ``spread``: p pushed away from its nearest neighbours within its tangent plane, along the surface.
+
+    The push is sum_j g_j (p - p_j) / k with g_j = exp(-|p - p_j|^2 / h^2), less its part along n: the
+    repulsion of WLOP (Huang et al. 2009, "Consolidation of unorganized point clouds for surface
+    reconstruction") kept in the tangent plane, as edge-aware resampling does (Huang et al. 2013), and
+    divided by the number k of neighbours rather than by sum_j g_j, so that a point far from all of them (an
+    outlier) stays where it is. The move then follows the surface instead of the plane: p's height
+    along n changes by H(push) - H(0), where H(t) is the mean height of the neighbours over p's
+    tangent plane, weighted by exp(-|t_j - t|^2 / h^2) of their tangential offsets t_j: a point of a
+    sphere stays near the sphere, a point of a plane in it.
+
+    Args:
+        point: (..., D) the point p.
+        neighbours: (..., k, D) its k nearest p_j (same origin), p itself not among them.
+        normal: (..., D) p's unit normal n; zero where unknown (p does not move).
+        width: (...,) h, the kernel width (a multiple of the point spacing).
+        mask: (..., k) True for real neighbours; None when all are.
+
+    Returns:
+        (..., D) the moved point.
+    """
+    away = point[..., None, :] - neighbours
+    scale = width.square()[..., None].clamp_min(torch.finfo(point.dtype).tiny)
+    kernel = torch.exp(-away.square().sum(-1) / scale)
+    count = away.shape[-2]
+    if mask is not None:
+        kernel = kernel * mask.to(kernel.dtype)
+        count = mask.sum(-1, keepdim=True).clamp_min(1).to(kernel.dtype)
+    push = torch.einsum("...k,...kd->...d", kernel, away) / count
+    along = (push * normal).sum(-1, keepdim=True)
+    known = normal.detach().abs().amax(-1, keepdim=True) > 0
+    push = torch.where(known, push - along * normal, 0.0)
+    heights = -torch.einsum("...kd,...d->...k", away, normal)
+    tangential = -away - heights[..., None] * normal[..., None, :]
+    rise = _mean_height(tangential, heights, push, scale, mask) - _mean_height(
+        tangential, heights, torch.zeros_like(push), scale, mask
+    )
+    return point + push + rise[..., None] * normal
+
+
+def _mean_height(
+    tangential: torch.Tensor, heights: torch.Tensor, at: torch.Tensor, scale: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """The neighbours' mean height H(at) (...,), weighted by exp(-|t_j - at|^2 / scale); 0 where none counts.
+
+    Args:
+        tangential: (..., k, D) the neighbours' tangential offsets t_j.
+        heights: (..., k) their heights.
+        at: (..., D) the tangential position.
+        scale: (..., 1) the kernel's h^2.
+        mask: (..., k) True for real neighbours; None when all are.
+    """
+    kernel = torch.exp(-(tangential - at[..., None, :]).square().sum(-1) / scale)
+    if mask is not None:
+        kernel = kernel * mask.to(kernel.dtype)
+    total = kernel.sum(-1)
+    return torch.where(total > 0, (kernel * heights).sum(-1) / total.clamp_min(torch.finfo(total.dtype).tiny), 0.0)

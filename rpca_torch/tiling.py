@@ -31,8 +31,8 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
     Takes the options of :func:`rpca_torch.rpca_denoise` (:class:`rpca_torch.DenoiseOptions`,
     checked the same way) and refuses, with the reason, those a tile cannot run exactly:
     k="auto" or "adaptive", iterations="auto" and bias_correction="auto" (whole-cloud
-    statistics or per-tile choices, which would leave seams), sharpness_angle (its wider
-    neighbourhood rings), and a knn_backend other than "auto", "kdtree" or "pykdtree" (the
+    statistics or per-tile choices, which would leave seams), sharpness_angle and spread (their
+    wider neighbourhood rings), and a knn_backend other than "auto", "kdtree" or "pykdtree" (the
     halo search is a k-d tree: pykdtree's where installed and asked for or "auto", else cKDTree).
 
     Returns:
@@ -73,14 +73,15 @@ def refuse_untileable(o: DenoiseOptions, caller: str) -> None:
         "iterations": o.iterations == "auto",
         "bias_correction": o.bias_correction == "auto",
         "sharpness_angle": o.sharpness_angle is not None,
+        "spread": o.spread > 0,
         "knn_backend": o.knn_backend not in ("auto", "kdtree", "pykdtree"),
     }
     for name, bad in refused.items():
         if bad:
             raise ValueError(
                 f"{caller} cannot take {name}={getattr(o, name)!r}: it runs the passes tile by tile with "
-                "k-d tree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant (wider rings) "
-                "and other search backends are left to rpca_denoise"
+                "k-d tree neighbourhoods, so an 'auto' rule (whole-cloud statistics), the sharp variant and spread "
+                "(wider rings) and other search backends are left to rpca_denoise"
             )
 
 

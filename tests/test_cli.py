@@ -185,6 +185,20 @@ def test_options_reach_the_filter(scans, tmp_path):
     np.testing.assert_allclose(read_cloud(out / "a.xyz").points, ref, atol=1e-12)
 
 
+def test_spread_reaches_the_filter_and_is_refused_where_it_cannot_run(scans, tmp_path, capsys):
+    points = read_cloud(scans / "a.xyz").points
+    centre = (points.max(0) + points.min(0)) / 2
+    common = [str(scans / "a.xyz"), "-o", str(tmp_path / "out"), "-q"]
+    assert main([*common, "--spread", "3", "--dtype", "float64"]) == EXIT_OK
+    ref = rpca_denoise(torch.as_tensor(points - centre), 16, spread=3).points.numpy() + centre
+    np.testing.assert_allclose(read_cloud(tmp_path / "out" / "a.xyz").points, ref, atol=1e-12)
+    for bad in (["--spread", "-1"], ["--spread", "2", "--seamless"], ["--preset", "learned", "--spread", "2"]):
+        with pytest.raises(SystemExit) as stop:
+            main([*common, "--overwrite", *bad])
+        assert stop.value.code == EXIT_USAGE
+        assert "--spread" in capsys.readouterr().err
+
+
 def test_preset_auto_chooses_k_and_passes(scans, tmp_path, capsys):
     out = tmp_path / "out"
     assert main([str(scans / "a.xyz"), "-o", str(out), "-q", "--preset", "auto", "--dtype", "float64"]) == EXIT_OK

@@ -66,8 +66,8 @@ class TestEigenpairBackward:
 class TestGradcheck:
     @pytest.mark.parametrize(
         "switches",
-        [{}, {"weighting": "uniform"}, {"shift": False}, {"shrink": False}, {"bias_correction": False}],
-        ids=["defaults", "uniform", "no-shift", "no-shrink", "no-bias"],
+        [{}, {"weighting": "uniform"}, {"shift": False}, {"shrink": False}, {"bias_correction": False}, {"spread": 2}],
+        ids=["defaults", "uniform", "no-shift", "no-shrink", "no-bias", "spread"],
     )
     @pytest.mark.parametrize("solver", ["eigh", "closed_form"])
     def test_random_cloud(self, generator, switches, solver, device):

@@ -60,6 +60,7 @@ NON_DEFAULT = {
     "k_criterion": "eigenentropy",
     "sharpness_angle": 30.0,
     "noise": 0.01,
+    "spread": 2,
     "params": FilterParams(weight_exponent=2.0),
 }
 
