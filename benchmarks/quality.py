@@ -151,6 +151,7 @@ def default_methods(pcl: PCLWorker) -> dict:
         "noisy input": None,
         "rpca_torch, paper defaults (k = 16)": fixed(rpca(), 16),
         "rpca_torch, preset('auto')": rpca_module(RPCADenoiser.preset("auto"), search_k=False),
+        SPREAD: rpca_module(RPCADenoiser.preset("auto", spread=SPREAD_ROUNDS), search_k=False),
         SHARP: rpca_module(RPCADenoiser.preset("sharp"), search_k=False),
         LEARNED: rpca_module(RPCADenoiser.preset("learned"), search_k=False),
     }
@@ -437,6 +438,9 @@ TRAINING_MESHES = ("stanford-bunny.obj", "cow.obj", "spot.obj")
 # preset('learned'): RPCANet, trained by benchmarks/train_net.py on other samples of bunny and cow and
 # validated on spot; every other case of this benchmark is a shape it never saw.
 LEARNED = "rpca_torch, preset('learned')"
+# spread: preset('auto') with its output's spacing evened out (rpca_torch.stages.spread_step; docs/beyond_the_paper.md).
+SPREAD_ROUNDS = 6
+SPREAD = f"rpca_torch, preset('auto', spread={SPREAD_ROUNDS})"
 
 
 def targets(rows) -> list:
@@ -473,7 +477,35 @@ def targets(rows) -> list:
         f"- Time, preset('auto') over the paper's defaults per cloud: median {np.median(cost):.1f}x, largest "
         f"{max(cost):.1f}x (target <= 2x)."
     )
-    return lines + sharp_against_auto(value, cases) + learned_against_auto(value, cases)
+    return (
+        lines
+        + spread_against_auto(value, cases)
+        + sharp_against_auto(value, cases)
+        + learned_against_auto(value, cases)
+    )
+
+
+def spread_against_auto(value, cases) -> list:
+    """What ``spread`` does to preset('auto'): per cloud, the second metric and the Chamfer distance."""
+    both = [c for c in cases if (*c, SPREAD) in value and (*c, PRESET) in value]
+    if not both:
+        return []
+    lines = []
+    for label, chosen in (
+        ("P2M, meshes", [c for c in both if c[0].startswith("meshes")]),
+        ("P2S, clouds", [c for c in both if not c[0].startswith("meshes")]),
+    ):
+        ratio = np.array([value[(*c, SPREAD)]["second"] / value[(*c, PRESET)]["second"] for c in chosen])
+        chamfer = np.array([value[(*c, SPREAD)]["chamfer"] / value[(*c, PRESET)]["chamfer"] for c in chosen])
+        worst = sorted(zip(ratio, chosen, strict=True), reverse=True)[:2]
+        lines.append(
+            f"- {SPREAD.split(', ', 1)[1]} over preset('auto'), {label}: geometric mean "
+            f"{np.exp(np.log(ratio).mean()):.3f}, "
+            f"better on {int((ratio < 1).sum())} of {len(chosen)}, more than 5 % worse on {int((ratio > 1.05).sum())} "
+            "(worst: " + "; ".join(f"{c[1]} {c[2]:.1%} {r:.2f}" for r, c in worst) + "); Chamfer: geometric mean "
+            f"{np.exp(np.log(chamfer).mean()):.3f}."
+        )
+    return lines
 
 
 def learned_against_auto(value, cases) -> list:
@@ -561,6 +593,7 @@ def score_denoise(rows, mesh_groups, names) -> list:
     ]
     chosen = [
         PRESET,
+        SPREAD,
         SHARP,
         LEARNED,
         PAPER,
