@@ -485,9 +485,19 @@ def targets(rows) -> list:
     )
 
 
+def _with_auto(value, cases, method) -> list:
+    """The cases that have a row of ``method`` and one of preset('auto')."""
+    return [c for c in cases if (*c, method) in value and (*c, PRESET) in value]
+
+
+def _over_auto(value, subset, method, metric: str = "second") -> np.ndarray:
+    """Per case of ``subset``, ``method``'s ``metric`` over preset('auto')'s."""
+    return np.array([value[(*c, method)][metric] / value[(*c, PRESET)][metric] for c in subset])
+
+
 def spread_against_auto(value, cases) -> list:
     """What ``spread`` does to preset('auto'): per cloud, the second metric and the Chamfer distance."""
-    both = [c for c in cases if (*c, SPREAD) in value and (*c, PRESET) in value]
+    both = _with_auto(value, cases, SPREAD)
     if not both:
         return []
     lines = []
@@ -495,8 +505,7 @@ def spread_against_auto(value, cases) -> list:
         ("P2M, meshes", [c for c in both if c[0].startswith("meshes")]),
         ("P2S, clouds", [c for c in both if not c[0].startswith("meshes")]),
     ):
-        ratio = np.array([value[(*c, SPREAD)]["second"] / value[(*c, PRESET)]["second"] for c in chosen])
-        chamfer = np.array([value[(*c, SPREAD)]["chamfer"] / value[(*c, PRESET)]["chamfer"] for c in chosen])
+        ratio, chamfer = _over_auto(value, chosen, SPREAD), _over_auto(value, chosen, SPREAD, "chamfer")
         worst = sorted(zip(ratio, chosen, strict=True), reverse=True)[:2]
         lines.append(
             f"- {SPREAD.split(', ', 1)[1]} over preset('auto'), {label}: geometric mean "
@@ -510,7 +519,7 @@ def spread_against_auto(value, cases) -> list:
 
 def learned_against_auto(value, cases) -> list:
     """Issue 16's targets: preset('learned') against preset('auto'), on every cloud and on the unseen ones."""
-    both = [c for c in cases if (*c, LEARNED) in value and (*c, PRESET) in value]
+    both = _with_auto(value, cases, LEARNED)
     if not both:
         return []
     lines = []
@@ -518,7 +527,7 @@ def learned_against_auto(value, cases) -> list:
         ("every cloud", both),
         ("shapes RPCANet never saw", [c for c in both if c[1] not in TRAINING_MESHES]),
     ):
-        ratio = np.array([value[(*c, LEARNED)]["second"] / value[(*c, PRESET)]["second"] for c in subset])
+        ratio = _over_auto(value, subset, LEARNED)
         worst = sorted(zip(ratio, subset, strict=True), reverse=True)[:3]
         lines.append(
             f"- preset('learned') over preset('auto') (P2M on meshes, P2S on clouds), {label}: geometric mean "
@@ -538,10 +547,10 @@ def learned_against_auto(value, cases) -> list:
 
 def sharp_against_auto(value, cases) -> list:
     """Issue 12's question for smooth shapes: does preset('sharp') cost anything against preset('auto')?"""
-    both = [c for c in cases if (*c, SHARP) in value and (*c, PRESET) in value]
+    both = _with_auto(value, cases, SHARP)
     if not both:
         return []
-    ratio = np.array([value[(*c, SHARP)]["second"] / value[(*c, PRESET)]["second"] for c in both])
+    ratio = _over_auto(value, both, SHARP)
     worst = sorted(zip(ratio, both, strict=True), reverse=True)[:3]
     cost = [value[(*c, SHARP)]["seconds"] / max(value[(*c, PRESET)]["seconds"], 1e-9) for c in both]
     mesh = [c for c in both if c[0].startswith("meshes") and (*c, JET_ORACLE) in value]
