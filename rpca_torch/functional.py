@@ -885,8 +885,8 @@ class _Batch:
         for _ in range(self.plan.spread):
             moved = [
                 spread_step(
-                    current[rows[i : i + chunk]],
-                    current[safe[i : i + chunk]],
+                    gather_rows(current, rows[i : i + chunk]),
+                    gather_rows(current, safe[i : i + chunk]),
                     row_normals[i : i + chunk],
                     width[i : i + chunk],
                     None if complete else mask[i : i + chunk],
