@@ -8,7 +8,7 @@ and of the sphere's radius). Each is denoised by preset('auto') with 0, 3 and 6 
 per setting, the mean over the seeds of: the spacing's variation (standard deviation over mean of each
 point's distance to its nearest), the distance to the true surface (RMS), and, for the patch, how far
 the output reaches beyond its boundary (share of the points outside, 99th percentile of the distance
-outside in grid spacings). Also the seconds the rounds add.
+outside in grid spacings), and the seconds of the call (its k search included).
 
 A study: prints its table, writes no doc (docs/beyond_the_paper.md quotes it).
 """

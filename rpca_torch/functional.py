@@ -184,10 +184,10 @@ class DenoiseOptions:
     spread: rounds of tangential repulsion after the last pass and the bias correction (0: none, the
         paper), which even out the output's spacing: each point moves away from its nearest
         neighbours within its tangent plane, along the surface (:func:`rpca_torch.stages.spread_step`,
-        WLOP's repulsion). The points' distance to the surface stays about the same; the surface's
-        coverage improves (the triangle-to-point half of a two-way P2M, Chamfer), and on sparse
-        clouds at low noise the one-way distance grows a little (docs/beyond_the_paper.md). The normals
-        returned are the last pass's.
+        WLOP's repulsion). The surface's coverage improves (the triangle-to-point half of a two-way
+        P2M, Chamfer); where the noise is far below the spacing (5K points at 1 %) the distance to
+        the surface grows, up to 1.3x (docs/beyond_the_paper.md). The normals returned are the last
+        pass's.
     params: continuous strengths (:class:`FilterParams`); the defaults are the paper's.
     """
 
