@@ -34,21 +34,23 @@ def _naive_spread_step(point, neighbours, normal, width):
     return point + push + (mean_height(push) - mean_height(torch.zeros_like(push))) * normal
 
 
+def _neighbourhoods(generator, m: int, k: int):
+    """m random points (m, 3), k neighbours each about 0.3 away (m, k, 3), unit normals (m, 3), widths 0.4 (m,)."""
+    points = torch.randn(m, 3, generator=generator, dtype=torch.float64)
+    neighbours = points[:, None] + 0.3 * torch.randn(m, k, 3, generator=generator, dtype=torch.float64)
+    normals = torch.nn.functional.normalize(torch.randn(m, 3, generator=generator, dtype=torch.float64), dim=-1)
+    return points, neighbours, normals, torch.full((m,), 0.4, dtype=torch.float64)
+
+
 def test_spread_step_matches_a_naive_loop(generator):
-    points = torch.randn(6, 3, generator=generator, dtype=torch.float64)
-    neighbours = points[:, None] + 0.3 * torch.randn(6, 8, 3, generator=generator, dtype=torch.float64)
-    normals = torch.nn.functional.normalize(torch.randn(6, 3, generator=generator, dtype=torch.float64), dim=-1)
-    width = torch.full((6,), 0.4, dtype=torch.float64)
+    points, neighbours, normals, width = _neighbourhoods(generator, 6, 8)
     moved = spread_step(points, neighbours, normals, width, None)
     for i in range(6):
         torch.testing.assert_close(moved[i], _naive_spread_step(points[i], neighbours[i], normals[i], 0.4))
 
 
 def test_masked_neighbours_do_not_count(generator):
-    points = torch.randn(4, 3, generator=generator, dtype=torch.float64)
-    neighbours = points[:, None] + 0.3 * torch.randn(4, 8, 3, generator=generator, dtype=torch.float64)
-    normals = torch.nn.functional.normalize(torch.randn(4, 3, generator=generator, dtype=torch.float64), dim=-1)
-    width = torch.full((4,), 0.4, dtype=torch.float64)
+    points, neighbours, normals, width = _neighbourhoods(generator, 4, 8)
     mask = torch.ones(4, 8, dtype=torch.bool)
     mask[:, 5:] = False
     far = neighbours.clone()
@@ -108,10 +110,7 @@ def test_noncontiguous_input_gives_the_same_points(generator):
 
 
 def test_gradcheck_of_one_round(generator):
-    points = torch.randn(3, 3, generator=generator, dtype=torch.float64)
-    neighbours = points[:, None] + 0.3 * torch.randn(3, 6, 3, generator=generator, dtype=torch.float64)
-    normals = torch.nn.functional.normalize(torch.randn(3, 3, generator=generator, dtype=torch.float64), dim=-1)
-    width = torch.full((3,), 0.4, dtype=torch.float64)
+    points, neighbours, normals, width = _neighbourhoods(generator, 3, 6)
     inputs = (points.requires_grad_(), neighbours.requires_grad_(), normals.requires_grad_())
     assert torch.autograd.gradcheck(lambda p, q, n: spread_step(p, q, n, width, None), inputs)
 
