@@ -21,8 +21,8 @@ from _common import DATA, ROOT
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import candidate_scores, choose_sizes, prefix_eigenvalues
 from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
-from rpca_torch.functional import DEFAULT_K_CANDIDATES
 from rpca_torch.metrics import point_to_mesh_distance
+from rpca_torch.options import DEFAULT_K_CANDIDATES
 
 CRITERIA = ("residual", "eigenentropy", "surface_variation")
 

@@ -20,7 +20,7 @@ import torch
 from rpca_torch import knn, rpca_denoise
 from rpca_torch.adaptive import MAD_TO_SIGMA, noise_scale
 from rpca_torch.data import cube, sphere, torus
-from rpca_torch.functional import AUTO_MAX_ITERATIONS
+from rpca_torch.passes import AUTO_MAX_ITERATIONS
 
 
 def noise_ratio(x: torch.Tensor) -> float:

@@ -30,10 +30,11 @@ import torch
 import trimesh
 
 from rpca_torch import rpca_denoise
+from rpca_torch.auto import _least_within, _pass_counts, _trials
 from rpca_torch.data.mesh import Mesh, normalise_mesh, sample_mesh
-from rpca_torch.functional import DenoisePlan, _least_within, _pass_counts, _trials
 from rpca_torch.metrics import point_to_mesh_distance
 from rpca_torch.module import PRESETS
+from rpca_torch.options import DenoisePlan
 
 ROOT = Path(__file__).resolve().parents[1]
 TOLERANCES = (0.0, 0.0025, 0.005, 0.01, 0.015, 0.02, 0.03)

@@ -22,8 +22,8 @@ import torch
 from _common import noisy_sphere
 
 from rpca_torch import rpca_denoise
-from rpca_torch.functional import bias_corrected, rpca_pass
 from rpca_torch.neighbors import knn_padded, spatial_order
+from rpca_torch.passes import bias_corrected, rpca_pass
 
 
 def by_hand(table: torch.Tensor, k: int) -> torch.Tensor:

@@ -1,10 +1,11 @@
 """rpca_torch: batched, differentiable robust-PCA point-cloud denoising in PyTorch."""
 
-from .functional import OPTION_NAMES, CloudDecision, DenoiseOptions, FilterParams, RPCAResult, auto_k, rpca_denoise
+from .functional import auto_k, rpca_denoise
 from .module import RPCADenoiser
 from .neighbors import knn, knn_points
 from .net import RPCANet
 from .normals import estimate_normals
+from .options import OPTION_NAMES, CloudDecision, DenoiseOptions, FilterParams, RPCAResult
 from .outliers import outlier_scores, remove_outliers
 from .survey import denoise_tiles
 from .tiling import rpca_denoise_tiled

@@ -41,9 +41,10 @@ from .data.io import (
     replaced_atomically,
     write_cloud,
 )
-from .functional import CloudDecision, DenoiseOptions, rpca_denoise
+from .functional import rpca_denoise
 from .module import LEARNED_PRESET, PRESETS
 from .net import RPCANet
+from .options import CloudDecision, DenoiseOptions
 from .survey import unit_frame
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2

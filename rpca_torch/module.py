@@ -8,17 +8,10 @@ import torch
 from torch import nn
 
 from . import _checks
-from .functional import (
-    MAX_WEIGHT_EXPONENT,
-    OPTION_NAMES,
-    DenoiseOptions,
-    DenoisePlan,
-    FilterParams,
-    RPCAResult,
-    rpca_denoise,
-)
+from .functional import rpca_denoise
 from .interop import is_pointclouds
 from .net import RPCANet
+from .options import MAX_WEIGHT_EXPONENT, OPTION_NAMES, DenoiseOptions, DenoisePlan, FilterParams, RPCAResult
 
 # Named configurations; docs/auto_k.md says how "auto" was chosen. The command line's --preset reads them too.
 PRESETS = {

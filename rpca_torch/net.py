@@ -40,19 +40,12 @@ from torch import nn
 
 from . import _checks
 from .adaptive import cloud_medians
+from .auto import _crops, _trial_noise
 from .batching import compute_dtype, gather_centred, lengths_to_mask, to_padded
-from .functional import (
-    CloudDecision,
-    DenoisePlan,
-    RPCAResult,
-    _Batch,
-    _checked_noise,
-    _crops,
-    _eager_under_compile,
-    _given_noise,
-    _trial_noise,
-)
+from .functional import _eager_under_compile
 from .linalg import smallest_eigenpair, weighted_mean_cov
+from .options import CloudDecision, DenoisePlan, RPCAResult, _checked_noise, _given_noise
+from .passes import _Batch
 from .selection import normal_residual, recorrupted
 from .stages import robust_weights
 

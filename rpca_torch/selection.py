@@ -13,7 +13,7 @@ against the clean points would (for the noise sigma sqrt(1 + alpha^2)). It needs
 f (whose neighbourhoods make it discontinuous) and no constant fitted to shapes; it needs sigma
 (:func:`noise_sigma`), and it assumes the noise is independent from point to point.
 
-:func:`rpca_torch.functional.rpca_denoise` runs the candidates; this module holds the estimates.
+:mod:`rpca_torch.auto` runs the candidates; this module holds the estimates.
 """
 
 from __future__ import annotations

@@ -40,8 +40,9 @@ import numpy as np
 import torch
 
 from .data.io import read_cloud, replaced_atomically, write_cloud
-from .functional import DenoiseOptions, DenoisePlan, bias_corrected, rpca_pass, stepped
 from .neighbors import self_first, spatial_order
+from .options import DenoiseOptions, DenoisePlan
+from .passes import bias_corrected, rpca_pass, stepped
 from .selection import noise_sigma
 from .tiling import exact_neighbours, refuse_untileable, tree_library
 

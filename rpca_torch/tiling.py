@@ -17,8 +17,9 @@ import torch
 
 from . import _checks
 from .batching import cloud_frame, compute_dtype
-from .functional import DenoiseOptions, DenoisePlan, RPCAResult, bias_corrected, rpca_pass, stepped
 from .neighbors import has_pykdtree, self_first, spatial_order, tree_query
+from .options import DenoiseOptions, DenoisePlan, RPCAResult
+from .passes import bias_corrected, rpca_pass, stepped
 
 
 @torch.no_grad()

@@ -6,18 +6,12 @@ import pytest
 import torch
 from helpers import noisy_unit_sphere, thin_plate
 
-from rpca_torch import RPCADenoiser, auto_k, functional, rpca_denoise, selection
+from rpca_torch import RPCADenoiser, auto, auto_k, rpca_denoise, selection
+from rpca_torch.auto import _Ladder, _least_within, _TrialDraw
 from rpca_torch.batching import compute_dtype
 from rpca_torch.data import plane, sphere, torus
-from rpca_torch.functional import (
-    AUTO_K_CANDIDATES,
-    DenoisePlan,
-    FilterParams,
-    _denoise_padded,
-    _Ladder,
-    _least_within,
-    _TrialDraw,
-)
+from rpca_torch.functional import _denoise_padded
+from rpca_torch.options import AUTO_K_CANDIDATES, DenoisePlan, FilterParams
 from rpca_torch.selection import (
     CROP_CORE_SHARE,
     CROP_PATCH_POINTS,
@@ -207,10 +201,10 @@ class TestEstimates:
         sharp = {"iterations": 2, "sharpness_angle": 20.0}
         before = auto_k(noisy), auto_k(noisy, **sharp)
         assert before[0] > AUTO_K_CANDIDATES[0] and before[1] > AUTO_K_CANDIDATES[0]
-        monkeypatch.setattr(functional, "AUTO_TOLERANCE", 1e9)
+        monkeypatch.setattr(auto, "AUTO_TOLERANCE", 1e9)
         assert auto_k(noisy) == AUTO_K_CANDIDATES[0] and auto_k(noisy, **sharp) == before[1]
-        monkeypatch.setattr(functional, "AUTO_TOLERANCE", 0.0)
-        monkeypatch.setattr(functional, "SHARP_TOLERANCE", 1e9)
+        monkeypatch.setattr(auto, "AUTO_TOLERANCE", 0.0)
+        monkeypatch.setattr(auto, "SHARP_TOLERANCE", 1e9)
         assert auto_k(noisy, **sharp) == AUTO_K_CANDIDATES[0]
 
     def test_crop_of_a_large_cloud(self):

@@ -17,9 +17,9 @@ from helpers import noisy_sphere_array
 from rpca_torch import RPCANet, rpca_denoise
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, PRESET_OPTIONS, main
 from rpca_torch.data.io import read_cloud
-from rpca_torch.functional import AUTO_K_CANDIDATES as PRESETS_AUTO_CANDIDATES
 from rpca_torch.module import PRESETS
 from rpca_torch.net import NET_ITERATIONS
+from rpca_torch.options import AUTO_K_CANDIDATES as PRESETS_AUTO_CANDIDATES
 from rpca_torch.survey import unit_frame
 
 

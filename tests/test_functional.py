@@ -7,7 +7,7 @@ from helpers import noisy_sphere, noisy_unit_sphere, reference_denoise, unit_sph
 
 from rpca_torch import FilterParams, RPCADenoiser, rpca_denoise
 from rpca_torch.batching import packed_to_padded
-from rpca_torch.functional import AUTO_MAX_ITERATIONS, rpca_pass
+from rpca_torch.passes import AUTO_MAX_ITERATIONS, rpca_pass
 
 
 def random_cloud(n, dim, generator, dtype=torch.float64):
