@@ -22,7 +22,10 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst")
 # normal the sign that agrees with its guide. Measured on the shared meshes at 1 % noise, 10K / 50K
 # points, outward fractions with the guide against without: cow 0.943 / 0.932 against 0.928 / 0.915,
 # fandisk 0.997 / 0.973 against 0.996 / 0.963, spot 0.9997 / 0.991 against 0.9996 / 0.984 (one
-# sampling; benchmarks/normals.py compares with Open3D).
+# sampling; benchmarks/normals.py compares with Open3D). Tried and not kept (a one-off script): flipping each
+# guide normal that disagrees with the field of the other points' oriented dipoles (the idea of Metzer et al.'s
+# dipole propagation, 2021; a hole of twice the 16-NN radius around the point, 2048 sampled sources): cow
+# 0.935 -> 0.954 at 10K, 0.948 -> 0.951 at 50K, the other meshes within 0.001, for 1-26 s per cloud.
 MST_GUIDE_SCALE = 2
 
 
