@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Sequence
-from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
@@ -254,7 +253,7 @@ def _checked_sizes(k, k_candidates, k_criterion) -> tuple[int, str, tuple[int, .
     if k not in K_MODES:
         raise ValueError(f"k must be an integer >= 3, 'auto' or 'adaptive'; got {k!r}")
     given = k_candidates if k_candidates is not None else (AUTO_K_CANDIDATES if k == "auto" else DEFAULT_K_CANDIDATES)
-    if isinstance(given, (str, bytes)) or not isinstance(given, SequenceABC):
+    if isinstance(given, (str, bytes)) or not isinstance(given, Sequence):
         raise TypeError(f"k_candidates must be a sequence of sizes, got {type(given).__name__}")
     candidates = tuple(sorted({_checks.check_int(c, 3, "k_candidates entries") for c in given}))
     if not candidates:
@@ -274,7 +273,7 @@ def _checked_noise(noise, k, k_mode: str) -> float | tuple[float, ...] | None:
         return None
     if hasattr(noise, "ndim") and hasattr(noise, "tolist") and noise.ndim == 1:  # a 1-D tensor or array
         noise = tuple(noise.tolist())
-    many = isinstance(noise, SequenceABC) and not isinstance(noise, (str, bytes))
+    many = isinstance(noise, Sequence) and not isinstance(noise, (str, bytes))
     for value in noise if many else (noise,):
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise TypeError(
@@ -314,7 +313,7 @@ def _checked_params(params: FilterParams) -> FilterParams:
         raise TypeError(f"params must be a FilterParams, got {type(params).__name__} {params!r}")
     steps = params.steps
     if steps is not None:
-        if isinstance(steps, (str, bytes)) or not isinstance(steps, SequenceABC):
+        if isinstance(steps, (str, bytes)) or not isinstance(steps, Sequence):
             raise TypeError(f"params.steps must be None or a sequence of strengths, got {type(steps).__name__}")
         steps = [_checks.check_strength(s, f"params.steps[{i}]") for i, s in enumerate(steps)]
     return FilterParams(

@@ -28,9 +28,7 @@ from .batching import cloud_frame, compute_dtype, gather_centred, gather_rows, l
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
 from .options import DEFAULT_CHUNK_SIZE, PAPER_PARAMS, CloudDecision, DenoisePlan, FilterParams, _given_noise
-from .selection import (
-    noise_sigma,
-)
+from .selection import noise_sigma
 from .stages import (
     Strength,
     best_plane,
