@@ -17,9 +17,13 @@ Pointfilter cloud the tangent plane of the nearest clean point) over all points 
 near-edge points; the share of near-edge points that end within one noise sigma of the surface;
 the mean unoriented normal error (degrees) near edges and on faces, against the true normal at the
 clean position and (near edges) at the surface point nearest the output, for the methods that
-return normals. The targets table adds a bound for the clean-position target: the error, at the
+return normals. The targets table adds two bounds for the clean-position target: the error, at the
 clean positions, of the true normal at the surface point nearest each output point (what normals
-that agree with the output positions can reach).
+that agree with the output positions can reach), and that of the true normal at the surface point
+nearest each noisy input point (about what even an estimator that knew the surface could reach:
+under isotropic Gaussian noise the nearest face is, up to the faces' extent, the likeliest to hold
+the clean position, and the expected angle error of a normal between two faces' normals is linear
+in where it lies between them, so taking the likelier face's is best).
 
 Methods at the settings that need no ground truth: rpca_torch at the paper's defaults (k = 16),
 plain PCA projection (k = 16), preset("auto"), preset("sharp"); CGAL jet_smooth_point_set
@@ -106,6 +110,8 @@ class Case:
     ) -> None:
         self.shape, self.sigma, self.clean, self.noisy, self.validation = shape, sigma, clean, noisy, validation
         self.normals, self.near, self.spacing, self.surface = normals, near, spacing, surface
+        # What knowing the surface allows at the clean positions: the true normal nearest each noisy point.
+        self.input_bound = float(angle_error(surface(noisy)[1], normals)[near].mean())
 
 
 def mesh_surface(mesh: Mesh):
@@ -235,7 +241,10 @@ def score(case: Case, out: np.ndarray, estimated) -> dict:
         near = case.near
         row.update(edge=float(np.mean(distance[near] ** 2)) * 1e4, within=float(np.mean(distance[near] <= case.sigma)))
         # What the output positions allow at the clean position: the true normal where each output point projects.
-        row.update(normal_edge_bound=float(angle_error(nearest_normals, case.normals)[near].mean()))
+        row.update(
+            normal_edge_bound=float(angle_error(nearest_normals, case.normals)[near].mean()),
+            normal_edge_input_bound=case.input_bound,
+        )
         if estimated is not None:
             at_clean = angle_error(estimated, case.normals)
             row.update(
@@ -448,6 +457,14 @@ def targets(rows) -> list:
             "bound of the clean-position target: the true normal at the surface point nearest the output, "
             "against plain PCA's estimate",
             ("normal_edge_bound", "normal_edge"),
+            PCA,
+            "defaults",
+            0.5,
+        ),
+        (
+            "bound of the clean-position target for an estimator that knows the surface: the true normal at the "
+            "surface point nearest the noisy input, against plain PCA's estimate",
+            ("normal_edge_input_bound", "normal_edge"),
             PCA,
             "defaults",
             0.5,
