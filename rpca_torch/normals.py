@@ -25,7 +25,9 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst")
 # sampling; benchmarks/normals.py compares with Open3D). Tried and not kept (a one-off script): flipping each
 # guide normal that disagrees with the field of the other points' oriented dipoles (the idea of Metzer et al.'s
 # dipole propagation, 2021; a hole of twice the 16-NN radius around the point, 2048 sampled sources): cow
-# 0.935 -> 0.954 at 10K, 0.948 -> 0.951 at 50K, the other meshes within 0.001, for 1-26 s per cloud.
+# 0.935 -> 0.954 at 10K, 0.948 -> 0.951 at 50K, the other meshes within 0.001, for 1-26 s per cloud. Nor (30
+# samplings: 5 meshes, 10K / 50K, 3 seeds) adding lambda max(|n_i . e|, |n_j . e|), e the unit edge, lambda 0.5
+# or 1, to the weights, on the noisy or the paper-filtered positions: mean 0.980 -> 0.981-0.982, cow 50K 0.932 -> 0.919.
 MST_GUIDE_SCALE = 2
 
 
