@@ -262,10 +262,11 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool,
         packed[queries] = found.reshape(len(points), -1)
     if batch_size > 1:  # to indices within each cloud; only a cloud of fewer than k points reaches into others
         packed = packed - starts[cloud][:, None]
-        short = lengths_np[cloud] < packed.shape[1]
+        own_length = lengths_np[cloud]
+        short = own_length < packed.shape[1]
         if short.any():
             local = packed[short]
-            packed[short] = np.where((local < 0) | (local >= lengths_np[cloud[short]][:, None]), -1, local)
+            packed[short] = np.where((local < 0) | (local >= own_length[short, None]), -1, local)
     if packed.shape[1] < k:
         packed = np.pad(packed, ((0, 0), (0, k - packed.shape[1])), constant_values=-1)
     if (lengths_np == num_points).all():  # no padding: packed is already (B, N, k) row-major
