@@ -29,10 +29,11 @@ def synchronize() -> None:
         torch.cuda.synchronize()
 
 
-def timed(fn, repeats: int = 1) -> float:
-    """Median seconds of ``repeats`` calls of fn() after one warm-up call, the GPU synchronised."""
-    fn()
-    synchronize()
+def timed(fn, repeats: int = 1, warm_up: bool = True) -> float:
+    """Median seconds of ``repeats`` calls of fn() after one warm-up call (if warm_up), the GPU synchronised."""
+    if warm_up:
+        fn()
+        synchronize()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()

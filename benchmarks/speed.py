@@ -5,16 +5,18 @@
 1. One cloud of N = 1e4, 1e5, 1e6 points (a noisy sphere and a sample of the
    Stanford bunny), k = 16, float32, the full filter with its defaults: wall
    time, time per stage, peak memory; the same with recompute_knn=False.
+   Then a sphere of 1e7 points: the filter, Open3D and the searches, once each.
 2. Peers on the same points: Open3D estimate_normals (KNN 16), CGAL
    jet_smooth_point_set (k = 16), PCL MovingLeastSquares (order 2, through
    Debian's python3-pcl in /usr/bin/python3), scipy cKDTree's and pykdtree's searches alone,
    torch-cluster's knn alone, and rpca_torch's grid search. A peer that is not installed is reported so.
 3. 256 clouds of 2048 points as one padded batch against a Python loop.
 4. loss.backward() time over forward time (1e5 points, and the batch).
-5. Linear growth: time per point at 1e6 over time per point at 1e4.
+5. Linear growth: time per point at each N over time per point at 1e4.
 
-Every figure is the median of several runs after a warm-up (one run in --quick),
-all in this process except peak memory and PCL (own processes).
+Every figure up to 1e6 points is the median of several runs after a warm-up (7 below 1e6 points,
+3 at 1e6; one in --quick), all in this process except peak memory and PCL (own processes); at 1e7
+points, one run without a warm-up (every call has run at 1e6 by then).
 
 Writes a doc: docs/speed.md and .json (`make docs`).
 """
@@ -127,19 +129,28 @@ def peer_pcl(points: np.ndarray, repeats: int):
     return float(res.stdout) if res.returncode == 0 else None
 
 
-def peers(x: torch.Tensor, repeats: int) -> dict:
+# Peers left out at 1e7 points: 8-25 s each at 1e6 points on 2 cores, so minutes each at 1e7.
+SLOW_PEERS = frozenset({"CGAL jet_smooth_point_set", "PCL MovingLeastSquares", "torch_cluster.knn"})
+
+
+def peers(x: torch.Tensor, repeats: int, warm_up: bool = True, skip: frozenset = frozenset()) -> dict:
+    """Seconds of each peer on the (N, 3) points x; None where it is not installed or is in skip."""
     points = x.double().numpy()
     out = {}
-    try:
+
+    def run(name, make_call):
+        try:
+            out[name] = None if name in skip else timed(make_call(), repeats, warm_up)
+        except ImportError:
+            out[name] = None
+
+    def open3d_normals():
         import open3d as o3d
 
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        out["Open3D estimate_normals"] = timed(
-            lambda: cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16)), repeats
-        )
-    except ImportError:
-        out["Open3D estimate_normals"] = None
-    try:
+        return lambda: cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+
+    def cgal_jet():
         from CGAL.CGAL_Point_set_3 import Point_set_3
         from CGAL.CGAL_Point_set_processing_3 import jet_smooth_point_set
 
@@ -150,28 +161,28 @@ def peers(x: torch.Tensor, repeats: int) -> dict:
             ps.insert_range(flat)
             jet_smooth_point_set(ps, 16)
 
-        out["CGAL jet_smooth_point_set"] = timed(jet, repeats)
-    except ImportError:
-        out["CGAL jet_smooth_point_set"] = None
-    out["PCL MovingLeastSquares"] = peer_pcl(points, repeats)
-    from scipy.spatial import cKDTree
+        return jet
 
-    out["cKDTree build + query"] = timed(lambda: cKDTree(points).query(points, k=16, workers=-1), repeats)
-    try:
+    def pykdtree_search():
         from pykdtree.kdtree import KDTree
 
-        out["pykdtree build + query"] = timed(lambda: KDTree(points, leafsize=16).query(points, k=16), repeats)
-    except ImportError:
-        out["pykdtree build + query"] = None
-    try:
+        return lambda: KDTree(points, leafsize=16).query(points, k=16)
+
+    def torch_cluster_knn():
         import torch_cluster
 
-        out["torch_cluster.knn"] = timed(
-            lambda: torch_cluster.knn(x, x, 16, num_workers=torch.get_num_threads()), repeats
-        )
-    except ImportError:
-        out["torch_cluster.knn"] = None
-    out["rpca_torch.knn grid"] = timed(lambda: knn(x, 16, backend="grid"), repeats)
+        return lambda: torch_cluster.knn(x, x, 16, num_workers=torch.get_num_threads())
+
+    from scipy.spatial import cKDTree
+
+    run("Open3D estimate_normals", open3d_normals)
+    run("CGAL jet_smooth_point_set", cgal_jet)
+    pcl = "PCL MovingLeastSquares"
+    out[pcl] = None if pcl in skip else peer_pcl(points, repeats)
+    run("cKDTree build + query", lambda: lambda: cKDTree(points).query(points, k=16, workers=-1))
+    run("pykdtree build + query", pykdtree_search)
+    run("torch_cluster.knn", torch_cluster_knn)
+    run("rpca_torch.knn grid", lambda: lambda: knn(x, 16, backend="grid"))
     return out
 
 
@@ -250,6 +261,34 @@ def backward_ratio(x: torch.Tensor, repeats: int) -> dict:
     return {"forward_s": forward, "backward_s": backward, "ratio": backward / forward}
 
 
+def single_cloud_repeats(n: int, repeats: int) -> int:
+    """More runs below 1e6 points, where a median of 3 second-long runs still catches this machine's slow spells."""
+    return repeats if repeats == 1 or n >= 1_000_000 else 7
+
+
+# The largest cloud: a sphere only, one run without a warm-up, no profile, SLOW_PEERS left out.
+HUGE = 10_000_000
+
+
+def single_cloud_rows(n: int, repeats: int, device: torch.device, huge: bool = False) -> list[dict]:
+    """The rows of one size: the filter's time (and, on CPU, its stages and the peers) per shape."""
+    rows = []
+    for shape, make in (("sphere", sphere),) if huge else (("sphere", sphere), ("bunny", bunny)):
+        x = make(n)
+        if x is None:
+            continue
+        x = x.to(device)
+        row = {"shape": shape, "n": n}
+        row["rpca_denoise"] = timed(lambda x=x: rpca_denoise(x, 16), repeats, not huge)
+        row["recompute_knn=False"] = timed(lambda x=x: rpca_denoise(x, 16, recompute_knn=False), repeats, not huge)
+        if device.type == "cpu":
+            row["stages"] = None if huge else stage_times(x)
+            row["peers"] = peers(x, repeats, not huge, SLOW_PEERS if huge else frozenset())
+        rows.append(row)
+        print(shape, n, {k: v for k, v in row.items() if k not in ("shape", "n")}, flush=True)
+    return rows
+
+
 def fmt(t):
     return "n/a" if t is None else (f"{t * 1e3:.1f} ms" if t < 1 else f"{t:.2f} s")
 
@@ -276,21 +315,9 @@ def main() -> None:
         report["device"] += f" ({torch.cuda.get_device_name(device)})"
     print(report, flush=True)
 
-    single = []
-    for n in sizes:
-        for shape, make in (("sphere", sphere), ("bunny", bunny)):
-            x = make(n)
-            if x is None:
-                continue
-            x = x.to(device)
-            row = {"shape": shape, "n": n}
-            row["rpca_denoise"] = timed(lambda x=x: rpca_denoise(x, 16), repeats)
-            row["recompute_knn=False"] = timed(lambda x=x: rpca_denoise(x, 16, recompute_knn=False), repeats)
-            if device.type == "cpu":
-                row["stages"] = stage_times(x)
-                row["peers"] = peers(x, repeats)
-            single.append(row)
-            print(shape, n, {k: v for k, v in row.items() if k not in ("shape", "n")}, flush=True)
+    single = [row for n in sizes for row in single_cloud_rows(n, single_cloud_repeats(n, repeats), device)]
+    if not args.quick:
+        single += single_cloud_rows(HUGE, 1, device, huge=True)
     report["single"] = single
 
     if device.type == "cpu":
@@ -312,7 +339,7 @@ def main() -> None:
     }
     print("backward", report["backward"], flush=True)
     spheres = {row["n"]: row["rpca_denoise"] for row in single if row["shape"] == "sphere"}
-    report["growth"] = {f"{n}": spheres[n] / n / (spheres[sizes[0]] / sizes[0]) for n in sizes}
+    report["growth"] = {f"{n}": t / n / (spheres[sizes[0]] / sizes[0]) for n, t in spheres.items()}
 
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.with_suffix(".json").write_text(json.dumps(report, indent=1, default=str))
@@ -353,6 +380,8 @@ def render(report: dict, args) -> str:
                 f"| {row['shape']} | {row['n']:,} | {fmt(row['rpca_denoise'])} | {fmt(row['recompute_knn=False'])} | "
                 f"{cells} | {ratio} |"
             )
+        if any(row["stages"] is None for row in single):
+            lines += ["", f"n/a at {HUGE:,} points: not run there ({', '.join(sorted(SLOW_PEERS))}: minutes each)."]
         lines += [
             "",
             "## Where the time goes (one profiled run of the defaults)",
@@ -360,7 +389,7 @@ def render(report: dict, args) -> str:
             "| shape | N | knn | statistics | eigen | stages | rest |",
             "|---|---:|---:|---:|---:|---:|---:|",
         ]
-        for row in single:
+        for row in (r for r in single if r["stages"] is not None):
             st = row["stages"]
             lines.append(
                 f"| {row['shape']} | {row['n']:,} | "
