@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import textwrap
 from pathlib import Path
 
 import torch
@@ -97,22 +98,39 @@ def main() -> None:
         for other in [b for b in ("grid", "pykdtree") if b in backends]:
             ratio = single[1_000_000][other] / single[1_000_000]["kdtree"]
             lines.append(f"- {other} / kdtree at 10^6 points: {ratio:.2f}")
-    lines += [
-        "",
-        "The grid search (`rpca_torch/grid.py`) is pure torch and runs on any device; on this CPU it is slower",
-        "than the k-d trees and `auto` does not pick it here; on CUDA without torch-cluster `auto` takes it from",
-        "CUDA_GRID_MIN_POINTS points, an estimate until a GPU run measures the crossover.",
-        "",
-        '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): pykdtree, where installed, for every cloud of',
-        "more than 256 points (the same neighbours as cKDTree, the fastest here at every size and layout). Without",
-        "it: torch-cluster, when installed, for clouds of up to 1024 points (it wins on batches of many small",
-        "clouds; on single clouds of 512-1024 points it ties with cKDTree), else brute force up to 256 points;",
-        "cKDTree for everything larger, about 2x faster than torch-cluster. Brute force grows quadratically and is",
-        "only a fallback beyond a few hundred points.",
-    ]
+    lines += ["", *auto_rule_text(rows, backends)]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.output}")
+
+
+def auto_rule_text(rows: list, backends: list[str]) -> list[str]:
+    """What knn_backend="auto" picks on CPU and why, with this run's wins where the run can show them."""
+    wins = sum(best == "pykdtree" for _, _, _, best in rows)
+    million = next((times for batch, n, times, _ in rows if batch == 1 and n == 1_000_000), None)
+    if million and million.get("torch_cluster") and million.get("kdtree"):
+        against_cluster = (
+            f"torch-cluster took {million['torch_cluster'] / million['kdtree']:.1f}x its time at 10^6 points"
+        )
+    else:
+        against_cluster = "torch-cluster slower at large sizes in the runs that set this rule"
+    pykdtree = (
+        f"the fastest in {wins} of {len(rows)} rows of this run" if "pykdtree" in backends else "not installed here"
+    )
+    grid = (
+        "The grid search (`rpca_torch/grid.py`) is pure torch and runs on any device; on this CPU it is slower than "
+        "the k-d trees and `auto` does not pick it here; on CUDA without torch-cluster `auto` takes it from "
+        "CUDA_GRID_MIN_POINTS points, an estimate until a GPU run measures the crossover."
+    )
+    cpu = (
+        '`knn_backend="auto"` on CPU (`rpca_torch/neighbors.py`): pykdtree, where installed, for every cloud of more '
+        f"than 256 points (the same neighbours as cKDTree; {pykdtree}). Without it: torch-cluster, when installed, "
+        "for clouds of up to 1024 points (in the runs that set this rule it won on batches of many small clouds and "
+        "tied with cKDTree on single clouds of 512-1024 points), else brute force up to 256 points; cKDTree for "
+        f"everything larger ({against_cluster}). Brute force grows quadratically and is only a fallback beyond a "
+        "few hundred points."
+    )
+    return [textwrap.fill(grid, 105), "", textwrap.fill(cpu, 105)]
 
 
 if __name__ == "__main__":
