@@ -7,11 +7,16 @@ whose k-th is not is searched again with a ring that reaches the k-th distance f
 k-th distance is at most that), and a query whose block would outgrow its cloud's occupied cells
 is searched against the whole cloud by brute force. The cell width comes from the data: sized so
 that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR * k points of a surface (the occupancy
-of a first grid rescales it). Memory is bounded by GRID_CHUNK_ELEMENTS candidate distances at once.
-In a batch the cells are per cloud, so clouds never mix.
+of a first grid rescales it). Where the density varies steeply (the crowd near a scanner), a cell
+holding more than CROWD_FACTOR times that is searched again on a finer grid of all the points, one
+per factor of 2 in width, so no query pays for its crowded cell's every point. Memory is bounded by
+GRID_CHUNK_ELEMENTS candidate distances at once (or one query's row). In a batch the cells are per
+cloud, so clouds never mix.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -25,6 +30,8 @@ GRID_CHUNK_ELEMENTS = 1 << 24
 # A first grid's occupancy rescales the width by (wanted / occupancy)^(1 / SURFACE_DIM): the
 # points of a scan lie on a surface, so a cell's count grows with the square of its width.
 SURFACE_DIM = 2
+# A cell holding more than this many times its wanted points sends them to a finer grid.
+CROWD_FACTOR = 8.0
 
 
 def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
@@ -42,10 +49,42 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
-    grid = _Grid(points, cloud, lengths, k)
     found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
-    todo = torch.arange(len(points), device=x.device)
-    rings = torch.ones(len(points), dtype=torch.long, device=x.device)
+    _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device), found)
+    idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
+    starts = segment_starts(lengths)
+    idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
+    return idx
+
+
+def _search_or_refine(grid: _Grid, todo: torch.Tensor, found: torch.Tensor) -> None:
+    """Fills found (M, k) for the queries todo (Q,), those in crowded cells on finer grids.
+
+    A finer grid is refined again where its cells are crowded still (a density without bound, as at
+    a scanner's position). All of a grid's points are todo only on the first grid, which then goes
+    cell by cell.
+    """
+    levels, refined = grid.finer_levels(grid.crowded_cells(), todo)
+    direct = todo
+    for _, members in levels:
+        direct = direct[~torch.isin(direct, members)]
+    first = len(todo) == len(grid.points)
+    _search_until_proven(grid, direct, found, skip_cells=refined if first else None)
+    for width, members in levels:
+        _search_or_refine(_Grid(grid.points, grid.cloud, grid.lengths, grid.k, width), members, found)
+
+
+def _search_until_proven(
+    grid: _Grid, todo: torch.Tensor, found: torch.Tensor, skip_cells: torch.Tensor | None = None
+) -> None:
+    """Fills found (M, k) for the queries todo (Q,), ring by ring until each k-th is proven.
+
+    With skip_cells (U,), a mask of cells whose points are not in todo, the first ring goes cell by
+    cell (:meth:`_Grid.first_ring`); otherwise query by query.
+    """
+    cloud, lengths = grid.cloud, grid.lengths
+    rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
+    first = skip_cells is not None
     while len(todo):
         wide = grid.block_cells(rings[todo]) > grid.occupied[cloud[todo]]
         if bool(wide.any()):  # a block larger than the cloud's occupied cells: the whole cloud
@@ -53,8 +92,9 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
             todo = todo[~wide]
         if not len(todo):
             break
-        if len(todo) == len(points) and bool((rings == 1).all()):  # the first ring: cell by cell
-            idx, kth = grid.first_ring()
+        if first:
+            idx, kth = (t[todo] for t in grid.first_ring(skip_cells))
+            first = False
         else:
             idx, kth = grid.search(todo, rings[todo])
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
@@ -69,17 +109,21 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
         wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
         rings[todo] = torch.maximum(ring + 1, wanted)
         todo = todo[~proven]
-    idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
-    starts = segment_starts(lengths)
-    idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
-    return idx
 
 
 class _Grid:
     """The real points (M, D) of a batch sorted by (cloud, cell), and the cell lookups of a search."""
 
-    def __init__(self, points: torch.Tensor, cloud: torch.Tensor, lengths: torch.Tensor, k: int) -> None:
-        self.points, self.cloud, self.k = points, cloud, k
+    def __init__(
+        self,
+        points: torch.Tensor,
+        cloud: torch.Tensor,
+        lengths: torch.Tensor,
+        k: int,
+        width: torch.Tensor | None = None,
+    ) -> None:
+        """Cells sized from the data, or of the given width (B,) per cloud."""
+        self.points, self.cloud, self.lengths, self.k = points, cloud, lengths, k
         self.dim = points.shape[-1]
         batch_size = len(lengths)
         inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
@@ -90,7 +134,11 @@ class _Grid:
         extent = (highest - self.lowest).clamp_min(0).amax(-1)  # (B,)
         # a first width from the cloud's box, then rescaled twice by the occupancy it gives
         count = lengths.to(points.dtype).clamp_min(1)
-        cell_points = max(1.0, CELL_POINTS_PER_NEIGHBOUR * k)
+        self.cell_points = cell_points = max(1.0, CELL_POINTS_PER_NEIGHBOUR * k)
+        if width is not None:
+            self.width = width
+            self._sort()
+            return
         self.width = (extent / (count / cell_points) ** (1 / self.dim)).clamp_min(torch.finfo(points.dtype).tiny)
         self.width = torch.where(extent > 0, self.width, 1.0)
         for _ in range(2):
@@ -118,6 +166,33 @@ class _Grid:
             key = key * (self.cell_max[axis] + 1) + cells[..., axis]
         return torch.where(inside, key, -1)
 
+    def crowded_cells(self) -> torch.Tensor:
+        """(U,) which occupied cells hold more than CROWD_FACTOR times the points they were sized for."""
+        return self.counts > CROWD_FACTOR * self.cell_points
+
+    def points_of(self, cells: torch.Tensor) -> torch.Tensor:
+        """The points (indices into points) of the occupied cells a mask (U,) selects."""
+        return self.order[torch.repeat_interleave(cells, self.counts)]
+
+    def finer_levels(self, cells: torch.Tensor, todo: torch.Tensor) -> tuple[list, torch.Tensor]:
+        """Finer grids for the points of todo (Q,) in the crowded cells (U,).
+
+        Returns one (widths (B,) / 2^j, points) per halving j of the width, and which cells the levels
+        take (none where j cannot grow). A cell of c points wants its width times
+        (cell_points / c)^(1 / SURFACE_DIM); j is capped so that the finer grid's (cloud, cell) keys
+        still fit in an int64.
+        """
+        cells_span = float(len(self.width)) * float(torch.prod(self.cell_max.double() + 1))
+        most = int((60 - math.log2(max(cells_span, 1.0))) // self.dim)
+        if most < 1:
+            return [], torch.zeros_like(cells)
+        halvings = torch.ceil(torch.log2(self.counts / self.cell_points) / self.dim).clamp(1, most).long()
+        levels = []
+        for j in halvings[cells].unique().tolist():
+            members = self.points_of(cells & (halvings == j))
+            levels.append((self.width / 2**j, members[torch.isin(members, todo)]))
+        return [(width, members) for width, members in levels if len(members)], cells
+
     def margin(self, rows: torch.Tensor) -> torch.Tensor:
         """Each point's (R,) distance to the nearest face of its own cell."""
         cloud = self.cloud[rows]
@@ -128,10 +203,13 @@ class _Grid:
         """Cells in the (2r + 1)^D block of each ring r (R,)."""
         return (2 * rings + 1) ** self.dim
 
-    def first_ring(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def first_ring(self, skip: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`search` of every point in the block of ring 1, computed cell by cell.
 
         The points of a cell share their candidates, so each cell's are looked up and gathered once.
+        A cell whose points times candidates exceed GRID_CHUNK_ELEMENTS goes point by point through
+        :meth:`_nearest_in_blocks` instead, which chunks by rows. The points of the cells skip (U,)
+        masks are left out (at -1 and inf).
 
         Returns:
             indices (M, k) into the points and the k-th distances (M,), in the points' order.
@@ -143,7 +221,12 @@ class _Grid:
         totals = counts.sum(1)
         idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=first.device)
         kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=first.device)
-        by_cost = torch.argsort(self.counts * totals)
+        cost = torch.where(skip, -1, self.counts * totals)
+        oversized = cost > GRID_CHUNK_ELEMENTS
+        if bool(oversized.any()):
+            rows = self.points_of(oversized)
+            idx[rows], kth[rows] = self._nearest_in_blocks(rows, offsets)
+        by_cost = torch.argsort(cost)[int(skip.sum()) : int((~oversized).sum())]  # ascending: skipped first
         most_queries = torch.cummax(self.counts[by_cost], 0).values
         most_candidates = torch.cummax(totals[by_cost].clamp_min(1), 0).values
         begin = 0

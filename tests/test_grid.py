@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 import rpca_torch.grid as grid
 from rpca_torch import knn
+from rpca_torch.data import scenes
 
 
 def assert_same_as_kdtree(x: torch.Tensor, k: int, device: torch.device) -> None:
@@ -23,12 +24,9 @@ def assert_same_as_kdtree(x: torch.Tensor, k: int, device: torch.device) -> None
     np.testing.assert_allclose(np.sort(found, 1), np.sort(reference, 1), rtol=0, atol=1e-6 * scale)
 
 
-def lidar_like(n: int, generator: torch.Generator) -> torch.Tensor:
-    """A ground scan from one sensor: density falling with the fourth power of the range."""
-    r = 50.0 * torch.rand(n, generator=generator, dtype=torch.float64) ** 4
-    angle = 2 * torch.pi * torch.rand(n, generator=generator, dtype=torch.float64)
-    height = 0.02 * torch.randn(n, generator=generator, dtype=torch.float64)
-    return torch.stack([r * angle.cos(), r * angle.sin(), height], 1).float()
+def ground_scan(n: int) -> torch.Tensor:
+    """(n, 3) a sensor's ground scan (rpca_torch.data.scenes): density falling steeply with the range."""
+    return torch.from_numpy(scenes.ground_scan(n, seed=n)).float()
 
 
 @pytest.mark.parametrize("k", [1, 16, 64])
@@ -44,7 +42,7 @@ def test_real_clouds(device):
 
 
 def test_strongly_non_uniform_and_far_outliers(generator, device):
-    assert_same_as_kdtree(lidar_like(8000, generator), 16, device)
+    assert_same_as_kdtree(ground_scan(8000), 16, device)
     sphere = noisy_unit_sphere(3000, 0.01)[1]
     assert_same_as_kdtree(torch.cat([sphere, torch.tensor([[40.0, 40, 40], [-30.0, 0, 5]])]), 16, device)
 
@@ -59,7 +57,7 @@ def test_duplicates_2d_and_tiny_clouds(generator, device):
 def test_every_path_and_any_chunking_give_the_same(monkeypatch, generator):
     """Tiny cells send most queries to wider rings and some to the brute-force fallback; tiny
     chunks split every step; the neighbours do not change."""
-    x = lidar_like(3000, generator)
+    x = ground_scan(3000)
     expected = knn(x, 12, backend="kdtree")
     for cell_points, chunk in ((0.01, 1 << 24), (0.5, 500), (20.0, 1 << 24)):
         monkeypatch.setattr(grid, "CELL_POINTS_PER_NEIGHBOUR", cell_points)
@@ -68,6 +66,26 @@ def test_every_path_and_any_chunking_give_the_same(monkeypatch, generator):
         distances = [(x[i].double() - x[:, None].double()).norm(dim=-1).sort(1).values for i in (found, expected)]
         # equal up to float32 rounding: a near-tie at the k-th place may be broken either way
         torch.testing.assert_close(*distances, rtol=0, atol=1e-6 * float(x.abs().max()), msg=str((cell_points, chunk)))
+
+
+def test_distances_stay_within_the_chunk_where_points_crowd(monkeypatch):
+    """Near a scanner a cell holds far more points times candidates than a chunk: no block of
+    distances outgrows GRID_CHUNK_ELEMENTS (or one query's row), and the neighbours stay exact."""
+    x = ground_scan(3000)
+    expected = knn(x, 12, backend="kdtree")
+    monkeypatch.setattr(grid, "GRID_CHUNK_ELEMENTS", 2000)
+    blocks, nearest = [], grid._Grid._nearest
+
+    def recorded(self, dist, candidates):
+        blocks.append(dist.shape)
+        return nearest(self, dist, candidates)
+
+    monkeypatch.setattr(grid._Grid, "_nearest", recorded)
+    found = knn(x, 12, backend="grid")
+    assert max(shape.numel() for shape in blocks) > 0
+    assert all(shape.numel() <= max(2000, shape[-1]) for shape in blocks), max(blocks, key=lambda s: s.numel())
+    distances = [(x[i].double() - x[:, None].double()).norm(dim=-1).sort(1).values for i in (found, expected)]
+    torch.testing.assert_close(*distances, rtol=0, atol=1e-6 * float(x.abs().max()))
 
 
 def test_a_padded_batch_equals_each_cloud_alone(generator, device):

@@ -1,4 +1,7 @@
-"""Synthetic aerial scans cut into tiles, for the seamless survey's tests and benchmark."""
+"""Synthetic scans: an aerial survey to tile, and one sensor's ground scan.
+
+The survey serves the seamless survey's tests and benchmark, the ground scan the neighbour searches'.
+"""
 
 from __future__ import annotations
 
@@ -35,6 +38,22 @@ def terrain_scan(n: int, seed: int = 0, noise: float = 0.002, buildings: int = 1
     y = np.where(side < 2, corner[:, 1] + (side == 1) * size[:, 1], corner[:, 1] + along * size[:, 1])
     points.append(np.column_stack([x, y, up * heights[which]]))
     return np.concatenate(points) + rng.normal(0, noise, (n, 3))
+
+
+def ground_scan(n: int, seed: int = 0, max_range: float = 50.0) -> np.ndarray:
+    """``n`` points of flat ground seen by one sensor at the origin, as a terrestrial LiDAR sees it.
+
+    The range is ``max_range * u**4`` (u uniform), so points crowd near the sensor: a third of them lie
+    within 1 % of the range, and the spacing grows as range^(7/8), 56 times wider at the far edge than
+    at 1 % of the range. Heights have Gaussian noise of 0.02.
+
+    Returns:
+        (n, 3) float64 points.
+    """
+    rng = np.random.default_rng(seed)
+    r = max_range * rng.uniform(0, 1, n) ** 4
+    angle = rng.uniform(0, 2 * np.pi, n)
+    return np.column_stack([r * np.cos(angle), r * np.sin(angle), rng.normal(0, 0.02, n)])
 
 
 def tile_index(points: np.ndarray, per_side: int) -> np.ndarray:
