@@ -2,9 +2,10 @@
 
     python benchmarks/knn_backends.py [--quick] [--output docs/knn_backends.md]
 
-Points are uniform on the unit sphere (float32, k = 16); each figure is the
-median of several runs after a warm-up, all backends measured in this one
-process so their ratios are comparable.
+Points are uniform on the unit sphere (float32, k = 16), and two hostile clouds:
+a sensor's ground scan (density falling steeply with the range) and a sphere with
+10 far outliers; each figure is the median of several runs after a warm-up, all
+backends measured in this one process so their ratios are comparable.
 
 Writes a doc: docs/knn_backends.md (`make docs`).
 """
@@ -20,12 +21,20 @@ import torch
 from _common import ROOT, timed
 
 from rpca_torch import data, knn
+from rpca_torch.data import scenes
 from rpca_torch.neighbors import has_pykdtree, has_torch_cluster
 
 
-def sphere(batch, n, generator):
-    """(batch, n, 3) clean unit spheres (rpca_torch.data)."""
-    return torch.stack([data.sphere(n, generator=generator).points for _ in range(batch)])
+def cloud(kind: str, batch: int, n: int, generator: torch.Generator) -> torch.Tensor:
+    """(batch, n, 3) float32 points: "sphere", clean unit spheres (rpca_torch.data); "ground scan", one
+    sensor's ground scan (rpca_torch.data.scenes); "far outliers", a unit sphere whose last 10 points
+    are moved 100 radii out."""
+    if kind == "ground scan":
+        return torch.from_numpy(scenes.ground_scan(n)).float()[None].repeat(batch, 1, 1)
+    spheres = torch.stack([data.sphere(n, generator=generator).points for _ in range(batch)])
+    if kind == "far outliers":
+        spheres[:, -10:] *= 100.0
+    return spheres
 
 
 def main() -> None:
@@ -39,26 +48,18 @@ def main() -> None:
     backends += ["pykdtree"] if has_pykdtree() else []
     if args.device != "cpu":
         backends = [b for b in backends if b not in ("kdtree", "pykdtree")]
-    cases = [
-        (1, 256),
-        (1, 512),
-        (1, 1024),
-        (1, 4096),
-        (1, 10_000),
-        (1, 16384),
-        (1, 65536),
-        (256, 256),
-        (256, 2048),
-        (16, 4096),
-    ]
+    sizes = [(1, 256), (1, 512), (1, 1024), (1, 4096), (1, 10_000), (1, 16384), (1, 65536)]
+    sizes += [(256, 256), (256, 2048), (16, 4096)]
     if not args.quick:
-        cases += [(1, 262144), (1, 1_000_000), (1, 4_000_000), (1, 10_000_000)]
+        sizes += [(1, 262144), (1, 1_000_000), (1, 4_000_000), (1, 10_000_000)]
     elif args.device != "cpu":  # where grid should overtake brute force on a GPU (CUDA_GRID_MIN_POINTS)
-        cases += [(1, 262144), (1, 1_000_000)]
+        sizes += [(1, 262144), (1, 1_000_000)]
+    hostile_n = 65536 if args.quick else 1_000_000
+    cases = [("sphere", *size) for size in sizes] + [(kind, 1, hostile_n) for kind in ("ground scan", "far outliers")]
     generator = torch.Generator().manual_seed(0)
     rows = []
-    for batch, n in cases:
-        x = sphere(batch, n, generator).to(args.device)
+    for kind, batch, n in cases:
+        x = cloud(kind, batch, n, generator).to(args.device)
         times = {}
         for backend in backends:
             if backend == "brute" and batch * n * n > 4e10 or backend == "torch_cluster" and n > 1_000_000:
@@ -67,9 +68,9 @@ def main() -> None:
             repeats = 1 if batch * n >= 262144 else (3 if args.quick else 5)
             times[backend] = timed(lambda x=x, backend=backend: knn(x, 16, backend=backend), repeats)
         best = min((t, b) for b, t in times.items() if t is not None)[1]
-        rows.append((batch, n, times, best))
+        rows.append((kind, batch, n, times, best))
         cells = "  ".join(f"{b}={t * 1e3:9.1f} ms" if t is not None else f"{b}=      n/a" for b, t in times.items())
-        print(f"B={batch:<3} N={n:<8} {cells}  fastest: {best}", flush=True)
+        print(f"{kind:<12} B={batch:<3} N={n:<8} {cells}  fastest: {best}", flush=True)
 
     lines = [
         f"# k-NN backends on {'CPU' if args.device == 'cpu' else args.device}",
@@ -77,16 +78,17 @@ def main() -> None:
         f"`python benchmarks/knn_backends.py{' --quick' if args.quick else ''}`; "
         f"{platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} torch threads, torch {torch.__version__}; k = 16, float32, points on the unit "
-        "sphere; "
+        "sphere, then a sensor's ground scan (`rpca_torch.data.scenes.ground_scan`: a third of the points within "
+        "1 % of its range) and a unit sphere whose last 10 points lie 100 radii out; "
         "median wall time of the full `knn()` call (search, sorting, self-first fix).",
         "",
-        "| clouds B | points per cloud N | " + " | ".join(f"{b} (ms)" for b in backends) + " | fastest |",
-        "|---:|---:|" + "---:|" * len(backends) + "---|",
+        "| cloud | clouds B | points per cloud N | " + " | ".join(f"{b} (ms)" for b in backends) + " | fastest |",
+        "|---|---:|---:|" + "---:|" * len(backends) + "---|",
     ]
-    for batch, n, times, best in rows:
+    for kind, batch, n, times, best in rows:
         cells = " | ".join(f"{times[b] * 1e3:.1f}" if times[b] is not None else "n/a" for b in backends)
-        lines.append(f"| {batch} | {n} | {cells} | {best} |")
-    single = {n: times for batch, n, times, _ in rows if batch == 1 and n >= 10_000}
+        lines.append(f"| {kind} | {batch} | {n} | {cells} | {best} |")
+    single = {n: times for kind, batch, n, times, _ in rows if kind == "sphere" and batch == 1 and n >= 10_000}
     smallest = min(single)
     lines += ["", f"Time per point against N = {smallest} (single clouds; flat is linear):", ""]
     for backend in [b for b in ("kdtree", "pykdtree", "grid") if b in backends]:
@@ -94,6 +96,10 @@ def main() -> None:
             f"{n}: {single[n][backend] / n / (single[smallest][backend] / smallest):.2f}" for n in sorted(single)
         )
         lines.append(f"- {backend}: {ratios}")
+    for kind, _, n, times, _ in rows:
+        if kind != "sphere" and n in single:
+            ratios = ", ".join(f"{b} {times[b] / single[n][b]:.2f}" for b in backends if times[b] and single[n][b])
+            lines.append(f"- {kind} over the sphere at {n} points: {ratios}")
     if 1_000_000 in single and "kdtree" in backends:
         for other in [b for b in ("grid", "pykdtree") if b in backends]:
             ratio = single[1_000_000][other] / single[1_000_000]["kdtree"]
@@ -106,8 +112,8 @@ def main() -> None:
 
 def auto_rule_text(rows: list, backends: list[str]) -> list[str]:
     """What knn_backend="auto" picks on CPU and why, with this run's wins where the run can show them."""
-    wins = sum(best == "pykdtree" for _, _, _, best in rows)
-    million = next((times for batch, n, times, _ in rows if batch == 1 and n == 1_000_000), None)
+    wins = sum(best == "pykdtree" for *_, best in rows)
+    million = next((t for kind, batch, n, t, _ in rows if kind == "sphere" and batch == 1 and n == 1_000_000), None)
     if million and million.get("torch_cluster") and million.get("kdtree"):
         against_cluster = (
             f"torch-cluster took {million['torch_cluster'] / million['kdtree']:.1f}x its time at 10^6 points"
