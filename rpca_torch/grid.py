@@ -1,4 +1,4 @@
-"""Exact k nearest neighbours in pure torch, O(N k) on any device: a uniform grid of cells.
+"""Exact k nearest neighbours in pure torch on any device, O(N k) where the density is even: a grid of cells.
 
 Points are sorted by (cloud, cell); each query looks at the (2r + 1)^D cells around its own. A
 point outside that block is farther from the query than r cell widths plus the query's distance to
