@@ -178,9 +178,10 @@ class _Grid:
         """Finer grids for the points of todo (Q,) in the crowded cells (U,).
 
         Returns one (widths (B,) / 2^j, points) per halving j of the width, and which cells the levels
-        take (none where j cannot grow). A cell of c points wants its width times
-        (cell_points / c)^(1 / SURFACE_DIM); j is capped so that the finer grid's (cloud, cell) keys
-        still fit in an int64.
+        take (none where j cannot grow). A cell of c points gets its width times (cell_points / c)^(1 / D),
+        rounded down to a power of 2: a volume's rate, which never leaves a finer cell emptier than
+        wanted on a surface; a level crowded still is refined again. j is capped so that the finer
+        grid's (cloud, cell) keys still fit in an int64.
         """
         cells_span = float(len(self.width)) * float(torch.prod(self.cell_max.double() + 1))
         most = int((60 - math.log2(max(cells_span, 1.0))) // self.dim)
