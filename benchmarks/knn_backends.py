@@ -72,6 +72,13 @@ def main() -> None:
         cells = "  ".join(f"{b}={t * 1e3:9.1f} ms" if t is not None else f"{b}=      n/a" for b, t in times.items())
         print(f"{kind:<12} B={batch:<3} N={n:<8} {cells}  fastest: {best}", flush=True)
 
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(render(rows, backends, args))
+    print(f"wrote {args.output}")
+
+
+def render(rows: list, backends: list[str], args: argparse.Namespace) -> str:
+    """docs/knn_backends.md from the rows (cloud, B, N, seconds per backend, fastest) of a run."""
     lines = [
         f"# k-NN backends on {'CPU' if args.device == 'cpu' else args.device}",
         "",
@@ -105,9 +112,7 @@ def main() -> None:
             ratio = single[1_000_000][other] / single[1_000_000]["kdtree"]
             lines.append(f"- {other} / kdtree at 10^6 points: {ratio:.2f}")
     lines += ["", *auto_rule_text(rows, backends)]
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.output}")
+    return "\n".join(lines) + "\n"
 
 
 def auto_rule_text(rows: list, backends: list[str]) -> list[str]:
