@@ -7,15 +7,18 @@ whose k-th is not is searched again with a ring that reaches the k-th distance f
 k-th distance is at most that), and a query whose block would outgrow its cloud's occupied cells
 is searched against the whole cloud by brute force. The cell width comes from the data: sized so
 that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR * k points of a surface (the occupancy
-of a first grid rescales it). Where the density varies steeply (the crowd near a scanner), a cell
-holding more than CROWD_FACTOR times that is searched again on a finer grid of all the points, one
-per factor of 2 in width, so no query pays for its crowded cell's every point. Memory is bounded by
+of a first grid rescales it). Where the density varies steeply (the crowd near a scanner), the
+points of a cell holding more than CROWD_FACTOR times that are searched on a finer grid, one per
+factor of 2 in width, which holds only the points that can be their neighbours (those within the
+reach of the crowd's own points), so no query pays for its crowded cell's every point and no finer
+grid sorts the whole cloud; the first ring goes cell by cell on every grid. Memory is bounded by
 GRID_CHUNK_ELEMENTS candidate distances at once (or one query's row). In a batch the cells are per
 cloud, so clouds never mix.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -32,6 +35,8 @@ GRID_CHUNK_ELEMENTS = 1 << 24
 SURFACE_DIM = 2
 # A cell holding more than this many times its wanted points sends them to a finer grid.
 CROWD_FACTOR = 8.0
+# A finer grid's width stays above this many float steps of its largest coordinate.
+RESOLVED_ULPS = 64.0
 
 
 def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
@@ -49,42 +54,46 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
-    found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
-    _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device), found)
+    found = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
     starts = segment_starts(lengths)
     idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
     return idx
 
 
-def _search_or_refine(grid: _Grid, todo: torch.Tensor, found: torch.Tensor) -> None:
-    """Fills found (M, k) for the queries todo (Q,), those in crowded cells on finer grids.
+def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
+    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points.
 
-    A finer grid is refined again where its cells are crowded still (a density without bound, as at
-    a scanner's position). All of a grid's points are todo only on the first grid, which then goes
-    cell by cell.
+    The queries in crowded cells go to finer grids, each holding only the points near them (see
+    :meth:`_Grid.region`), refined again where still crowded (a density without bound, as at a
+    scanner's position); the rest are searched here.
     """
-    levels, refined = grid.finer_levels(grid.crowded_cells(), todo)
-    direct = todo
-    for _, members in levels:
-        direct = direct[~torch.isin(direct, members)]
-    first = len(todo) == len(grid.points)
-    _search_until_proven(grid, direct, found, skip_cells=refined if first else None)
-    for width, members in levels:
-        _search_or_refine(_Grid(grid.points, grid.cloud, grid.lengths, grid.k, width), members, found)
+    found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
+    refined = torch.zeros(len(grid.points), dtype=torch.bool, device=todo.device)
+    for width, members, reach in grid.finer_levels(todo):
+        region = grid.region(members, reach)
+        local = torch.full((len(grid.points),), -1, dtype=torch.long, device=todo.device)
+        local[region] = torch.arange(len(region), device=todo.device)
+        lengths = torch.bincount(grid.cloud[region], minlength=len(grid.lengths))
+        finer = _Grid(grid.points[region], grid.cloud[region], lengths, grid.k, width)
+        near = _search_or_refine(finer, local[members])
+        found[members] = torch.where(near >= 0, region[near.clamp_min(0)], -1)
+        refined[members] = True
+    direct = todo[~refined[todo]]
+    found[direct] = _search_until_proven(grid, direct)
+    return found[todo]
 
 
-def _search_until_proven(
-    grid: _Grid, todo: torch.Tensor, found: torch.Tensor, skip_cells: torch.Tensor | None = None
-) -> None:
-    """Fills found (M, k) for the queries todo (Q,), ring by ring until each k-th is proven.
+def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
+    """The k nearest (Q, k) of the queries todo (Q,), ring by ring until each k-th is proven.
 
-    With skip_cells (U,), a mask of cells whose points are not in todo, the first ring goes cell by
-    cell (:meth:`_Grid.first_ring`); otherwise query by query.
+    The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query, the
+    wider ones query by query.
     """
     cloud, lengths = grid.cloud, grid.lengths
+    found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
     rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
-    first = skip_cells is not None
+    queries, first = todo, True
     while len(todo):
         wide = grid.block_cells(rings[todo]) > grid.occupied[cloud[todo]]
         if bool(wide.any()):  # a block larger than the cloud's occupied cells: the whole cloud
@@ -93,7 +102,7 @@ def _search_until_proven(
         if not len(todo):
             break
         if first:
-            idx, kth = (t[todo] for t in grid.first_ring(skip_cells))
+            idx, kth = (t[todo] for t in grid.first_ring(todo))
             first = False
         else:
             idx, kth = grid.search(todo, rings[todo])
@@ -109,6 +118,7 @@ def _search_until_proven(
         wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
         rings[todo] = torch.maximum(ring + 1, wanted)
         todo = todo[~proven]
+    return found[queries]
 
 
 class _Grid:
@@ -125,6 +135,7 @@ class _Grid:
         """Cells sized from the data, or of the given width (B,) per cloud."""
         self.points, self.cloud, self.lengths, self.k = points, cloud, lengths, k
         self.dim = points.shape[-1]
+        self.scale = float(points.abs().amax()) if len(points) else 1.0
         batch_size = len(lengths)
         inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
         rows = cloud[:, None].expand(-1, self.dim)
@@ -132,7 +143,8 @@ class _Grid:
         self.lowest = self.lowest.scatter_reduce(0, rows, points, "amin")
         highest = torch.full_like(self.lowest, -inf).scatter_reduce(0, rows, points, "amax")
         extent = (highest - self.lowest).clamp_min(0).amax(-1)  # (B,)
-        # a first width from the cloud's box, then rescaled twice by the occupancy it gives
+        # a first width from the cloud's box, then rescaled twice by the occupancy it gives (by as much
+        # as the occupancy asks: far outliers make the box, and the first width, many times too large)
         count = lengths.to(points.dtype).clamp_min(1)
         self.cell_points = cell_points = max(1.0, CELL_POINTS_PER_NEIGHBOUR * k)
         if width is not None:
@@ -144,7 +156,7 @@ class _Grid:
         for _ in range(2):
             self._sort()
             occupancy = count / self.occupied.to(points.dtype)
-            self.width = self.width * (cell_points / occupancy).clamp(0.05, 20.0) ** (1 / SURFACE_DIM)
+            self.width = self.width * (cell_points / occupancy).clamp(1e-4, 20.0) ** (1 / SURFACE_DIM)
             self.width = torch.where(extent > 0, self.width, 1.0)
         self._sort()
 
@@ -156,6 +168,10 @@ class _Grid:
         self.unique, self.counts = torch.unique_consecutive(self.keys, return_counts=True)
         self.starts = segment_starts(self.counts)
         self.occupied = torch.bincount(self.cloud[self.order[self.starts]], minlength=len(self.width))
+        self.cell_of = torch.empty_like(self.order)  # each point's occupied cell, in 0 .. U - 1
+        self.cell_of[self.order] = torch.repeat_interleave(
+            torch.arange(len(self.counts), device=self.order.device), self.counts
+        )
 
     def _key(self, cloud: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
         """One int64 per (cloud, cell) for cells (..., D) in [0, cell_max]; -1 for a cell outside."""
@@ -166,33 +182,67 @@ class _Grid:
             key = key * (self.cell_max[axis] + 1) + cells[..., axis]
         return torch.where(inside, key, -1)
 
-    def crowded_cells(self) -> torch.Tensor:
-        """(U,) which occupied cells hold more than CROWD_FACTOR times the points they were sized for."""
-        return self.counts > CROWD_FACTOR * self.cell_points
+    @functools.cached_property
+    def boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The lowest and highest corners (U, D) of the box of each occupied cell's points."""
+        rows = self.cell_of[:, None].expand(-1, self.dim)
+        inf = torch.full((len(self.counts), self.dim), float("inf"), dtype=self.points.dtype, device=rows.device)
+        return inf.scatter_reduce(0, rows, self.points, "amin"), (-inf).scatter_reduce(0, rows, self.points, "amax")
 
     def points_of(self, cells: torch.Tensor) -> torch.Tensor:
         """The points (indices into points) of the occupied cells a mask (U,) selects."""
         return self.order[torch.repeat_interleave(cells, self.counts)]
 
-    def finer_levels(self, cells: torch.Tensor, todo: torch.Tensor) -> tuple[list, torch.Tensor]:
-        """Finer grids for the points of todo (Q,) in the crowded cells (U,).
+    def finer_levels(self, todo: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """Finer grids for the queries todo (Q,) in crowded cells.
 
-        Returns one (widths (B,) / 2^j, points) per halving j of the width, and which cells the levels
-        take (none where j cannot grow). A cell of c points gets its width times (cell_points / c)^(1 / D),
-        rounded down to a power of 2: a volume's rate, which never leaves a finer cell emptier than
-        wanted on a surface; a level crowded still is refined again. j is capped so that the finer
-        grid's (cloud, cell) keys still fit in an int64.
+        A cell is crowded when it holds more than CROWD_FACTOR times the points it was sized for;
+        one of c points gets its width times (cell_points / c)^(1 / D), rounded down to a power of 2,
+        1 / 2^j: a volume's rate, which never leaves a finer cell emptier than wanted on a surface. j
+        is capped so that the finer grid's (cloud, cell) keys fit in an int64 and its width still
+        resolves the coordinates; a cell whose points all lie at one place (duplicates) is not
+        refined, as no grid would split it.
+
+        Returns:
+            one (widths (B,) / 2^j, queries (P,), reach (P,)) per j, where reach bounds each query's
+            k-th distance: the farthest corner of the box of its cell's points (a crowded cell holds
+            more than k points).
         """
+        lowest, highest = self.boxes
+        crowded = (self.counts > CROWD_FACTOR * self.cell_points) & (lowest < highest).any(-1)
         cells_span = float(len(self.width)) * float(torch.prod(self.cell_max.double() + 1))
         most = int((60 - math.log2(max(cells_span, 1.0))) // self.dim)
-        if most < 1:
-            return [], torch.zeros_like(cells)
+        resolution = float(self.width.amin() / (RESOLVED_ULPS * torch.finfo(self.points.dtype).eps * self.scale))
+        most = min(most, int(math.log2(max(resolution, 1.0))))
+        if most < 1 or not bool(crowded.any()):
+            return []
         halvings = torch.ceil(torch.log2(self.counts / self.cell_points) / self.dim).clamp(1, most).long()
+        asked = torch.zeros(len(self.points), dtype=torch.bool, device=todo.device)
+        asked[todo] = True
         levels = []
-        for j in halvings[cells].unique().tolist():
-            members = self.points_of(cells & (halvings == j))
-            levels.append((self.width / 2**j, members[torch.isin(members, todo)]))
-        return [(width, members) for width, members in levels if len(members)], cells
+        for j in halvings[crowded].unique().tolist():
+            members = self.points_of(crowded & (halvings == j))
+            members = members[asked[members]]
+            cell, point = self.cell_of[members], self.points[members]
+            corner = torch.maximum(point - lowest[cell], highest[cell] - point)
+            levels.append((self.width / 2**j, members, corner.norm(dim=-1)))
+        return [level for level in levels if len(level[1])]
+
+    def region(self, rows: torch.Tensor, reach: torch.Tensor) -> torch.Tensor:
+        """The points (S,) that can be among the k nearest of rows (R,), ascending.
+
+        Each row's k-th distance is at most its reach (R,): the region is the box of the rows of each
+        cloud widened by their largest reach (times 1 + 1e-5, above its rounding; the comparisons of
+        differences below round monotonically, so no neighbour falls outside).
+        """
+        cloud, batch_size = self.cloud[rows], len(self.lengths)
+        zeros = torch.zeros(batch_size, dtype=self.points.dtype, device=rows.device)
+        reach = zeros.scatter_reduce(0, cloud, reach * (1 + 1e-5), "amax")[self.cloud, None]
+        inf = torch.full((batch_size, self.dim), float("inf"), dtype=self.points.dtype, device=rows.device)
+        lowest = inf.scatter_reduce(0, cloud[:, None].expand(-1, self.dim), self.points[rows], "amin")
+        highest = (-inf).scatter_reduce(0, cloud[:, None].expand(-1, self.dim), self.points[rows], "amax")
+        inside = ((self.points - lowest[self.cloud]) >= -reach) & ((highest[self.cloud] - self.points) >= -reach)
+        return inside.all(-1).nonzero()[:, 0]
 
     def margin(self, rows: torch.Tensor) -> torch.Tensor:
         """Each point's (R,) distance to the nearest face of its own cell."""
@@ -204,20 +254,21 @@ class _Grid:
         """Cells in the (2r + 1)^D block of each ring r (R,)."""
         return (2 * rings + 1) ** self.dim
 
-    def first_ring(self, skip: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`search` of every point in the block of ring 1, computed cell by cell.
+    def first_ring(self, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`search` in the block of ring 1 of every point in a cell holding one of queries (Q,).
 
         The points of a cell share their candidates, so each cell's are looked up and gathered once.
         A cell whose points times candidates exceed GRID_CHUNK_ELEMENTS goes point by point through
-        :meth:`_nearest_in_blocks` instead, which chunks by rows. The points of the cells skip (U,)
-        masks are left out (at -1 and inf).
+        :meth:`_nearest_in_blocks` instead, which chunks by rows. The points of the other cells
+        are left out (at -1 and inf).
 
         Returns:
             indices (M, k) into the points and the k-th distances (M,), in the points' order.
         """
         first = self.order[self.starts]  # a point of each occupied cell
-        steps = torch.arange(-1, 2, device=first.device)
-        offsets = torch.cartesian_prod(*[steps] * self.dim).view(-1, self.dim)
+        skip = torch.ones(len(self.counts), dtype=torch.bool, device=first.device)
+        skip[self.cell_of[queries]] = False
+        offsets = _ring_offsets(1, self.dim, first.device)
         counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (U, C)
         totals = counts.sum(1)
         idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=first.device)
@@ -309,8 +360,7 @@ class _Grid:
         kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
         for ring in rings.unique().tolist():
             rows = (rings == ring).nonzero()[:, 0]
-            steps = torch.arange(-ring, ring + 1, device=queries.device)
-            offsets = torch.cartesian_prod(*[steps] * self.dim).view(-1, self.dim)
+            offsets = _ring_offsets(ring, self.dim, queries.device)
             idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], offsets)
         return idx, kth
 
@@ -377,3 +427,9 @@ class _Grid:
                     part = torch.nn.functional.pad(part, (0, self.k - take), value=-1)
                 out[mine.nonzero()[:, 0][begin : begin + step]] = part
         return out
+
+
+def _ring_offsets(ring: int, dim: int, device: torch.device) -> torch.Tensor:
+    """The (2 ring + 1)^dim cell offsets (C, dim) of a block, row-major (the centre cell in the middle)."""
+    steps = torch.arange(-ring, ring + 1, device=device)
+    return torch.cartesian_prod(*[steps] * dim).view(-1, dim)

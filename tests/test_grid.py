@@ -88,6 +88,41 @@ def test_distances_stay_within_the_chunk_where_points_crowd(monkeypatch):
     torch.testing.assert_close(*distances, rtol=0, atol=1e-6 * float(x.abs().max()))
 
 
+def recorded_grids(monkeypatch) -> list[tuple[int, int]]:
+    """(points, queries) of every search on a grid, in the order they end (finer grids first)."""
+    searches, search = [], grid._search_until_proven
+
+    def recorded(on, todo):
+        searches.append((len(on.points), len(todo)))
+        return search(on, todo)
+
+    monkeypatch.setattr(grid, "_search_until_proven", recorded)
+    return searches
+
+
+def test_finer_grids_hold_only_the_points_near_their_crowd(monkeypatch):
+    """A dense blob on a sparse sphere: the finer grids sort the blob and its surroundings, not the
+    whole cloud, and the neighbours stay exact."""
+    sphere = noisy_unit_sphere(20_000, 0.0)[1]
+    blob = torch.randn(5000, 3, generator=torch.Generator().manual_seed(1)) * 0.01 + sphere[0]
+    x = torch.cat([sphere, blob])
+    searches = recorded_grids(monkeypatch)
+    assert_same_as_kdtree(x, 16, torch.device("cpu"))
+    finer, first = searches[:-1], searches[-1]
+    assert first[0] == len(x) and finer and sum(queries for _, queries in finer) >= 4000
+    assert all(points < len(blob) + 500 for points, _ in finer), finer
+
+
+def test_far_outliers_leave_the_first_grid_sized_for_the_surface(monkeypatch):
+    """Ten points 100 radii out make the box 100 times larger; the first grid's width still comes out
+    right for the sphere, so few of its points need a finer grid."""
+    x = noisy_unit_sphere(20_000, 0.01)[1]
+    x[-10:] *= 100.0
+    searches = recorded_grids(monkeypatch)
+    assert_same_as_kdtree(x, 16, torch.device("cpu"))
+    assert sum(queries for _, queries in searches[:-1]) < 0.05 * len(x), searches
+
+
 def test_a_padded_batch_equals_each_cloud_alone(generator, device):
     clouds = [noisy_unit_sphere(n, 0.01, seed=n)[1] for n in (2000, 300, 5)]
     padded = torch.zeros(3, 2000, 3)
