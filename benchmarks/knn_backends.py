@@ -24,13 +24,16 @@ from rpca_torch import data, knn
 from rpca_torch.data import scenes
 from rpca_torch.neighbors import has_pykdtree, has_torch_cluster
 
+HOSTILE = ("ground scan", "ground scan from 0.5 m", "far outliers")
+
 
 def cloud(kind: str, batch: int, n: int, generator: torch.Generator) -> torch.Tensor:
     """(batch, n, 3) float32 points: "sphere", clean unit spheres (rpca_torch.data); "ground scan", one
-    sensor's ground scan (rpca_torch.data.scenes); "far outliers", a unit sphere whose last 10 points
-    are moved 100 radii out."""
-    if kind == "ground scan":
-        return torch.from_numpy(scenes.ground_scan(n)).float()[None].repeat(batch, 1, 1)
+    sensor's ground scan (rpca_torch.data.scenes), from the sensor or from a minimum range of 0.5 m
+    (of 50); "far outliers", a unit sphere whose last 10 points are moved 100 radii out."""
+    if kind.startswith("ground scan"):
+        min_range = 0.5 if kind == "ground scan from 0.5 m" else 0.0
+        return torch.from_numpy(scenes.ground_scan(n, min_range=min_range)).float()[None].repeat(batch, 1, 1)
     spheres = torch.stack([data.sphere(n, generator=generator).points for _ in range(batch)])
     if kind == "far outliers":
         spheres[:, -10:] *= 100.0
@@ -55,7 +58,7 @@ def main() -> None:
     elif args.device != "cpu":  # where grid should overtake brute force on a GPU (CUDA_GRID_MIN_POINTS)
         sizes += [(1, 262144), (1, 1_000_000)]
     hostile_n = 65536 if args.quick else 1_000_000
-    cases = [("sphere", *size) for size in sizes] + [(kind, 1, hostile_n) for kind in ("ground scan", "far outliers")]
+    cases = [("sphere", *size) for size in sizes] + [(kind, 1, hostile_n) for kind in HOSTILE]
     generator = torch.Generator().manual_seed(0)
     rows = []
     for kind, batch, n in cases:
@@ -86,7 +89,8 @@ def render(rows: list, backends: list[str], args: argparse.Namespace) -> str:
         f"{platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} torch threads, torch {torch.__version__}; k = 16, float32, points on the unit "
         "sphere, then a sensor's ground scan (`rpca_torch.data.scenes.ground_scan`: a third of the points within "
-        "1 % of its range) and a unit sphere whose last 10 points lie 100 radii out; "
+        "1 % of its range; again with a real scanner's minimum range, 0.5 m of 50) and a unit sphere whose last "
+        "10 points lie 100 radii out; "
         "median wall time of the full `knn()` call (search, sorting, self-first fix).",
         "",
         "| cloud | clouds B | points per cloud N | " + " | ".join(f"{b} (ms)" for b in backends) + " | fastest |",

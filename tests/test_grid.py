@@ -29,6 +29,13 @@ def ground_scan(n: int) -> torch.Tensor:
     return torch.from_numpy(scenes.ground_scan(n, seed=n)).float()
 
 
+def test_the_ground_scan_crowds_at_the_sensor_or_from_its_minimum_range():
+    ranges = np.linalg.norm(scenes.ground_scan(30_000)[:, :2], axis=1)
+    assert 0.3 < np.mean(ranges < 0.5) < 0.37  # a third within 1 % of the 50 m range
+    ranges = np.linalg.norm(scenes.ground_scan(30_000, min_range=0.5)[:, :2], axis=1)
+    assert ranges.min() >= 0.5 and 0.3 < np.mean(ranges < 1.0) < 0.37
+
+
 @pytest.mark.parametrize("k", [1, 16, 64])
 def test_noisy_sphere(k, device):
     assert_same_as_kdtree(noisy_unit_sphere(5000, 0.01)[1], k, device)

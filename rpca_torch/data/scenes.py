@@ -40,18 +40,20 @@ def terrain_scan(n: int, seed: int = 0, noise: float = 0.002, buildings: int = 1
     return np.concatenate(points) + rng.normal(0, noise, (n, 3))
 
 
-def ground_scan(n: int, seed: int = 0, max_range: float = 50.0) -> np.ndarray:
+def ground_scan(n: int, seed: int = 0, max_range: float = 50.0, min_range: float = 0.0) -> np.ndarray:
     """``n`` points of flat ground seen by one sensor at the origin, as a terrestrial LiDAR sees it.
 
-    The range is ``max_range * u**4`` (u uniform), so points crowd near the sensor: a third of them lie
-    within 1 % of the range, and the spacing grows as range^(7/8), 56 times wider at the far edge than
-    at 1 % of the range. Heights have Gaussian noise of 0.02.
+    The range is ``min_range + (max_range - min_range) * u**4`` (u uniform), so points crowd near the
+    sensor: with no minimum range a third of them lie within 1 % of the range, the density grows
+    without bound towards the sensor, and the spacing grows as range^(7/8), 56 times wider at the far
+    edge than at 1 % of the range. A real scanner sees nothing nearer than its minimum range (0.5 m to
+    a few metres). Heights have Gaussian noise of 0.02.
 
     Returns:
         (n, 3) float64 points.
     """
     rng = np.random.default_rng(seed)
-    r = max_range * rng.uniform(0, 1, n) ** 4
+    r = min_range + (max_range - min_range) * rng.uniform(0, 1, n) ** 4
     angle = rng.uniform(0, 2 * np.pi, n)
     return np.column_stack([r * np.cos(angle), r * np.sin(angle), rng.normal(0, 0.02, n)])
 
