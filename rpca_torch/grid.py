@@ -1,21 +1,22 @@
-"""Exact k nearest neighbours in pure torch on any device, O(N k) where the density is even: a grid of cells.
+"""Exact k nearest neighbours in pure torch on any device: a grid of cells, and a hierarchy where it fails.
 
-Points are sorted by (cloud, cell); each query looks at the (2r + 1)^D cells around its own. A
-point outside that block is farther from the query than r cell widths plus the query's distance to
-the faces of its own cell, so the k found are exact once the k-th is nearer than that; a query
-whose k-th is not is searched again with a ring that reaches the k-th distance found (the true
-k-th distance is at most that), and a query whose block would outgrow its cloud's occupied cells
-is searched against the whole cloud by brute force. The cell width comes from the data: sized so
-that an occupied cell holds about CELL_POINTS_PER_NEIGHBOUR * k points of a surface (the occupancy
-of a first grid rescales it). Where the density varies steeply (the crowd near a scanner), the
-points of a cell holding more than CROWD_FACTOR times that are searched on a finer grid, one per
-factor of 2 in width, which holds only the points that can be their neighbours (those within the
-reach of the crowd's own points), so no query pays for its crowded cell's every point and no finer
-grid sorts the whole cloud; the first ring goes cell by cell on every grid. Memory is bounded by
-GRID_CHUNK_ELEMENTS candidate distances at once (or one query's row). In a batch the cells are per
-cloud, so clouds never mix.
+Points are sorted by (cloud, cell); each query looks first at the 3^D cells around its own, cell by
+cell (the points of a cell share their candidates). A point outside that block is farther from the
+query than one cell width plus the query's distance to the faces of its own cell, so the k found
+are exact once the k-th is nearer than that. A query whose k-th is not gets that k-th distance as a
+bound on its true one and is searched within it by the Morton-order hierarchy of rpca_torch/bvh.py,
+whose leaves follow the density (a wider ring would take every point of its block, crowds
+included); a query with fewer than k in its block (a sparse edge) gets a wider ring first, and one
+whose block would outgrow its cloud's occupied cells is searched against the whole cloud by brute
+force. The cell width comes from the data: sized so that an occupied cell holds about
+CELL_POINTS_PER_NEIGHBOUR * k points of a surface (the occupancy of a first grid rescales it). Where
+the density varies steeply (the crowd near a scanner), the points of a cell holding more than
+CROWD_FACTOR times that are searched on a finer grid, one per factor of 2 in width, which holds only
+the points that can be their neighbours (those within the reach of the crowd's own points), so no
+query pays for its crowded cell's every point and no finer grid sorts the whole cloud. Memory is
+bounded by GRID_CHUNK_ELEMENTS candidate distances at once (or one query's row). In a batch the
+cells are per cloud, so clouds never mix.
 """
-
 from __future__ import annotations
 
 import functools
@@ -24,6 +25,7 @@ import math
 import torch
 
 from .batching import lengths_to_mask, segment_starts
+from .bvh import MortonTree
 
 # Points an occupied cell should hold, per neighbour sought: with k / 2 per cell, the k-th neighbour
 # of a point on a surface lies within about one cell width, inside the first block.
@@ -54,21 +56,26 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
-    found = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
+    found, bound = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
+    pending = (bound > 0).nonzero()[:, 0]
+    if len(pending):
+        found[pending] = MortonTree(points, cloud).nearest(pending, bound[pending], k)
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
     starts = segment_starts(lengths)
     idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
     return idx
 
 
-def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
-    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points.
+def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points, and their bounds.
 
     The queries in crowded cells go to finer grids, each holding only the points near them (see
     :meth:`_Grid.region`), refined again where still crowded (a density without bound, as at a
-    scanner's position); the rest are searched here.
+    scanner's position); the rest are searched here. A bound (Q,) is 0 where the neighbours are
+    proven, else the k-th distance of the k found (see :func:`_search_until_proven`).
     """
     found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
+    bound = torch.zeros(len(grid.points), dtype=grid.points.dtype, device=todo.device)
     refined = torch.zeros(len(grid.points), dtype=torch.bool, device=todo.device)
     for width, members, reach in grid.finer_levels(todo):
         region = grid.region(members, reach)
@@ -76,22 +83,26 @@ def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
         local[region] = torch.arange(len(region), device=todo.device)
         lengths = torch.bincount(grid.cloud[region], minlength=len(grid.lengths))
         finer = _Grid(grid.points[region], grid.cloud[region], lengths, grid.k, width)
-        near = _search_or_refine(finer, local[members])
+        near, bound[members] = _search_or_refine(finer, local[members])
         found[members] = torch.where(near >= 0, region[near.clamp_min(0)], -1)
         refined[members] = True
     direct = todo[~refined[todo]]
-    found[direct] = _search_until_proven(grid, direct)
-    return found[todo]
+    found[direct], bound[direct] = _search_until_proven(grid, direct)
+    return found[todo], bound[todo]
 
 
-def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
-    """The k nearest (Q, k) of the queries todo (Q,), ring by ring until each k-th is proven.
+def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k nearest (Q, k) of the queries todo (Q,) where a ring proves them, and bounds (Q,).
 
-    The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query, the
-    wider ones query by query.
+    The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query. A
+    query it does not prove but with k found gets their k-th distance as its bound (0 where proven),
+    for the hierarchy (rpca_torch/bvh.py) to search within: a wider ring would take every point of
+    its block, crowds included. A query with fewer than k found (a sparse edge) is searched again
+    with the ring doubled, query by query.
     """
     cloud, lengths = grid.cloud, grid.lengths
     found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
+    bound = torch.zeros(len(grid.points), dtype=grid.points.dtype, device=todo.device)
     rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
     queries, first = todo, True
     while len(todo):
@@ -112,13 +123,12 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
         reach = ring * width + margin
         proven = (kth <= reach * (1 - 1e-5)) | ((idx >= 0).sum(1) == lengths[cloud[todo]])
         found[todo[proven]] = idx[proven]
-        # the k-th found bounds the true k-th distance: one more search that reaches it is exact;
-        # with fewer than k found, the ring doubles
-        wanted = torch.ceil((kth - margin) / width).clamp(0, 1 << 20).long()
-        wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
-        rings[todo] = torch.maximum(ring + 1, wanted)
-        todo = todo[~proven]
-    return found[queries]
+        # the k-th found bounds the true k-th distance: a search within it is exact
+        bounded = ~proven & torch.isfinite(kth)
+        bound[todo[bounded]] = kth[bounded]
+        rings[todo] = 2 * ring
+        todo = todo[~proven & ~bounded]
+    return found[queries], bound[queries]
 
 
 class _Grid:
@@ -251,63 +261,92 @@ class _Grid:
         return torch.minimum(inside, 1 - inside).clamp_min(0).amin(-1) * self.width[cloud]
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:
-        """Cells in the (2r + 1)^D block of each ring r (R,)."""
-        return (2 * rings + 1) ** self.dim
+        """Cells (R,) of the block of each ring r (R,) that can be occupied.
+
+        (2r + 1)^D, but fewer along an axis that the grid spans in fewer cells.
+        """
+        return torch.prod(2 * torch.minimum(rings[:, None], self.cell_max) + 1, dim=1)
+
+    def ring_offsets(self, ring: int) -> torch.Tensor:
+        """The cell offsets (C, D) of the block of a ring, row-major (the centre cell in the middle).
+
+        Each axis goes only as far as the grid spans: a flat cloud's block is one cell thick.
+        """
+        reach = torch.clamp(self.cell_max, max=ring).tolist()
+        steps = [torch.arange(-r, r + 1, device=self.cell_max.device) for r in reach]
+        return torch.cartesian_prod(*steps).view(-1, self.dim)
 
     def first_ring(self, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`search` in the block of ring 1 of every point in a cell holding one of queries (Q,).
 
-        The points of a cell share their candidates, so each cell's are looked up and gathered once.
-        A cell whose points times candidates exceed GRID_CHUNK_ELEMENTS goes point by point through
-        :meth:`_nearest_in_blocks` instead, which chunks by rows. The points of the other cells
-        are left out (at -1 and inf).
+        The points of a cell share their candidates, so each cell's are looked up and gathered once,
+        and cells of alike numbers of points and of candidates go together (each within 5/4 of the
+        chunk's least), so that little of a chunk is padding. A cell whose points times candidates
+        exceed GRID_CHUNK_ELEMENTS goes point by point through :meth:`_nearest_in_blocks` instead,
+        which chunks by rows. The points of the other cells are left out (at -1 and inf).
 
         Returns:
             indices (M, k) into the points and the k-th distances (M,), in the points' order.
         """
-        first = self.order[self.starts]  # a point of each occupied cell
-        skip = torch.ones(len(self.counts), dtype=torch.bool, device=first.device)
-        skip[self.cell_of[queries]] = False
-        offsets = _ring_offsets(1, self.dim, first.device)
-        counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (U, C)
-        totals = counts.sum(1)
-        idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=first.device)
-        kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=first.device)
-        cost = torch.where(skip, -1, self.counts * totals)
-        oversized = cost > GRID_CHUNK_ELEMENTS
+        device = queries.device
+        asked = torch.zeros(len(self.counts), dtype=torch.bool, device=device)
+        asked[self.cell_of[queries]] = True
+        cells = asked.nonzero()[:, 0]
+        first = self.order[self.starts[cells]]  # a point of each cell
+        offsets = self.ring_offsets(1)
+        counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (V, C)
+        totals, own = counts.sum(1), self.counts[cells]
+        idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=device)
+        kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=device)
+        oversized = own * totals > GRID_CHUNK_ELEMENTS
         if bool(oversized.any()):
-            rows = self.points_of(oversized)
+            asked[cells[~oversized]] = False
+            rows = self.points_of(asked)
             idx[rows], kth[rows] = self._nearest_in_blocks(rows, offsets)
-        by_cost = torch.argsort(cost)[int(skip.sum()) : int((~oversized).sum())]  # ascending: skipped first
-        most_queries = torch.cummax(self.counts[by_cost], 0).values
-        most_candidates = torch.cummax(totals[by_cost].clamp_min(1), 0).values
+        # by bucket of own points (factors of 2^(1/4)), then by candidates
+        chosen = (~oversized).nonzero()[:, 0]
+        chosen = chosen[torch.sort(totals[chosen], stable=True).indices]
+        bucket = torch.ceil(4 * torch.log2(own[chosen].to(torch.float32))).long()
+        chosen = chosen[torch.sort(bucket, stable=True).indices]
+        bucket, widths = bucket.sort().values, totals[chosen].clamp_min(1)
         begin = 0
-        while begin < len(by_cost):
-            # cells in ascending cost: a chunk's padded size grows with its end
-            sizes = (
-                torch.arange(1, len(by_cost) - begin + 1, device=first.device)
-                * most_queries[begin:]
-                * most_candidates[begin:]
-            )
-            stop = begin + max(1, int((sizes <= GRID_CHUNK_ELEMENTS).sum()))
-            cells = by_cost[begin:stop]
-            queries, candidates, inside = self._cell_rows(cells, counts[cells], starts[cells])
-            # padding slots read a point at infinity; direct differences (not |a|^2 + |b|^2 - 2ab),
-            # exact as the brute-force search is
-            far = torch.where(inside[..., None], self.points[candidates], float("inf"))
-            dist = torch.cdist(self.points[queries], far, compute_mode="donot_use_mm_for_euclid_dist")
-            # self first, even among duplicates: each cell's own points sit in its block's middle cell
-            own = counts[cells, : offsets.shape[0] // 2].sum(1)[:, None] + torch.arange(
-                queries.shape[1], device=first.device
-            )
-            rows = torch.arange(len(cells), device=first.device)[:, None].expand_as(own)
-            cols = torch.arange(queries.shape[1], device=first.device).expand_as(own)
-            dist[rows, cols, own.clamp(max=dist.shape[-1] - 1)] = -1.0
-            found, last = self._nearest(dist, candidates[:, None].expand(-1, queries.shape[1], -1))
-            real = torch.arange(queries.shape[1], device=first.device) < self.counts[cells, None]  # (U, Q)
-            idx[queries[real]], kth[queries[real]] = found[real], last[real]
+        while begin < len(chosen):
+            end = int(torch.searchsorted(bucket, bucket[begin], right=True))
+            limit = int(widths[begin]) * 5 // 4
+            end = begin + int(torch.searchsorted(widths[begin:end], limit, right=True))
+            most = int(own[chosen[begin:end]].max()) * int(widths[end - 1])
+            stop = min(end, begin + max(1, GRID_CHUNK_ELEMENTS // most))
+            self._first_ring_chunk(cells, chosen[begin:stop], counts, starts, idx, kth)
             begin = stop
         return idx, kth
+
+    def _first_ring_chunk(
+        self,
+        cells: torch.Tensor,
+        chunk: torch.Tensor,
+        counts: torch.Tensor,
+        starts: torch.Tensor,
+        idx: torch.Tensor,
+        kth: torch.Tensor,
+    ) -> None:
+        """Fills idx (M, k) and kth (M,) for the points of the cells cells[chunk] (U,).
+
+        Their blocks' counts and starts are counts[chunk] and starts[chunk] (U, C).
+        """
+        block_counts = counts[chunk]
+        queries, candidates, inside = self._cell_rows(cells[chunk], block_counts, starts[chunk])
+        # padding slots read a point at infinity; direct differences (not |a|^2 + |b|^2 - 2ab), exact as
+        # the brute-force search is
+        far = torch.where(inside[..., None], self.points[candidates], float("inf"))
+        dist = torch.cdist(self.points[queries], far, compute_mode="donot_use_mm_for_euclid_dist")
+        # self first, even among duplicates: each cell's own points sit in its block's middle cell
+        columns = torch.arange(queries.shape[1], device=queries.device)
+        own = block_counts[:, : block_counts.shape[1] // 2].sum(1)[:, None] + columns
+        rows = torch.arange(len(chunk), device=queries.device)[:, None].expand_as(own)
+        dist[rows, columns.expand_as(own), own.clamp(max=dist.shape[-1] - 1)] = -1.0
+        found, last = self._nearest(dist, candidates[:, None].expand(-1, queries.shape[1], -1))
+        real = columns < self.counts[cells[chunk], None]  # (U, Q)
+        idx[queries[real]], kth[queries[real]] = found[real], last[real]
 
     def _block(
         self, cloud: torch.Tensor, cells: torch.Tensor, offsets: torch.Tensor
@@ -360,7 +399,7 @@ class _Grid:
         kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
         for ring in rings.unique().tolist():
             rows = (rings == ring).nonzero()[:, 0]
-            offsets = _ring_offsets(ring, self.dim, queries.device)
+            offsets = self.ring_offsets(ring)
             idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], offsets)
         return idx, kth
 
@@ -427,9 +466,3 @@ class _Grid:
                     part = torch.nn.functional.pad(part, (0, self.k - take), value=-1)
                 out[mine.nonzero()[:, 0][begin : begin + step]] = part
         return out
-
-
-def _ring_offsets(ring: int, dim: int, device: torch.device) -> torch.Tensor:
-    """The (2 ring + 1)^dim cell offsets (C, dim) of a block, row-major (the centre cell in the middle)."""
-    steps = torch.arange(-ring, ring + 1, device=device)
-    return torch.cartesian_prod(*[steps] * dim).view(-1, dim)
