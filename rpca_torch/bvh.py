@@ -41,10 +41,14 @@ class MortonTree:
         self.leaf_cloud = torch.where(real[..., 0], cloud[self.slots.clamp_min(0)], -1)
         lowest = self.leaf_points.amin(1)
         highest = torch.where(real, self.leaf_points, -float("inf")).amax(1)
-        self.boxes = [(lowest, highest)]  # leaves first, the root last; an empty box lies nowhere
+        # each node's box and the range of clouds it holds (sorted by cloud, a node holds a run of them);
+        # leaves first, the root last; an empty box lies nowhere and holds no cloud
+        first = torch.where(real[..., 0], self.leaf_cloud, torch.iinfo(torch.long).max).amin(1)
+        self.boxes = [(lowest, highest, first, self.leaf_cloud.amax(1))]
         while len(self.boxes[-1][0]) > 1:
-            lowest, highest = self.boxes[-1]
-            self.boxes.append((lowest.view(-1, 2, dim).amin(1), highest.view(-1, 2, dim).amax(1)))
+            lowest, highest, first, last = self.boxes[-1]
+            pairs = (lowest.view(-1, 2, dim).amin(1), highest.view(-1, 2, dim).amax(1))
+            self.boxes.append((*pairs, first.view(-1, 2).amin(1), last.view(-1, 2).amax(1)))
         self.boxes.reverse()
 
     def nearest(self, queries: torch.Tensor, bound: torch.Tensor, k: int) -> torch.Tensor:
@@ -63,18 +67,19 @@ class MortonTree:
     def _nearest_chunk(self, queries: torch.Tensor, bound: torch.Tensor, k: int) -> torch.Tensor:
         """:meth:`nearest` for one chunk of queries (Q,) and their bounds (Q,).
 
-        The (query, node) pairs descend level by level, kept where the node's box lies within the
-        bound (times 1 + 1e-5, above the rounding of the distances).
+        The (query, node) pairs descend level by level, kept where the node holds points of the
+        query's cloud and its box lies within the bound (times 1 + 1e-5, above the rounding of the
+        distances).
         """
         device = queries.device
         owner = torch.arange(len(queries), device=device)
         node = torch.zeros(len(queries), dtype=torch.long, device=device)
-        reach, points = (bound * (1 + 1e-5)).square(), self.points[queries]
-        for lowest, highest in self.boxes[1:]:
+        reach, points, clouds = (bound * (1 + 1e-5)).square(), self.points[queries], self.cloud[queries]
+        for lowest, highest, first, last in self.boxes[1:]:
             owner, node = owner.repeat_interleave(2), torch.stack([2 * node, 2 * node + 1], 1).view(-1)
-            point = points[owner]
+            point, cloud = points[owner], clouds[owner]
             gap = torch.maximum(lowest[node] - point, point - highest[node]).clamp_min(0)
-            keep = gap.square().sum(-1) <= reach[owner]
+            keep = (gap.square().sum(-1) <= reach[owner]) & (first[node] <= cloud) & (cloud <= last[node])
             owner, node = owner[keep], node[keep]
         return self._nearest_in_leaves(queries, owner, node, k)
 

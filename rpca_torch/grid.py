@@ -17,6 +17,7 @@ query pays for its crowded cell's every point and no finer grid sorts the whole 
 bounded by GRID_CHUNK_ELEMENTS candidate distances at once (or one query's row). In a batch the
 cells are per cloud, so clouds never mix.
 """
+
 from __future__ import annotations
 
 import functools
@@ -32,6 +33,10 @@ from .bvh import MortonTree
 CELL_POINTS_PER_NEIGHBOUR = 0.5
 # Candidate distances (queries x candidates) held at once.
 GRID_CHUNK_ELEMENTS = 1 << 24
+# A first-ring chunk of fewer distances takes cells of any sizes, padded.
+SMALL_CHUNK_ELEMENTS = 1 << 18
+# The share of a grid's points that its first ring must leave unproven for the hierarchy to search them.
+TREE_SHARE = 1 / 128
 # A first grid's occupancy rescales the width by (wanted / occupancy)^(1 / SURFACE_DIM): the
 # points of a scan lie on a surface, so a cell's count grows with the square of its width.
 SURFACE_DIM = 2
@@ -56,26 +61,21 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
-    found, bound = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
-    pending = (bound > 0).nonzero()[:, 0]
-    if len(pending):
-        found[pending] = MortonTree(points, cloud).nearest(pending, bound[pending], k)
+    found = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
     starts = segment_starts(lengths)
     idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
     return idx
 
 
-def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points, and their bounds.
+def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
+    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points.
 
     The queries in crowded cells go to finer grids, each holding only the points near them (see
     :meth:`_Grid.region`), refined again where still crowded (a density without bound, as at a
-    scanner's position); the rest are searched here. A bound (Q,) is 0 where the neighbours are
-    proven, else the k-th distance of the k found (see :func:`_search_until_proven`).
+    scanner's position); the rest are searched here.
     """
     found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
-    bound = torch.zeros(len(grid.points), dtype=grid.points.dtype, device=todo.device)
     refined = torch.zeros(len(grid.points), dtype=torch.bool, device=todo.device)
     for width, members, reach in grid.finer_levels(todo):
         region = grid.region(members, reach)
@@ -83,26 +83,27 @@ def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor, to
         local[region] = torch.arange(len(region), device=todo.device)
         lengths = torch.bincount(grid.cloud[region], minlength=len(grid.lengths))
         finer = _Grid(grid.points[region], grid.cloud[region], lengths, grid.k, width)
-        near, bound[members] = _search_or_refine(finer, local[members])
+        near = _search_or_refine(finer, local[members])
         found[members] = torch.where(near >= 0, region[near.clamp_min(0)], -1)
         refined[members] = True
     direct = todo[~refined[todo]]
-    found[direct], bound[direct] = _search_until_proven(grid, direct)
-    return found[todo], bound[todo]
+    found[direct] = _search_until_proven(grid, direct)
+    return found[todo]
 
 
-def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The k nearest (Q, k) of the queries todo (Q,) where a ring proves them, and bounds (Q,).
+def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
+    """The k nearest (Q, k) of the queries todo (Q,), ring by ring until each k-th is proven.
 
-    The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query. A
-    query it does not prove but with k found gets their k-th distance as its bound (0 where proven),
-    for the hierarchy (rpca_torch/bvh.py) to search within: a wider ring would take every point of
-    its block, crowds included. A query with fewer than k found (a sparse edge) is searched again
-    with the ring doubled, query by query.
+    The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query. The
+    k-th distance a ring finds bounds the true one, so a query it does not prove is searched within
+    that bound: by the hierarchy of rpca_torch/bvh.py, whose leaves follow the density, where the
+    first ring leaves many such queries (TREE_SHARE of the grid's points or more: building it costs
+    about what that many wider rings do); else by the ring that reaches the bound, query by query,
+    which takes every point of its block, crowds included. A query with fewer than k found (a sparse
+    edge) gets its ring doubled.
     """
     cloud, lengths = grid.cloud, grid.lengths
     found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
-    bound = torch.zeros(len(grid.points), dtype=grid.points.dtype, device=todo.device)
     rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
     queries, first = todo, True
     while len(todo):
@@ -112,23 +113,23 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> tuple[torch.Tensor,
             todo = todo[~wide]
         if not len(todo):
             break
-        if first:
-            idx, kth = (t[todo] for t in grid.first_ring(todo))
-            first = False
-        else:
-            idx, kth = grid.search(todo, rings[todo])
+        idx, kth = (t[todo] for t in grid.first_ring(todo)) if first else grid.search(todo, rings[todo])
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
         # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
         # of the cell assignment), or the block held the whole (smaller than k) cloud
         reach = ring * width + margin
         proven = (kth <= reach * (1 - 1e-5)) | ((idx >= 0).sum(1) == lengths[cloud[todo]])
         found[todo[proven]] = idx[proven]
-        # the k-th found bounds the true k-th distance: a search within it is exact
         bounded = ~proven & torch.isfinite(kth)
-        bound[todo[bounded]] = kth[bounded]
-        rings[todo] = 2 * ring
-        todo = todo[~proven & ~bounded]
-    return found[queries], bound[queries]
+        if first and int(bounded.sum()) >= TREE_SHARE * len(grid.points):
+            rows = todo[bounded]
+            found[rows] = MortonTree(grid.points, grid.cloud).nearest(rows, kth[bounded], grid.k)
+            proven = proven | bounded
+        wanted = torch.ceil((kth - margin) / width).clamp(0, 1 << 20).long()
+        wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
+        rings[todo] = torch.maximum(ring + 1, wanted)
+        todo, first = todo[~proven], False
+    return found[queries]
 
 
 class _Grid:
@@ -281,7 +282,8 @@ class _Grid:
 
         The points of a cell share their candidates, so each cell's are looked up and gathered once,
         and cells of alike numbers of points and of candidates go together (each within 5/4 of the
-        chunk's least), so that little of a chunk is padding. A cell whose points times candidates
+        chunk's least), so that little of a chunk is padding, but for chunks of fewer than
+        SMALL_CHUNK_ELEMENTS distances. A cell whose points times candidates
         exceed GRID_CHUNK_ELEMENTS goes point by point through :meth:`_nearest_in_blocks` instead,
         which chunks by rows. The points of the other cells are left out (at -1 and inf).
 
@@ -316,6 +318,11 @@ class _Grid:
             end = begin + int(torch.searchsorted(widths[begin:end], limit, right=True))
             most = int(own[chosen[begin:end]].max()) * int(widths[end - 1])
             stop = min(end, begin + max(1, GRID_CHUNK_ELEMENTS // most))
+            # a small chunk takes the next cells whatever their sizes: padding costs less than a chunk's steps
+            window = slice(begin, begin + 4096)
+            padded = torch.cummax(own[chosen[window]], 0).values * torch.cummax(widths[window], 0).values
+            padded = padded * torch.arange(1, len(padded) + 1, device=device)
+            stop = max(stop, begin + int((padded <= min(SMALL_CHUNK_ELEMENTS, GRID_CHUNK_ELEMENTS)).sum()))
             self._first_ring_chunk(cells, chosen[begin:stop], counts, starts, idx, kth)
             begin = stop
         return idx, kth

@@ -62,17 +62,26 @@ def test_duplicates_2d_and_tiny_clouds(generator, device):
 
 
 def test_every_path_and_any_chunking_give_the_same(monkeypatch, generator):
-    """Tiny cells send most queries to wider rings and some to the brute-force fallback; tiny
-    chunks split every step; the neighbours do not change."""
+    """Tiny cells send most queries to wider rings or the hierarchy and some to the brute-force
+    fallback; tiny chunks split every step; the unproven go all to the hierarchy or all to wider
+    rings; the neighbours do not change."""
     x = ground_scan(3000)
     expected = knn(x, 12, backend="kdtree")
-    for cell_points, chunk in ((0.01, 1 << 24), (0.5, 500), (20.0, 1 << 24)):
+    for cell_points, chunk, share in (
+        (0.01, 1 << 24, 0.0),
+        (0.01, 1 << 24, 2.0),
+        (0.5, 500, 0.0),
+        (20.0, 1 << 24, 2.0),
+    ):
         monkeypatch.setattr(grid, "CELL_POINTS_PER_NEIGHBOUR", cell_points)
         monkeypatch.setattr(grid, "GRID_CHUNK_ELEMENTS", chunk)
+        monkeypatch.setattr(grid, "TREE_SHARE", share)
         found = knn(x, 12, backend="grid")
         distances = [(x[i].double() - x[:, None].double()).norm(dim=-1).sort(1).values for i in (found, expected)]
         # equal up to float32 rounding: a near-tie at the k-th place may be broken either way
-        torch.testing.assert_close(*distances, rtol=0, atol=1e-6 * float(x.abs().max()), msg=str((cell_points, chunk)))
+        torch.testing.assert_close(
+            *distances, rtol=0, atol=1e-6 * float(x.abs().max()), msg=str((cell_points, chunk, share))
+        )
 
 
 def test_distances_stay_within_the_chunk_where_points_crowd(monkeypatch):
