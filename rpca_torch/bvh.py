@@ -26,13 +26,12 @@ class MortonTree:
         """The hierarchy of points (M, D) of the clouds cloud (M,); a leaf may straddle two clouds (kept apart)."""
         self.points, self.cloud = points, cloud
         dim, device = points.shape[-1], points.device
-        self.order = torch.sort(_morton_codes(points, cloud), stable=True).indices
+        order = torch.sort(_morton_codes(points, cloud), stable=True).indices
         if len(cloud) and bool(cloud[0] != cloud[-1]):  # by cloud, then by code
-            self.order = self.order[torch.sort(cloud[self.order], stable=True).indices]
-        self.depth = max(0, (len(points) - 1) // LEAF_POINTS).bit_length()
-        leaves = 1 << self.depth
+            order = order[torch.sort(cloud[order], stable=True).indices]
+        leaves = 1 << max(0, (len(points) - 1) // LEAF_POINTS).bit_length()
         slots = torch.full((leaves * LEAF_POINTS,), -1, dtype=torch.long, device=device)
-        slots[: len(points)] = self.order
+        slots[: len(points)] = order
         self.slots = slots.view(leaves, LEAF_POINTS)  # each leaf's points, -1 past the last
         # the leaves' points and clouds in leaf order, so that a leaf's candidates are read at once;
         # past the last point, a point at infinity of no cloud

@@ -146,7 +146,6 @@ class _Grid:
         """Cells sized from the data, or of the given width (B,) per cloud."""
         self.points, self.cloud, self.lengths, self.k = points, cloud, lengths, k
         self.dim = points.shape[-1]
-        self.scale = float(points.abs().amax()) if len(points) else 1.0
         batch_size = len(lengths)
         inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
         rows = cloud[:, None].expand(-1, self.dim)
@@ -221,11 +220,14 @@ class _Grid:
         """
         lowest, highest = self.boxes
         crowded = (self.counts > CROWD_FACTOR * self.cell_points) & (lowest < highest).any(-1)
+        if not bool(crowded.any()):
+            return []
         cells_span = float(len(self.width)) * float(torch.prod(self.cell_max.double() + 1))
         most = int((60 - math.log2(max(cells_span, 1.0))) // self.dim)
-        resolution = float(self.width.amin() / (RESOLVED_ULPS * torch.finfo(self.points.dtype).eps * self.scale))
+        scale = float(self.points.abs().amax())
+        resolution = float(self.width.amin() / (RESOLVED_ULPS * torch.finfo(self.points.dtype).eps * scale))
         most = min(most, int(math.log2(max(resolution, 1.0))))
-        if most < 1 or not bool(crowded.any()):
+        if most < 1:
             return []
         halvings = torch.ceil(torch.log2(self.counts / self.cell_points) / self.dim).clamp(1, most).long()
         asked = torch.zeros(len(self.points), dtype=torch.bool, device=todo.device)
@@ -283,9 +285,9 @@ class _Grid:
         The points of a cell share their candidates, so each cell's are looked up and gathered once,
         and cells of alike numbers of points and of candidates go together (each within 5/4 of the
         chunk's least), so that little of a chunk is padding, but for chunks of fewer than
-        SMALL_CHUNK_ELEMENTS distances. A cell whose points times candidates
-        exceed GRID_CHUNK_ELEMENTS goes point by point through :meth:`_nearest_in_blocks` instead,
-        which chunks by rows. The points of the other cells are left out (at -1 and inf).
+        SMALL_CHUNK_ELEMENTS distances. A cell whose points times candidates exceed
+        GRID_CHUNK_ELEMENTS goes point by point through :meth:`_nearest_in_blocks` instead, which
+        chunks by rows. The points of the other cells are left out (at -1 and inf).
 
         Returns:
             indices (M, k) into the points and the k-th distances (M,), in the points' order.
@@ -308,9 +310,9 @@ class _Grid:
         # by bucket of own points (factors of 2^(1/4)), then by candidates
         chosen = (~oversized).nonzero()[:, 0]
         chosen = chosen[torch.sort(totals[chosen], stable=True).indices]
-        bucket = torch.ceil(4 * torch.log2(own[chosen].to(torch.float32))).long()
-        chosen = chosen[torch.sort(bucket, stable=True).indices]
-        bucket, widths = bucket.sort().values, totals[chosen].clamp_min(1)
+        bucket, by_bucket = torch.sort(torch.ceil(4 * torch.log2(own[chosen].to(torch.float32))).long(), stable=True)
+        chosen = chosen[by_bucket]
+        widths = totals[chosen].clamp_min(1)
         begin = 0
         while begin < len(chosen):
             end = int(torch.searchsorted(bucket, bucket[begin], right=True))
