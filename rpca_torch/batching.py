@@ -18,6 +18,16 @@ def segment_starts(counts):
     return np.cumsum(counts) - counts if isinstance(counts, np.ndarray) else torch.cumsum(counts, 0) - counts
 
 
+def segment_boxes(points: torch.Tensor, segment: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The lowest and highest corners (S, D) of the box of each segment's points (M, D).
+
+    segment (M,) gives each point's segment in 0 .. count - 1; an empty segment's box is (inf, -inf).
+    """
+    rows = segment[:, None].expand(-1, points.shape[-1])
+    inf = torch.full((count, points.shape[-1]), float("inf"), dtype=points.dtype, device=points.device)
+    return inf.scatter_reduce(0, rows, points, "amin"), (-inf).scatter_reduce(0, rows, points, "amax")
+
+
 def gather_rows(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``table[index]``: the rows of table (P, ...) at index (...), shape (*index.shape, ...).
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import torch
 
+from .batching import segment_boxes
+
 # Points per leaf of the hierarchy.
 LEAF_POINTS = 16
 # Candidate distances (queries x candidates) held at once, and (query, node) pairs per level.
@@ -133,10 +135,7 @@ def _morton_codes(points: torch.Tensor, cloud: torch.Tensor) -> torch.Tensor:
     dim = points.shape[-1]
     bits = min(21, 63 // dim)
     batch_size = int(cloud.max()) + 1 if len(cloud) else 0
-    rows = cloud[:, None].expand(-1, dim)
-    inf = torch.full((batch_size, dim), float("inf"), dtype=points.dtype, device=points.device)
-    lowest = inf.scatter_reduce(0, rows, points, "amin")
-    highest = (-inf).scatter_reduce(0, rows, points, "amax")
+    lowest, highest = segment_boxes(points, cloud, batch_size)
     extent = (highest - lowest).amax(-1, keepdim=True).clamp_min(torch.finfo(points.dtype).tiny)
     cells = ((points - lowest[cloud]) / extent[cloud] * (1 << bits)).long().clamp(0, (1 << bits) - 1)
     # bit i of axis a goes to bit i * D + (D - 1 - a), a byte at a time: spread[v] puts bit j of v at j * D

@@ -25,7 +25,7 @@ import math
 
 import torch
 
-from .batching import lengths_to_mask, segment_starts
+from .batching import lengths_to_mask, segment_boxes, segment_starts
 from .bvh import MortonTree
 
 # Points an occupied cell should hold, per neighbour sought: with k / 2 per cell, the k-th neighbour
@@ -146,12 +146,7 @@ class _Grid:
         """Cells sized from the data, or of the given width (B,) per cloud."""
         self.points, self.cloud, self.lengths, self.k = points, cloud, lengths, k
         self.dim = points.shape[-1]
-        batch_size = len(lengths)
-        inf = torch.tensor(float("inf"), dtype=points.dtype, device=points.device)
-        rows = cloud[:, None].expand(-1, self.dim)
-        self.lowest = torch.full((batch_size, self.dim), inf, dtype=points.dtype, device=points.device)
-        self.lowest = self.lowest.scatter_reduce(0, rows, points, "amin")
-        highest = torch.full_like(self.lowest, -inf).scatter_reduce(0, rows, points, "amax")
+        self.lowest, highest = segment_boxes(points, cloud, len(lengths))
         extent = (highest - self.lowest).clamp_min(0).amax(-1)  # (B,)
         # a first width from the cloud's box, then rescaled twice by the occupancy it gives (by as much
         # as the occupancy asks: far outliers make the box, and the first width, many times too large)
@@ -195,9 +190,7 @@ class _Grid:
     @functools.cached_property
     def boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The lowest and highest corners (U, D) of the box of each occupied cell's points."""
-        rows = self.cell_of[:, None].expand(-1, self.dim)
-        inf = torch.full((len(self.counts), self.dim), float("inf"), dtype=self.points.dtype, device=rows.device)
-        return inf.scatter_reduce(0, rows, self.points, "amin"), (-inf).scatter_reduce(0, rows, self.points, "amax")
+        return segment_boxes(self.points, self.cell_of, len(self.counts))
 
     def points_of(self, cells: torch.Tensor) -> torch.Tensor:
         """The points (indices into points) of the occupied cells a mask (U,) selects."""
@@ -251,9 +244,7 @@ class _Grid:
         cloud, batch_size = self.cloud[rows], len(self.lengths)
         zeros = torch.zeros(batch_size, dtype=self.points.dtype, device=rows.device)
         reach = zeros.scatter_reduce(0, cloud, reach * (1 + 1e-5), "amax")[self.cloud, None]
-        inf = torch.full((batch_size, self.dim), float("inf"), dtype=self.points.dtype, device=rows.device)
-        lowest = inf.scatter_reduce(0, cloud[:, None].expand(-1, self.dim), self.points[rows], "amin")
-        highest = (-inf).scatter_reduce(0, cloud[:, None].expand(-1, self.dim), self.points[rows], "amax")
+        lowest, highest = segment_boxes(self.points[rows], cloud, batch_size)
         inside = ((self.points - lowest[self.cloud]) >= -reach) & ((highest[self.cloud] - self.points) >= -reach)
         return inside.all(-1).nonzero()[:, 0]
 
@@ -315,9 +306,9 @@ class _Grid:
         widths = totals[chosen].clamp_min(1)
         begin = 0
         while begin < len(chosen):
-            end = int(torch.searchsorted(bucket, bucket[begin], right=True))
-            limit = int(widths[begin]) * 5 // 4
-            end = begin + int(torch.searchsorted(widths[begin:end], limit, right=True))
+            bucket_end = int(torch.searchsorted(bucket, bucket[begin], right=True))
+            limit = int(widths[begin]) * 5 // 4  # candidates ascend within a bucket
+            end = begin + int(torch.searchsorted(widths[begin:bucket_end], limit, right=True))
             most = int(own[chosen[begin:end]].max()) * int(widths[end - 1])
             stop = min(end, begin + max(1, GRID_CHUNK_ELEMENTS // most))
             # a small chunk takes the next cells whatever their sizes: padding costs less than a chunk's steps
