@@ -130,36 +130,75 @@ def _disambiguated(
 def _propagated(
     x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str
 ) -> torch.Tensor:
-    """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i .
+    """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i . n_j|.
 
-    n_j| (plus a tiny share of the distance, which breaks the ties of flat regions), walked breadth first from the
-    point of largest first coordinate, whose normal is turned to +x.
+    A tiny share of the distance breaks the ties of flat regions. Each piece of the graph is walked from
+    its point of largest first coordinate, whose normal is turned to +x; a node takes its parent's
+    sign where their normals' dot product is positive, the opposite where negative, and + where it is 0.
+
+    Args:
+        x: (B, N, D) padded clouds.
+        normals: (B, N, D) their unit normals.
+        lengths: (B,) real points of each cloud.
+        k: neighbours of each point in the graph, the point itself included.
+        knn_backend: as in :func:`rpca_torch.knn`.
+
+    Returns:
+        normals (B, N, D), each multiplied by its sign.
+    """
+    idx = knn(x, k, lengths, backend=knn_backend).cpu()
+    points, unit = x.detach().cpu().double(), normals.detach().cpu().double()
+    signs = torch.ones(x.shape[:2], dtype=torch.float64)
+    for b, length in enumerate(lengths.tolist()):
+        if length >= 2:
+            signs[b, :length] = _tree_signs(points[b, :length], unit[b, :length], idx[b, :length])
+    return normals * signs.to(normals)[..., None]
+
+
+def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """The signs (L,) of :func:`_propagated` for one cloud: points (L, D), normals (L, D), neighbours idx (L, k).
+
+    Vectorised: the forest's pieces hang from one virtual root, so one breadth-first walk gives every
+    node's parent; each node's sign is then the product of the signs of the dot products along its path
+    up to a node whose sign is fixed (a piece's start, or a node at dot product 0), by pointer jumping
+    (log2 of the depth steps over all nodes).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
-    idx = knn(x, k, lengths, backend=knn_backend).cpu().numpy()
-    points, n = x.cpu().double().numpy(), normals.detach().cpu().double().numpy()
-    signs = np.ones(x.shape[:2])
-    for b, length in enumerate(lengths.tolist()):
-        if length < 2:
-            continue
-        rows = np.repeat(np.arange(length), idx.shape[-1])
-        cols = idx[b, :length].reshape(-1)
-        keep = (cols >= 0) & (cols != rows)
-        rows, cols = rows[keep], cols[keep]
-        distance = np.linalg.norm(points[b, rows] - points[b, cols], axis=1)
-        weight = 1.0 - np.abs((n[b, rows] * n[b, cols]).sum(1)) + 1e-3 * distance / max(distance.max(), 1e-300) + 1e-12
-        tree = minimum_spanning_tree(coo_matrix((weight, (rows, cols)), shape=(length, length)))
-        tree = tree + tree.T
-        count, component = connected_components(tree, directed=False)
-        for c in range(count):  # each piece of the graph from its own extreme point
-            members = np.flatnonzero(component == c)
-            seed = members[np.argmax(points[b, members, 0])]
-            order, parent = breadth_first_order(tree, seed, directed=False)
-            signs[b, seed] = 1.0 if n[b, seed, 0] >= 0 else -1.0
-            for node in order[1:]:
-                up = parent[node]
-                agree = (n[b, node] * n[b, up]).sum() * signs[b, up] >= 0
-                signs[b, node] = 1.0 if agree else -1.0
-    return normals * torch.as_tensor(signs, dtype=normals.dtype, device=normals.device)[..., None]
+    length = len(points)
+    rows = torch.arange(length).repeat_interleave(idx.shape[-1])
+    cols = idx.reshape(-1)
+    keep = (cols >= 0) & (cols != rows)
+    # each edge once, whichever end found the other
+    pairs = torch.unique(torch.minimum(rows, cols)[keep] * length + torch.maximum(rows, cols)[keep])
+    rows, cols = pairs // length, pairs % length
+    distance = (points[rows] - points[cols]).norm(dim=1)
+    agreement = (normals[rows] * normals[cols]).sum(1)
+    weight = 1.0 - agreement.abs() + 1e-3 * distance / distance.max().clamp_min(1e-300) + 1e-12
+    graph = coo_matrix((weight.numpy(), (rows.numpy(), cols.numpy())), shape=(length, length))
+    tree = minimum_spanning_tree(graph).tocoo()
+    count, component = connected_components(tree, directed=False)
+    component = torch.from_numpy(component).long()
+    # each piece's start: its point of largest first coordinate, the first such
+    first = points[:, 0]
+    top = torch.full((count,), -torch.inf, dtype=first.dtype).scatter_reduce(0, component, first, "amax")
+    index = torch.where(first == top[component], torch.arange(length), length)
+    starts = torch.full((count,), length).scatter_reduce(0, component, index, "amin")
+    # the forest and the virtual root (node L) joined to every start, walked from the root
+    tree_rows = np.concatenate([tree.row, starts.numpy()])
+    tree_cols = np.concatenate([tree.col, np.full(count, length)])
+    forest = coo_matrix((np.ones(len(tree_rows)), (tree_rows, tree_cols)), shape=(length + 1, length + 1))
+    parent = torch.from_numpy(breadth_first_order(forest, length, directed=False)[1][:length]).long()
+    parent[starts] = starts  # not the virtual root
+    dot = (normals * normals[parent]).sum(1)
+    # sign[v]: v's sign over the sign of above[v], until done: then v's own
+    done = dot == 0
+    done[starts] = True
+    sign = torch.where(dot < 0, -1.0, 1.0).double()
+    sign[starts] = torch.where(normals[starts, 0] >= 0, 1.0, -1.0).double()
+    above = parent
+    while not bool(done.all()):
+        sign = torch.where(done, sign, sign * sign[above])
+        done, above = done | done[above], above[above]
+    return sign

@@ -5,7 +5,7 @@ import pytest
 import torch
 from helpers import data_path, noisy_sphere, require_module
 
-from rpca_torch import RPCADenoiser, estimate_normals, rpca_denoise
+from rpca_torch import RPCADenoiser, estimate_normals, knn, rpca_denoise
 
 
 def test_are_the_first_pass_normals_of_the_filter(generator):
@@ -69,6 +69,58 @@ def test_mst_on_a_real_mesh():
     ).float()
     n = estimate_normals(noisy, 16, orient="mst")
     assert ((n.double() * true_normals).sum(-1) > 0).double().mean() >= 0.99
+
+
+def _naive_tree_signs(points, normals, idx):
+    """The propagation walked node by node, piece by piece: the reference for the vectorised one."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+
+    points, normals, idx = points.double().numpy(), normals.double().numpy(), idx.numpy()
+    length = len(points)
+    rows = np.repeat(np.arange(length), idx.shape[-1])
+    cols = idx.reshape(-1)
+    keep = (cols >= 0) & (cols != rows)
+    rows, cols = rows[keep], cols[keep]
+    distance = np.linalg.norm(points[rows] - points[cols], axis=1)
+    weight = 1.0 - np.abs((normals[rows] * normals[cols]).sum(1)) + 1e-3 * distance / distance.max() + 1e-12
+    tree = minimum_spanning_tree(coo_matrix((weight, (rows, cols)), shape=(length, length)))
+    tree = tree + tree.T
+    signs = np.ones(length)
+    count, component = connected_components(tree, directed=False)
+    for c in range(count):
+        members = np.flatnonzero(component == c)
+        seed = members[np.argmax(points[members, 0])]
+        order, parent = breadth_first_order(tree, seed, directed=False)
+        signs[seed] = 1.0 if normals[seed, 0] >= 0 else -1.0
+        for node in order[1:]:
+            agree = (normals[node] * normals[parent[node]]).sum() * signs[parent[node]] >= 0
+            signs[node] = 1.0 if agree else -1.0
+    return signs
+
+
+@pytest.mark.parametrize("shape", ["sphere", "flat", "pieces", "duplicates"])
+def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
+    from rpca_torch.normals import _tree_signs
+
+    x = torch.randn(600, 3, generator=generator, dtype=torch.float64)
+    if shape == "sphere":
+        x = x / x.norm(dim=-1, keepdim=True)
+    elif shape == "flat":
+        x[:, 2] *= 0.01
+    elif shape == "pieces":  # three pieces far apart: three walks, each from its own start
+        x[200:400] += 40.0
+        x[400:] -= 40.0
+    else:  # repeated points
+        x[300:] = x[:300]
+    normals = estimate_normals(x, 8)
+    if shape == "duplicates":  # and normals +-z or x: the tree must join the two kinds at dot products of exactly 0
+        up = torch.where(torch.rand(300, 1, generator=generator) < 0.5, -1.0, 1.0).double()
+        normals[::2] = up * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+        normals[1::2] = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    idx = knn(x, 8)
+    expected = _naive_tree_signs(x, normals, idx)
+    np.testing.assert_array_equal(_tree_signs(x, normals, idx).numpy(), expected)
 
 
 def test_normals_are_differentiable(generator):
