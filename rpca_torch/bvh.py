@@ -17,7 +17,7 @@ from .batching import segment_boxes
 
 # Points per leaf of the hierarchy.
 LEAF_POINTS = 16
-# Candidate distances (queries x candidates) held at once, and (query, node) pairs per level.
+# Candidate distances (queries x candidates) held at once, and (query, node) pairs per level (or one query's).
 BVH_CHUNK_ELEMENTS = 1 << 24
 
 
@@ -59,30 +59,43 @@ class MortonTree:
         at least k.
         """
         found = torch.empty((len(queries), k), dtype=torch.long, device=queries.device)
-        step = max(1, BVH_CHUNK_ELEMENTS // 256)  # a query keeps a few dozen nodes per level
-        for begin in range(0, len(queries), step):
-            rows = slice(begin, begin + step)
-            found[rows] = self._nearest_chunk(queries[rows], bound[rows], k)
+        reach = (bound * (1 + 1e-5)).square()  # above the rounding of the distances
+        owner = torch.arange(len(queries), device=queries.device)
+        self._descend(queries, reach, owner, torch.zeros_like(owner), 1, (0, len(queries)), found)
         return found
 
-    def _nearest_chunk(self, queries: torch.Tensor, bound: torch.Tensor, k: int) -> torch.Tensor:
-        """:meth:`nearest` for one chunk of queries (Q,) and their bounds (Q,).
+    def _descend(
+        self,
+        queries: torch.Tensor,
+        reach: torch.Tensor,
+        owner: torch.Tensor,
+        node: torch.Tensor,
+        depth: int,
+        span: tuple[int, int],
+        found: torch.Tensor,
+    ) -> None:
+        """Fills found[span] (S, k) for the queries[span], from their (query, node) pairs (P,) at depth - 1.
 
-        The (query, node) pairs descend level by level, kept where the node holds points of the
-        query's cloud and its box lies within the bound (times 1 + 1e-5, above the rounding of the
-        distances).
+        The pairs (owner indexes queries, ascending) descend level by level, kept where the node holds
+        points of the query's cloud and its box lies within the query's squared reach (Q,). Where they
+        would outgrow BVH_CHUNK_ELEMENTS, the span's queries are halved and go on apart.
         """
-        device = queries.device
-        owner = torch.arange(len(queries), device=device)
-        node = torch.zeros(len(queries), dtype=torch.long, device=device)
-        reach, points, clouds = (bound * (1 + 1e-5)).square(), self.points[queries], self.cloud[queries]
-        for lowest, highest, first, last in self.boxes[1:]:
+        rows = slice(*span)
+        points, clouds = self.points[queries[rows]], self.cloud[queries[rows]]
+        for level in range(depth, len(self.boxes)):
+            if 2 * len(owner) > BVH_CHUNK_ELEMENTS and span[1] - span[0] > 1:
+                middle = (span[0] + span[1]) // 2
+                cut = int(torch.searchsorted(owner, middle))
+                self._descend(queries, reach, owner[:cut], node[:cut], level, (span[0], middle), found)
+                self._descend(queries, reach, owner[cut:], node[cut:], level, (middle, span[1]), found)
+                return
+            lowest, highest, first, last = self.boxes[level]
             owner, node = owner.repeat_interleave(2), torch.stack([2 * node, 2 * node + 1], 1).view(-1)
-            point, cloud = points[owner], clouds[owner]
+            point, cloud = points[owner - span[0]], clouds[owner - span[0]]
             gap = torch.maximum(lowest[node] - point, point - highest[node]).clamp_min(0)
             keep = (gap.square().sum(-1) <= reach[owner]) & (first[node] <= cloud) & (cloud <= last[node])
             owner, node = owner[keep], node[keep]
-        return self._nearest_in_leaves(queries, owner, node, k)
+        found[rows] = self._nearest_in_leaves(queries[rows], owner - span[0], node, found.shape[1])
 
     def _nearest_in_leaves(
         self, queries: torch.Tensor, owner: torch.Tensor, leaf: torch.Tensor, k: int

@@ -57,6 +57,27 @@ def test_duplicates_tiny_clouds_and_any_chunking(monkeypatch, generator):
     )
 
 
+def test_the_descent_holds_at_most_a_chunk_of_pairs(monkeypatch, generator):
+    """Bounds that take in the whole cloud: unsplit, 1000 queries would carry 1000 x 512 (query, leaf)
+    pairs; split, each part's descent stays within the chunk and the neighbours stay exact."""
+    points = torch.rand(8192, 3, generator=generator)
+    cloud = torch.zeros(len(points), dtype=torch.long)
+    queries = torch.randperm(len(points), generator=generator)[:1000]
+    bound = torch.full((len(queries),), 2.0)  # the cube's diagonal is 1.73
+    pairs = []
+    descend = bvh.MortonTree._nearest_in_leaves
+
+    def counting(self, rows, owner, leaf, k):
+        pairs.append(len(owner))
+        return descend(self, rows, owner, leaf, k)
+
+    monkeypatch.setattr(bvh.MortonTree, "_nearest_in_leaves", counting)
+    monkeypatch.setattr(bvh, "BVH_CHUNK_ELEMENTS", 4096)
+    found = bvh.MortonTree(points, cloud).nearest(queries, bound, 6)
+    assert_exact(points, cloud, queries, found, 6)
+    assert max(pairs) <= 4096 and sum(pairs) == len(queries) * 512
+
+
 @pytest.mark.parametrize("dim", [1, 2, 3, 5])
 def test_morton_codes_interleave_the_bits_of_every_axis(dim, generator):
     points = torch.rand(500, dim, generator=generator)
