@@ -10,8 +10,8 @@ import math
 
 import torch
 
-from .options import OPTION_NAMES, DenoisePlan, _given_noise
-from .passes import AUTO_BIAS_RATIO, _Batch, _corrected, stepped
+from .options import OPTION_NAMES, DenoisePlan, noise_per_cloud
+from .passes import AUTO_BIAS_RATIO, FilterBatch, bias_corrected_as_planned, stepped
 from .selection import (
     NOISE_RADIUS,
     RECORRUPTION_DRAWS,
@@ -39,7 +39,7 @@ AUTO_TOLERANCE = 0.0025
 SHARP_TOLERANCE = 0.0
 
 
-def _auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
+def auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> tuple[torch.Tensor, torch.Tensor]:
     """k="auto": each cloud's size and pass count (B,), chosen from its trials by :func:`_least_within`.
 
     Args:
@@ -76,8 +76,8 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     each size's passes (:meth:`_TrialDraw.errors`).
     """
     with torch.no_grad():
-        crops, crop_lengths, counted = _crops(x, lengths)
-        sigma = _trial_noise(crops, crop_lengths, plan.options.noise)
+        crops, crop_lengths, counted = padded_crops(x, lengths)
+        sigma = trial_noise(crops, crop_lengths, plan.options.noise)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
         widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts), "noise": None})
         draws = [
@@ -99,10 +99,10 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     return sigma, tried
 
 
-def _trial_noise(crops: torch.Tensor, crop_lengths: torch.Tensor, given) -> torch.Tensor:
+def trial_noise(crops: torch.Tensor, crop_lengths: torch.Tensor, given) -> torch.Tensor:
     """Each cloud's noise sigma (B,) for the trials: the given ones, or estimated on its crop (B, C, D)."""
     if given is not None:
-        return _given_noise(given, len(crop_lengths), crops)
+        return noise_per_cloud(given, len(crop_lengths), crops)
     return torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
 
 
@@ -180,7 +180,7 @@ class _TrialDraw:
 
     def __init__(self, first, second, lengths, counted, plan: DenoisePlan) -> None:
         self.first, self.target, self.counted = first, second, counted
-        self.batch = _Batch(first, lengths, plan)
+        self.batch = FilterBatch(first, lengths, plan)
         self.widest = self.batch.neighbourhoods(self.batch.layout.table)
 
     def errors(self, k: int, counts: list[int]) -> torch.Tensor:
@@ -213,12 +213,12 @@ class _TrialDraw:
             second, normals = ahead
             auto = plan.bias_correction == "auto"
             corrected = batch.noise_ratio(current, neighbours) < AUTO_BIAS_RATIO if auto else None
-            current = _corrected(batch, current, second, corrected)
+            current = bias_corrected_as_planned(batch, current, second, corrected)
         points, normals = batch.restore(self.first, current, normals)
         return normal_residual(points, normals, self.target, self.counted)
 
 
-def _crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def padded_crops(x: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Each cloud's crop (:func:`rpca_torch.selection.crop`), padded: points (B, C, D), lengths (B,), counted (B, C)."""
     picked = [crop(x[b, :n]) for b, n in enumerate(lengths.tolist())]
     crop_lengths = torch.as_tensor([len(index) for index, _ in picked], device=x.device)

@@ -12,14 +12,14 @@ from typing import Any
 import torch
 
 from . import _checks
-from .auto import _auto_settings
+from .auto import auto_settings
 from .batching import compute_dtype, lengths_to_mask, to_padded
 from .interop import is_pointclouds
 from .options import DenoisePlan, RPCAResult
-from .passes import AUTO_BIAS_RATIO, _Batch, _corrected, _iterate, _log_decisions
+from .passes import AUTO_BIAS_RATIO, FilterBatch, bias_corrected_as_planned, iterate_passes, log_decisions
 
 
-def _eager_under_compile(function):
+def eager_under_compile(function):
     """``torch.compiler.disable(function)``, made on the first call.
 
     torch.compiler.disable imports torch._dynamo, 2.3 s of this CPU, which every import of the
@@ -39,7 +39,7 @@ def _eager_under_compile(function):
 
 # One opaque call for torch.compile: the validation, the neighbour search and the data-dependent
 # decisions run eagerly (with autograd) while the user's model around the layer compiles.
-@_eager_under_compile
+@eager_under_compile
 def rpca_denoise(
     x: torch.Tensor,
     k: int | str = 16,
@@ -137,7 +137,7 @@ def auto_k(
     batch = _checks.check_batch(batch, x)
     padded, lengths, _ = to_padded(x, lengths, batch)
     _checks.check_finite(padded.detach(), lengths_to_mask(lengths, padded.shape[1]))
-    return _auto_settings(padded.detach().to(compute_dtype(padded.dtype)), lengths, plan)[0]
+    return auto_settings(padded.detach().to(compute_dtype(padded.dtype)), lengths, plan)[0]
 
 
 def _denoise_padded(
@@ -146,25 +146,25 @@ def _denoise_padded(
     """The filter on a validated padded batch x (B, N, D): points and normals (B, N, D).
 
     final: the call's own result: one INFO record per cloud (where INFO is enabled), and with
-    ``sharpness_angle`` the normals re-estimated on the output (:meth:`_Batch.output_normals`).
+    ``sharpness_angle`` the normals re-estimated on the output (:meth:`FilterBatch.output_normals`).
     False for k="auto"'s trial runs, which score with the last pass's normals.
     """
     if x.numel() == 0:
         return x.clone(), torch.zeros_like(x)
-    settings = _auto_settings(x.detach().to(compute_dtype(x.dtype)), lengths, plan) if plan.k_mode == "auto" else None
-    batch = _Batch(x, lengths, plan)
-    state = _iterate(batch, plan, settings, final)
+    settings = auto_settings(x.detach().to(compute_dtype(x.dtype)), lengths, plan) if plan.k_mode == "auto" else None
+    batch = FilterBatch(x, lengths, plan)
+    state = iterate_passes(batch, plan, settings, final)
     corrected = (
         torch.full_like(state.running, bool(plan.bias_correction))
         if plan.bias_correction != "auto"
         else state.ratio < AUTO_BIAS_RATIO
     )
     if state.noise is not None:
-        _log_decisions(batch.cloud_of_row, state, corrected, batch.batch_size)
+        log_decisions(batch.cloud_of_row, state, corrected, batch.batch_size)
     current, normals = state.current, state.normals
     if plan.bias_correction:
         second, normals = batch.filter_pass(current, batch.sized(state.neighbours, state.sizes))
-        current = _corrected(batch, current, second, corrected)
+        current = bias_corrected_as_planned(batch, current, second, corrected)
     if final and plan.sharpness_angle is not None:
         normals = batch.output_normals(current)
     if final and plan.spread:

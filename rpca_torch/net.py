@@ -40,12 +40,12 @@ from torch import nn
 
 from . import _checks
 from .adaptive import cloud_medians
-from .auto import _crops, _trial_noise
+from .auto import padded_crops, trial_noise
 from .batching import compute_dtype, gather_centred, lengths_to_mask, to_padded
-from .functional import _eager_under_compile
+from .functional import eager_under_compile
 from .linalg import smallest_eigenpair, weighted_mean_cov
-from .options import CloudDecision, DenoisePlan, RPCAResult, _checked_noise, _given_noise
-from .passes import _Batch
+from .options import CloudDecision, DenoisePlan, RPCAResult, checked_noise, noise_per_cloud
+from .passes import FilterBatch
 from .selection import normal_residual, recorrupted
 from .stages import robust_weights
 
@@ -125,7 +125,7 @@ class RPCANet(nn.Module):
     ) -> None:
         super().__init__()
         self.k = _checks.check_choice(k, ("auto",), "k") if isinstance(k, str) else _checks.check_int(k, 3, "k")
-        self.noise = _checked_noise(noise, self.k, "auto" if self.k == "auto" else "fixed")
+        self.noise = checked_noise(noise, self.k, "auto" if self.k == "auto" else "fixed")
         self.iterations = _checks.check_int(iterations, 1, "iterations")
         self.hidden = _checks.check_int(hidden, 1, "hidden")
         self.max_dilation = _checks.check_int(max_dilation, 1, "max_dilation")
@@ -167,7 +167,7 @@ class RPCANet(nn.Module):
             sizes = self._chosen_sizes(padded.detach().to(compute_dtype(padded.dtype)), lengths)
         passes = self._denoise_padded(padded, lengths, sizes)
         if _log.isEnabledFor(logging.INFO):
-            noise = passes.noise if self.noise is None else _given_noise(self.noise, len(lengths), passes.noise)
+            noise = passes.noise if self.noise is None else noise_per_cloud(self.noise, len(lengths), passes.noise)
             self._log_decisions(lengths, sizes, noise)
         points, normals = restore(passes.points), restore(passes.normals)
         return RPCAResult(points, normals) if self.return_normals else points
@@ -196,7 +196,7 @@ class RPCANet(nn.Module):
         lengths (B,) real points per cloud; sizes (B,) each cloud's neighbourhood size (None: ``self.k``);
         first_sigma (B,) the first pass's noise estimates, if known (:func:`_unit_noise_levels` of x).
         """
-        work = _Batch(x, lengths, DenoisePlan.validated(k=self.k if sizes is None else int(sizes.max())))
+        work = FilterBatch(x, lengths, DenoisePlan.validated(k=self.k if sizes is None else int(sizes.max())))
         current = work.layout.table  # (B N, 3) in each cloud's unit frame
         rows = work.layout.rows
         normals = torch.zeros_like(current)
@@ -210,7 +210,7 @@ class RPCANet(nn.Module):
             normals = work.on_rows(normals, row_normals)
         return _Passes(*work.restore(x, current, normals), first_sigma * work.layout.scale.view(-1))
 
-    @_eager_under_compile  # torch.compile sees one opaque call, not a graph per size tried
+    @eager_under_compile  # torch.compile sees one opaque call, not a graph per size tried
     def _chosen_sizes(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """k="auto": each cloud's size (B,) of least recorrupted error, for x (B, N, 3) with lengths (B,).
 
@@ -218,8 +218,8 @@ class RPCANet(nn.Module):
         NET_K_RISES times in a row; a cloud too small to filter, or without noise, keeps the first size.
         """
         with torch.no_grad():
-            crops, crop_lengths, counted = _crops(x, lengths)
-            sigma = _trial_noise(crops, crop_lengths, self.noise)
+            crops, crop_lengths, counted = padded_crops(x, lengths)
+            sigma = trial_noise(crops, crop_lengths, self.noise)
             draws = [recorrupted(crops, crop_lengths, sigma, draw) for draw in range(NET_DRAWS)]
             draw_sigmas = [_unit_noise_levels(first, crop_lengths) for first, _ in draws]  # the same for every size
             least = torch.full_like(sigma, torch.inf)
@@ -251,7 +251,7 @@ class RPCANet(nn.Module):
             return sizes
 
     def _neighbourhoods(
-        self, work: _Batch, current: torch.Tensor, sigma: torch.Tensor, sizes: torch.Tensor | None
+        self, work: FilterBatch, current: torch.Tensor, sigma: torch.Tensor, sizes: torch.Tensor | None
     ) -> torch.Tensor:
         """(M, k) neighbours of the filtered rows of ``current`` (B N, 3): every d-th of the k d nearest.
 
@@ -329,7 +329,7 @@ def _shipped_weights() -> dict:
 
 def _unit_noise_levels(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
     """Each cloud's noise estimate (B,) in its unit frame, as a first pass on x (B, N, 3), lengths (B,), sees it."""
-    work = _Batch(x, lengths, DenoisePlan.validated(k=NET_K))
+    work = FilterBatch(x, lengths, DenoisePlan.validated(k=NET_K))
     return work.unit_noise_levels(work.layout.table)
 
 

@@ -155,7 +155,7 @@ class CloudDecision:
     k: the neighbourhood size of the last pass where k="auto" chose it, else None.
     passes: passes of F kept before the bias correction.
     noise: the input's noise sigma, in the input's units: the given ``noise``, else estimated
-        (:meth:`_Batch.noise_levels`: the height differences of tangential neighbour pairs,
+        (:meth:`FilterBatch.noise_levels`: the height differences of tangential neighbour pairs,
         :func:`rpca_torch.selection.noise_sigma`).
     noise_ratio: the noise ratio after the passes, where an "auto" rule estimated it, else None.
     bias_correction: whether the correction was applied.
@@ -225,7 +225,7 @@ class DenoisePlan:
                 f"params.steps needs one step per iteration: iterations={iterations!r}, got {len(params.steps)} steps"
             )
         sharpness_angle = _checked_sharpness(o.sharpness_angle, shift, shrink, params)
-        noise = _checked_noise(o.noise, o.k, k_mode)
+        noise = checked_noise(o.noise, o.k, k_mode)
         chunk_size = _checks.check_int(o.chunk_size, 1, "chunk_size")
         spread = _checks.check_int(o.spread, 0, "spread")
         normalised = replace(
@@ -267,7 +267,7 @@ def _checked_sizes(k, k_candidates, k_criterion) -> tuple[int, str, tuple[int, .
 MAX_WEIGHT_EXPONENT = 4.0
 
 
-def _checked_noise(noise, k, k_mode: str) -> float | tuple[float, ...] | None:
+def checked_noise(noise, k, k_mode: str) -> float | tuple[float, ...] | None:
     """Check a given noise sigma: None, a number > 0 (as a float) or a sequence of them (a tuple), with k="auto"."""
     if noise is None:
         return None
@@ -325,7 +325,7 @@ def _checked_params(params: FilterParams) -> FilterParams:
     )
 
 
-def _given_noise(given: float | tuple[float, ...], batch_size: int, like: torch.Tensor) -> torch.Tensor:
+def noise_per_cloud(given: float | tuple[float, ...], batch_size: int, like: torch.Tensor) -> torch.Tensor:
     """The validated ``noise`` option as one sigma per cloud (B,), in ``like``'s dtype and device."""
     if isinstance(given, tuple) and len(given) != batch_size:
         raise ValueError(f"noise gives {len(given)} sigmas for a batch of {batch_size} clouds: give one per cloud")

@@ -1,6 +1,6 @@
 """The filter's passes over a padded batch.
 
-One pass F (:func:`rpca_pass`, the sharp variant's too), the layout of a batch's rows (:class:`_Batch`),
+One pass F (:func:`rpca_pass`, the sharp variant's too), the layout of a batch's rows (:class:`FilterBatch`),
 the iterations and the bias correction.
 """
 
@@ -27,7 +27,7 @@ from .adaptive import (
 from .batching import cloud_frame, compute_dtype, gather_centred, gather_rows, lengths_to_mask
 from .linalg import resolve_eigen_solver, smallest_eigenpair, weighted_mean_cov
 from .neighbors import knn_padded, spatial_order
-from .options import DEFAULT_CHUNK_SIZE, PAPER_PARAMS, CloudDecision, DenoisePlan, FilterParams, _given_noise
+from .options import DEFAULT_CHUNK_SIZE, PAPER_PARAMS, CloudDecision, DenoisePlan, FilterParams, noise_per_cloud
 from .selection import noise_sigma
 from .stages import (
     Strength,
@@ -327,7 +327,7 @@ def _search(current: torch.Tensor, layout: _Layout, width: int, backend: str) ->
         return idx if layout.rows.numel() == batch_size * num_points else idx[layout.rows]
 
 
-class _Batch:
+class FilterBatch:
     """A validated padded batch and the operations the passes need on its rows.
 
     A validated padded batch (B, N, D) laid out for the filter (:class:`_Layout`), with the
@@ -360,7 +360,7 @@ class _Batch:
     def noise_levels(self, current: torch.Tensor) -> torch.Tensor:
         """Each cloud's noise sigma (B,), in the input's units: the given ``noise``, else estimated."""
         if self.plan.options.noise is not None:
-            return _given_noise(self.plan.options.noise, self.batch_size, current)
+            return noise_per_cloud(self.plan.options.noise, self.batch_size, current)
         return self.unit_noise_levels(current) * self.layout.scale.view(-1)
 
     def unit_noise_levels(self, current: torch.Tensor) -> torch.Tensor:
@@ -487,8 +487,8 @@ class _PassState:
     noise: torch.Tensor | None = None  # (B,) the input's noise sigma, estimated only for the INFO log
 
 
-def _corrected(
-    batch: _Batch, current: torch.Tensor, second: torch.Tensor, corrected: torch.Tensor | None
+def bias_corrected_as_planned(
+    batch: FilterBatch, current: torch.Tensor, second: torch.Tensor, corrected: torch.Tensor | None
 ) -> torch.Tensor:
     """The bootstrap correction of the passes' points ``current`` (B N, D) by their next pass ``second``.
 
@@ -521,7 +521,7 @@ def bias_corrected(current: torch.Tensor, second: torch.Tensor, bias: Strength) 
     return current + bias * (current - second)
 
 
-def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool) -> _PassState:
+def iterate_passes(batch: FilterBatch, plan: DenoisePlan, settings: tuple | None, log: bool) -> _PassState:
     """Run the passes before the bias correction.
 
     The passes before the bias correction: plan.iterations of them; with k="auto" each cloud's own
@@ -577,7 +577,7 @@ def _iterate(batch: _Batch, plan: DenoisePlan, settings: tuple | None, log: bool
     return state
 
 
-def _ratio_stop(batch: _Batch, state: _PassState, last: _PassState, t: int) -> bool:
+def _ratio_stop(batch: FilterBatch, state: _PassState, last: _PassState, t: int) -> bool:
     """Stop the clouds that are done or have stalled (iterations="auto", an integer k).
 
     iterations="auto" with an integer k, after pass t: a cloud is done when its noise ratio fell
@@ -616,7 +616,7 @@ def _prefix_eigenvalues(
     )
 
 
-def _log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
+def log_decisions(cloud_of_row: torch.Tensor, state: _PassState, corrected: torch.Tensor, batch_size: int) -> None:
     """One INFO record per filtered cloud, carrying its :class:`CloudDecision`.
 
     cloud_of_row and corrected are per filtered row (M,), a cloud's rows sharing the state's per-row values.

@@ -91,7 +91,7 @@ def _tiled_passes(
 ):
     """Run the passes and the bias correction tile by tile.
 
-    The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``_iterate``
+    The passes and the bias correction of :func:`rpca_torch.rpca_denoise` (its ``iterate_passes``
     with a fixed k and iteration count) on the cloud work (N, D) in its unit frame (centre (1, D),
     scale (1, 1)), Z-ordered, tile by tile: the filtered table, the last pass's normals and the
     Z-order (N,). Only the arrays still needed are kept while a pass runs: at 10^7 points each
