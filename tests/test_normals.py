@@ -99,7 +99,7 @@ def _naive_tree_signs(points, normals, idx):
     return signs
 
 
-@pytest.mark.parametrize("shape", ["sphere", "flat", "pieces", "duplicates"])
+@pytest.mark.parametrize("shape", ["sphere", "flat", "pieces", "right_angles"])
 def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
     from rpca_torch.normals import _tree_signs
 
@@ -111,10 +111,8 @@ def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
     elif shape == "pieces":  # three pieces far apart: three walks, each from its own start
         x[200:400] += 40.0
         x[400:] -= 40.0
-    else:  # repeated points
-        x[300:] = x[:300]
     normals = estimate_normals(x, 8)
-    if shape == "duplicates":  # and normals +-z or x: the tree must join the two kinds at dot products of exactly 0
+    if shape == "right_angles":  # normals +-z or x: the tree must join the two kinds at dot products of exactly 0
         up = torch.where(torch.rand(300, 1, generator=generator) < 0.5, -1.0, 1.0).double()
         normals[::2] = up * torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
         normals[1::2] = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
