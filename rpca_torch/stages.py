@@ -18,6 +18,19 @@ Strength = float | torch.Tensor  # a float, or a 0-dim tensor when learned
 WEIGHT_FLOOR = 1e-3
 
 
+def vector_length(v: torch.Tensor) -> torch.Tensor:
+    """|v| (...,) of vectors v (..., D), with a zero gradient where v = 0, as torch.linalg.vector_norm.
+
+    Summed component by component: on a CPU a reduction over a last axis of 2 or 3 is a slow strided one.
+    """
+    coords = v.unbind(-1)
+    squared = coords[0] * coords[0]
+    for x in coords[1:]:
+        squared = squared + x * x
+    nonzero = squared > 0
+    return torch.where(nonzero, torch.where(nonzero, squared, 1.0).sqrt(), 0.0)  # no 0 / 0 in sqrt's backward at 0
+
+
 def robust_weights(
     centred: torch.Tensor, mask: torch.Tensor | None, weighting: str, exponent: Strength = 1.0
 ) -> torch.Tensor:
@@ -43,7 +56,7 @@ def robust_weights(
     count = centred.shape[-2] if maskf is None else maskf.sum(-1, keepdim=True)
     if weighting == "uniform":
         return centred.new_full(centred.shape[:-1], 1.0 / count) if maskf is None else maskf / count
-    dist = torch.linalg.vector_norm(centred, dim=-1)
+    dist = vector_length(centred)
     if maskf is not None:
         dist = dist * maskf
     floor = WEIGHT_FLOOR * dist.sum(-1, keepdim=True) / count
