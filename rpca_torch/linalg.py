@@ -46,7 +46,7 @@ def weighted_mean_cov(points: torch.Tensor, weights: torch.Tensor) -> tuple[torc
 def resolve_eigen_solver(solver: str, dim: int) -> str:
     """The solver ``solver`` names for D x D matrices.
 
-    ``"auto"`` means the closed form for 3 x 3 matrices (3.3x faster than eigh on CPU, the whole filter 1.4x:
+    ``"auto"`` means the closed form for 3 x 3 matrices (4.3x faster than eigh on CPU, the whole filter 1.4x:
     docs/choices.md), eigh otherwise.
     """
     if solver == "auto":
