@@ -1,8 +1,9 @@
 import pytest
 import torch
 
+from rpca_torch.batching import gather_centred
 from rpca_torch.linalg import weighted_mean_cov
-from rpca_torch.stages import WEIGHT_FLOOR, feature_shift, robust_weights, shrink_back
+from rpca_torch.stages import WEIGHT_FLOOR, feature_shift, robust_weights, shrink_back, vector_length
 
 
 def test_weighted_mean_cov_matches_explicit_sum(generator):
@@ -25,6 +26,34 @@ def test_covariance_is_accurate_far_from_the_origin_in_float32(generator):
     # centring on the weighted mean keeps float32 near its own precision; E[xx^T] - mu mu^T would
     # lose everything here (1e6 cancelling down to 1e-4)
     assert (cov32.double() - cov64).abs().max() < 1e-3 * cov64.abs().max()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_vector_length_is_vector_norm_with_a_zero_gradient_at_zero(generator, dtype):
+    v = torch.randn(1000, 3, generator=generator, dtype=dtype) * torch.logspace(-15, 15, 1000, dtype=dtype)[:, None]
+    v[:3] = 0.0
+    torch.testing.assert_close(
+        vector_length(v), torch.linalg.vector_norm(v, dim=-1), rtol=4 * torch.finfo(dtype).eps, atol=0
+    )
+    ours, theirs = v.clone().requires_grad_(), v.clone().requires_grad_()
+    vector_length(ours).sum().backward()
+    torch.linalg.vector_norm(theirs, dim=-1).sum().backward()
+    assert torch.equal(ours.grad[:3], torch.zeros(3, 3, dtype=dtype))
+    torch.testing.assert_close(ours.grad, theirs.grad)
+
+
+@pytest.mark.parametrize("complete", [True, False])
+def test_gathered_coordinates_are_contiguous_and_centred(generator, complete):
+    points = torch.randn(50, 3, generator=generator)
+    neighbours = torch.randint(0, 50, (20, 6), generator=generator)
+    if not complete:
+        neighbours[:, 4:] = -1
+    mask, gathered, mean, centred = gather_centred(points, neighbours, complete)
+    real = torch.ones_like(neighbours, dtype=torch.bool) if complete else neighbours >= 0
+    expected_mean = (points[neighbours.clamp(min=0)] * real[..., None]).sum(1) / real.sum(1, keepdim=True)
+    torch.testing.assert_close(mean, expected_mean)
+    torch.testing.assert_close(centred, (points[neighbours.clamp(min=0)] - expected_mean[:, None]) * real[..., None])
+    assert all(centred[..., d].is_contiguous() for d in range(3))  # the statistics' fast path
 
 
 class TestRobustWeights:
