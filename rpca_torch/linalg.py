@@ -61,7 +61,7 @@ Sym3 = tuple[torch.Tensor, ...]  # symmetric 3 x 3 matrices as their entries (a0
 
 
 def _upper(cov: torch.Tensor) -> Sym3:
-    """The six distinct entries of symmetric matrices cov (..., 3, 3), each contiguous (6x faster arithmetic)."""
+    """The six distinct entries of symmetric matrices cov (..., 3, 3), each copied contiguous: no strided arithmetic."""
     return tuple(cov[..., i, j].contiguous() for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
 
 
