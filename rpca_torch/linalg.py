@@ -72,6 +72,21 @@ def _dot(a: Vec, b: Vec) -> torch.Tensor:
     return total
 
 
+def vector_length(v: torch.Tensor) -> torch.Tensor:
+    """|v| (...,) of vectors v (..., D), with a zero gradient where v = 0, as torch.linalg.vector_norm.
+
+    Summed component by component: on a CPU a reduction over a last axis of 2 or 3 is a slow strided
+    one. |v| = s r with s = |v|^2 and r = 1 / sqrt(max(s, tiny)): exactly 0 at v = 0, within 2 ulp of
+    sqrt(s) for s >= tiny. The gradient flows through s alone, as d|v| = r ds / 2: finite at v = 0,
+    where sqrt's backward is 0 / 0, and without torch.where, which on a CPU costs 20 multiplications
+    at this size. First order only, like the eigen solve's backward.
+    """
+    coords = v.unbind(-1)
+    squared = _dot(coords, coords)
+    length = squared * squared.detach().clamp_min(torch.finfo(v.dtype).tiny).rsqrt()
+    return 0.5 * length + 0.5 * length.detach()  # the value s r exactly; the gradient half of s r's
+
+
 def _cross(a: Vec, b: Vec) -> Vec:
     return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 

@@ -2,8 +2,8 @@ import pytest
 import torch
 
 from rpca_torch.batching import gather_centred
-from rpca_torch.linalg import weighted_mean_cov
-from rpca_torch.stages import WEIGHT_FLOOR, feature_shift, robust_weights, shrink_back, vector_length
+from rpca_torch.linalg import vector_length, weighted_mean_cov
+from rpca_torch.stages import WEIGHT_FLOOR, feature_shift, robust_weights, shrink_back
 
 
 def test_weighted_mean_cov_matches_explicit_sum(generator):
