@@ -78,8 +78,10 @@ def vector_length(v: torch.Tensor) -> torch.Tensor:
     Summed component by component: on a CPU a reduction over a last axis of 2 or 3 is a slow strided
     one. |v| = s r with s = |v|^2 and r = 1 / sqrt(max(s, tiny)): exactly 0 at v = 0, within 2 ulp of
     sqrt(s) for s >= tiny. The gradient flows through s alone, as d|v| = r ds / 2: finite at v = 0,
-    where sqrt's backward is 0 / 0, and without torch.where, which on a CPU costs 20 multiplications
-    at this size. First order only, like the eigen solve's backward.
+    where sqrt's backward is 0 / 0, and without torch.where, which on a CPU costs about 20
+    multiplications on a million values. First order only: a second derivative would treat r as a
+    constant and be wrong. Every caller's graph also runs through the eigen solve, whose backward
+    refuses second order outright (:class:`_SmallestEigenpair`).
     """
     coords = v.unbind(-1)
     squared = _dot(coords, coords)
