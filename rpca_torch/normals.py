@@ -17,7 +17,7 @@ from .batching import to_padded
 from .functional import rpca_denoise
 from .neighbors import knn
 
-ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst")
+ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst", "spectral")
 # "mst" propagates the signs of smoother normals, from this many times k neighbours, and gives each
 # normal the sign that agrees with its guide. Measured on the shared meshes at 1 % noise, 10K / 50K
 # points, outward fractions with the guide against without: cow 0.943 / 0.932 against 0.928 / 0.915,
@@ -29,6 +29,15 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst")
 # samplings: 5 meshes, 10K / 50K, 3 seeds) adding lambda max(|n_i . e|, |n_j . e|), e the unit edge, lambda 0.5
 # or 1, to the weights, on the noisy or the paper-filtered positions: mean 0.980 -> 0.981-0.982, cow 50K 0.932 -> 0.919.
 MST_GUIDE_SCALE = 2
+# "spectral" solves each piece of the kNN graph of at least SPECTRAL_MIN_POINTS points (smaller ones keep the tree's
+# signs) by LOBPCG from the tree's signs, to this residual tolerance or this many iterations; a piece keeps the
+# tree's signs unless the eigenvector's agree more (_synchronised_signs). Measured against "mst" on the shared meshes
+# at 1 % noise, 10K / 50K points, 3 samplings each (30 clouds; a one-off script): outward fraction mean 0.977 ->
+# 0.983, least 0.921 (cow 50K) -> 0.942 (cow 10K, unchanged there), higher on 13 clouds, lower on 2 (by 0.0011 and
+# 0.0001); bunny 10K 0.961 / 0.963 -> 0.989 / 0.990 on two samplings.
+SPECTRAL_MIN_POINTS = 32
+SPECTRAL_TOLERANCE = 1e-5
+SPECTRAL_ITERATIONS = 200
 
 
 def estimate_normals(
@@ -57,7 +66,10 @@ def estimate_normals(
             largest first coordinate, which is turned outward (Hoppe et al. 1992, Open3D's
             ``orient_normals_consistent_tangent_plane``), on the smoother normals of
             MST_GUIDE_SCALE * k neighbours, whose signs each normal then follows; on a closed
-            surface that is outward.
+            surface that is outward. "spectral": "mst"'s signs, then made to agree over every
+            edge of the graph at once, not only the tree's (:func:`_synchronised_signs`): one
+            wrong tree edge no longer flips all below it. Fewer normals inward than "mst" on
+            the shared meshes (docs/normals.md), for about twice its time.
         robust: the paper's 1/d weights; False: plain PCA.
         viewpoint: (D,) the point normals face with orient="viewpoint" (None: the origin).
         knn_backend: as in :func:`rpca_torch.knn`.
@@ -95,7 +107,7 @@ def estimate_normals(
     if orient == "disambiguate":
         return restore(_disambiguated(padded.detach(), padded_normals, lengths, k, knn_backend))
     guide = estimate_normals(padded.detach(), MST_GUIDE_SCALE * k, lengths, robust=robust, knn_backend=knn_backend)
-    guide = _propagated(padded.detach(), guide, lengths, k, knn_backend)
+    guide = _propagated(padded.detach(), guide, lengths, k, knn_backend, spectral=orient == "spectral")
     agree = (padded_normals.detach() * guide).sum(-1, keepdim=True) >= 0
     return restore(torch.where(agree, padded_normals, -padded_normals))
 
@@ -128,7 +140,7 @@ def _disambiguated(
 
 
 def _propagated(
-    x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str
+    x: torch.Tensor, normals: torch.Tensor, lengths: torch.Tensor, k: int, knn_backend: str, spectral: bool = False
 ) -> torch.Tensor:
     """Consistent signs per cloud: a minimum spanning tree of the kNN graph, weights 1 - |n_i . n_j|.
 
@@ -142,6 +154,7 @@ def _propagated(
         lengths: (B,) real points of each cloud.
         k: neighbours of each point in the graph, the point itself included.
         knn_backend: as in :func:`rpca_torch.knn`.
+        spectral: the tree's signs then synchronised over the whole graph (:func:`_synchronised_signs`).
 
     Returns:
         normals (B, N, D), each multiplied by its sign.
@@ -151,8 +164,29 @@ def _propagated(
     signs = torch.ones(x.shape[:2], dtype=torch.float64)
     for b, length in enumerate(lengths.tolist()):
         if length >= 2:
-            signs[b, :length] = _tree_signs(points[b, :length], unit[b, :length], idx[b, :length])
+            cloud = points[b, :length], unit[b, :length], idx[b, :length]
+            signs[b, :length] = _tree_signs(*cloud)
+            if spectral:
+                signs[b, :length] = _synchronised_signs(*cloud, signs[b, :length])
     return normals * signs.to(normals)[..., None]
+
+
+def _edges(idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The kNN graph's edges, each once whichever end found the other: (E,) rows < (E,) cols, from idx (L, k)."""
+    length = len(idx)
+    rows = torch.arange(length).repeat_interleave(idx.shape[-1])
+    cols = idx.reshape(-1)
+    keep = (cols >= 0) & (cols != rows)
+    pairs = torch.unique(torch.minimum(rows, cols)[keep] * length + torch.maximum(rows, cols)[keep])
+    return pairs // length, pairs % length
+
+
+def _starts(points: torch.Tensor, component: torch.Tensor, count: int) -> torch.Tensor:
+    """Each piece's start (count,): its point of largest first coordinate, the first such, of points (L, D)."""
+    first = points[:, 0]
+    top = torch.full((count,), -torch.inf, dtype=first.dtype).scatter_reduce(0, component, first, "amax")
+    index = torch.where(first == top[component], torch.arange(len(points)), len(points))
+    return torch.full((count,), len(points)).scatter_reduce(0, component, index, "amin")
 
 
 def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -167,24 +201,14 @@ def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) 
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
     length = len(points)
-    rows = torch.arange(length).repeat_interleave(idx.shape[-1])
-    cols = idx.reshape(-1)
-    keep = (cols >= 0) & (cols != rows)
-    # each edge once, whichever end found the other
-    pairs = torch.unique(torch.minimum(rows, cols)[keep] * length + torch.maximum(rows, cols)[keep])
-    rows, cols = pairs // length, pairs % length
+    rows, cols = _edges(idx)
     distance = (points[rows] - points[cols]).norm(dim=1)
     agreement = (normals[rows] * normals[cols]).sum(1)
     weight = 1.0 - agreement.abs() + 1e-3 * distance / distance.max().clamp_min(1e-300) + 1e-12
     graph = coo_matrix((weight.numpy(), (rows.numpy(), cols.numpy())), shape=(length, length))
     tree = minimum_spanning_tree(graph).tocoo()
     count, component = connected_components(tree, directed=False)
-    component = torch.from_numpy(component).long()
-    # each piece's start: its point of largest first coordinate, the first such
-    first = points[:, 0]
-    top = torch.full((count,), -torch.inf, dtype=first.dtype).scatter_reduce(0, component, first, "amax")
-    index = torch.where(first == top[component], torch.arange(length), length)
-    starts = torch.full((count,), length).scatter_reduce(0, component, index, "amin")
+    starts = _starts(points, torch.from_numpy(component).long(), count)
     # the forest and the virtual root (node L) joined to every start, walked from the root
     tree_rows = np.concatenate([tree.row, starts.numpy()])
     tree_cols = np.concatenate([tree.col, np.full(count, length)])
@@ -202,3 +226,63 @@ def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) 
         sign = torch.where(done, sign, sign * sign[above])
         done, above = done | done[above], above[above]
     return sign
+
+
+def _synchronised_signs(
+    points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor, signs: torch.Tensor
+) -> torch.Tensor:
+    """The signs (L,) of one cloud made to agree over its whole kNN graph, from the tree's signs (L,).
+
+    Args:
+        points: (L, D) the cloud.
+        normals: (L, D) its unit normals.
+        idx: (L, k) its neighbours.
+        signs: (L,) :func:`_tree_signs`' signs.
+
+    Z2 synchronisation (Singer, "Angular synchronization by eigenvectors and semidefinite programming",
+    2011): the signs s that maximise the agreement E(s) = sum over the graph's edges of s_i s_j n_i . n_j
+    are approximated by those of the leading eigenvector of D^-1/2 A D^-1/2, where A_ij = n_i . n_j on the
+    edges and D holds the sums of |A_ij|. The tree follows one path to each node, so one wrong edge of
+    it flips everything below; the eigenvector weighs every edge, and a flipped piece disagrees with all
+    the edges into it. LOBPCG starts from the tree's signs (scaled by D^1/2, the eigenvector of a graph
+    whose normals all agree). Each piece of the graph of SPECTRAL_MIN_POINTS points or more is solved on
+    its own and keeps the tree's signs where the eigenvector's agree less (E no larger), so E never
+    falls; its start keeps its sign, so the outward rule of the tree holds.
+    """
+    import warnings
+
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse.linalg import lobpcg
+
+    length = len(points)
+    rows, cols = _edges(idx)
+    agreement = (normals[rows] * normals[cols]).sum(1)
+    ends = torch.cat([rows, cols]).numpy(), torch.cat([cols, rows]).numpy()
+    graph = coo_matrix((torch.cat([agreement, agreement]).numpy(), ends), shape=(length, length)).tocsr()
+    count, component = connected_components(graph, directed=False)
+    starts = _starts(points, torch.from_numpy(component).long(), count)
+    out = signs.clone()
+    for piece in range(count):
+        members = (component == piece).nonzero()[0]
+        if len(members) < SPECTRAL_MIN_POINTS:
+            continue
+        local = graph[members][:, members] if count > 1 else graph
+        # D^1/2, floored where a node's every agreement is exactly 0 (its row and column then stay 0)
+        scale = np.sqrt(np.asarray(abs(local).sum(1)).ravel()).clip(min=np.finfo(np.float64).tiny)
+        tree = signs[members].numpy()
+        with warnings.catch_warnings():  # unconverged, it still gives signs, and E decides below
+            warnings.simplefilter("ignore", UserWarning)
+            vector = lobpcg(
+                local.multiply(1 / scale[:, None]).multiply(1 / scale[None]).tocsr(),
+                (tree * scale)[:, None],
+                largest=True,
+                tol=SPECTRAL_TOLERANCE,
+                maxiter=SPECTRAL_ITERATIONS,
+            )[1][:, 0]
+        start = int((members == int(starts[piece])).nonzero()[0][0])
+        vector = vector if vector[start] * tree[start] >= 0 else -vector  # the start keeps its sign
+        synced = np.where(vector > 0, 1.0, np.where(vector < 0, -1.0, tree))
+        if synced @ (local @ synced) > tree @ (local @ tree):
+            out[members] = torch.from_numpy(synced)
+    return out

@@ -15,7 +15,7 @@ def test_are_the_first_pass_normals_of_the_filter(generator):
     np.testing.assert_array_equal(estimate_normals(x, 12, robust=False), plain)
 
 
-@pytest.mark.parametrize("orient", [None, "viewpoint", "disambiguate", "mst"])
+@pytest.mark.parametrize("orient", [None, "viewpoint", "disambiguate", "mst", "spectral"])
 def test_layouts_agree_with_each_cloud_alone(generator, orient):
     clouds = [noisy_sphere(n, generator, dtype=torch.float32) for n in (300, 200)]
     alone = [estimate_normals(c, 10, orient=orient) for c in clouds]
@@ -51,24 +51,67 @@ def test_disambiguate_follows_the_majority_of_neighbours(generator):
         assert ahead >= 5
 
 
-def test_mst_orients_a_closed_surface_outward(generator):
+@pytest.mark.parametrize("orient", ["mst", "spectral"])
+def test_consistent_orientations_turn_a_closed_surface_outward(generator, orient):
     x = noisy_sphere(3000, generator, dtype=torch.float32)
-    n = estimate_normals(x, 16, orient="mst")
+    n = estimate_normals(x, 16, orient=orient)
     assert ((n * x).sum(-1) > 0).double().mean() >= 0.999
 
 
-def test_mst_on_a_real_mesh():
-    """spot at 10K Poisson-disk points, 1 % noise: at least 99 % outward (measured 0.9997)."""
+def _outward_on_mesh(name: str, seed: int, orient: str) -> float:
+    """The outward fraction of estimate_normals(orient=...) on 10K Poisson-disk points of a shared mesh, 1 % noise."""
     require_module("point_cloud_utils")
     from rpca_torch.data.mesh import load_mesh, normalise_mesh, sample_mesh
 
-    mesh = normalise_mesh(load_mesh(data_path("meshes", "spot.obj")))
-    clean, true_normals = sample_mesh(mesh, 10_000, method="poisson", seed=0)
-    noisy = (
-        clean + 0.01 * torch.randn(clean.shape, generator=torch.Generator().manual_seed(1), dtype=clean.dtype)
-    ).float()
-    n = estimate_normals(noisy, 16, orient="mst")
-    assert ((n.double() * true_normals).sum(-1) > 0).double().mean() >= 0.99
+    mesh = normalise_mesh(load_mesh(data_path("meshes", name)))
+    clean, true_normals = sample_mesh(mesh, 10_000, method="poisson", seed=seed)
+    noise = torch.randn(clean.shape, generator=torch.Generator().manual_seed(seed or 1), dtype=clean.dtype)
+    n = estimate_normals((clean + 0.01 * noise).float(), 16, orient=orient)
+    return float(((n.double() * true_normals).sum(-1) > 0).double().mean())
+
+
+@pytest.mark.parametrize("orient", ["mst", "spectral"])
+def test_consistent_orientations_on_a_real_mesh(orient):
+    """spot at 10K Poisson-disk points, 1 % noise: at least 99 % outward (measured 0.9997 for both)."""
+    assert _outward_on_mesh("spot.obj", 0, orient) >= 0.99
+
+
+def test_spectral_repairs_the_piece_a_wrong_tree_edge_flips():
+    """The bunny's sampling 2 at 10K points, 1 % noise: the tree's signs leave 3.9 % of the normals inward
+    (measured 0.9610 outward), the synchronised ones 1.1 % (0.9891)."""
+    assert _outward_on_mesh("stanford-bunny.obj", 2, "spectral") >= 0.985
+
+
+def _sphere_and_cap(generator, offset: float = 0.0):
+    """600 unit-sphere points (moved by offset along x), their outward normals, signs with a cap (z > 0.5) flipped."""
+    x = torch.randn(600, 3, generator=generator, dtype=torch.float64)
+    x = x / x.norm(dim=-1, keepdim=True)
+    return x + torch.tensor([offset, 0.0, 0.0], dtype=torch.float64), x, torch.where(x[:, 2] > 0.5, -1.0, 1.0)
+
+
+def test_synchronisation_unflips_a_cap_in_each_piece_and_keeps_each_start(generator):
+    from rpca_torch.normals import _synchronised_signs
+
+    (a, normals_a, signs_a), (b, normals_b, signs_b) = _sphere_and_cap(generator), _sphere_and_cap(generator, 40.0)
+    points, normals = torch.cat([a, b]), torch.cat([normals_a, normals_b])
+    signs = torch.cat([signs_a, -signs_b])  # the second piece's start (largest x, z near 0) at -1
+    out = _synchronised_signs(points, normals, knn(points, 10), signs)
+    np.testing.assert_array_equal(out[:600].numpy(), np.ones(600))
+    np.testing.assert_array_equal(out[600:].numpy(), -np.ones(600))
+
+
+def test_synchronisation_keeps_signs_it_cannot_improve(generator):
+    """Signs that already agree on every edge stay; so do those of a piece below SPECTRAL_MIN_POINTS points."""
+    from rpca_torch.normals import SPECTRAL_MIN_POINTS, _synchronised_signs
+
+    x, normals, cap = _sphere_and_cap(generator)
+    idx = knn(x, 10)
+    agreeing = torch.ones(600, dtype=torch.float64)
+    assert torch.equal(_synchronised_signs(x, normals, idx, agreeing), agreeing)
+    few = SPECTRAL_MIN_POINTS - 1
+    small = torch.cat([x[:few], x[:few] + 40.0])
+    signs = torch.cat([cap[:few], cap[:few]])
+    assert torch.equal(_synchronised_signs(small, normals[:few].repeat(2, 1), knn(small, 10), signs), signs)
 
 
 def _naive_tree_signs(points, normals, idx):
@@ -121,9 +164,10 @@ def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
     np.testing.assert_array_equal(_tree_signs(x, normals, idx).numpy(), expected)
 
 
-def test_normals_are_differentiable(generator):
+@pytest.mark.parametrize("orient", ["mst", "spectral"])
+def test_normals_are_differentiable(generator, orient):
     x = noisy_sphere(200, generator, dtype=torch.float32).double().requires_grad_()
-    n = estimate_normals(x, 8, orient="mst")
+    n = estimate_normals(x, 8, orient=orient)
     (grad,) = torch.autograd.grad((n[:, 2] ** 2).sum(), x)
     assert torch.isfinite(grad).all() and grad.abs().sum() > 0
 
