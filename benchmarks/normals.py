@@ -143,11 +143,19 @@ def main() -> None:
             + " | ".join(f"{max(r[m][3], 1 - r[m][3]):.4f} ({r[m][3]:.4f}), {r[m][2]:.2f} s" for m in orienters)
             + f" | {r['limits'][0]:.4f} | {r['limits'][1]:.4f} |"
         )
-    lines += ["", "Outward fraction over the rows: mean, and the least (its row):", ""]
+    lines += [
+        "",
+        "Over the rows: the mean consistent fraction, the mean outward fraction, and the least outward (its row):",
+        "",
+    ]
     for m in orienters:
         worst = min(rows, key=lambda r, m=m: r[m][3])
+        consistent = statistics.mean(max(r[m][3], 1 - r[m][3]) for r in rows)
         mean = statistics.mean(r[m][3] for r in rows)
-        lines.append(f"- {m}: mean {mean:.4f}, least {worst[m][3]:.4f} ({worst['mesh']}, {worst['points']:,} points)")
+        lines.append(
+            f"- {m}: consistent {consistent:.4f}, outward {mean:.4f}, "
+            f"least outward {worst[m][3]:.4f} ({worst['mesh']}, {worst['points']:,} points)"
+        )
     bound = statistics.mean(r["limits"][1] for r in rows)
     lines.append(f"- bound: mean {bound:.4f}")
     args.output.write_text("\n".join(lines) + "\n")

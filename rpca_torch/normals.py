@@ -28,13 +28,20 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst", "spectral")
 # 0.935 -> 0.954 at 10K, 0.948 -> 0.951 at 50K, the other meshes within 0.001, for 1-26 s per cloud. Nor (30
 # samplings: 5 meshes, 10K / 50K, 3 seeds) adding lambda max(|n_i . e|, |n_j . e|), e the unit edge, lambda 0.5
 # or 1, to the weights, on the noisy or the paper-filtered positions: mean 0.980 -> 0.981-0.982, cow 50K 0.932 -> 0.919.
+# Nor König and Gumhold's reflected relation n_i . n_j - 2 (n_i . e)(n_j . e) (2009; it flips across a thin part):
+# the noise's share of e flips same-side pairs, mean over 10 clouds 0.977 -> 0.61, 0.73 with e from the filtered
+# points, 0.94 when used only where both heights exceed 3-4 sigma^ (cow 10K 0.94 -> 0.55); nor building the graph and
+# the guides on the paper-filtered points (mean 0.977 -> 0.980, fandisk 50K 0.58 in a one-pass variant).
 MST_GUIDE_SCALE = 2
 # "spectral" solves each piece of the kNN graph of at least SPECTRAL_MIN_POINTS points (smaller ones keep the tree's
 # signs) by LOBPCG from the tree's signs, to this residual tolerance or this many iterations; a piece keeps the
 # tree's signs unless the eigenvector's agree more (_synchronised_signs). Measured against "mst" on the shared meshes
 # at 1 % noise, 10K / 50K points, 3 samplings each (30 clouds; a one-off script): outward fraction mean 0.977 ->
 # 0.983, least 0.921 (cow 50K) -> 0.942 (cow 10K, unchanged there), higher on 13 clouds, lower on 2 (by 0.0011 and
-# 0.0001); bunny 10K 0.961 / 0.963 -> 0.989 / 0.990 on two samplings.
+# 0.0001); bunny 10K 0.961 / 0.963 -> 0.989 / 0.990 on two samplings. On the same clouds, a looser solve (1e-4, 100
+# iterations) gave mean 0.981 and least 0.921, a stricter one (1e-6, 500) 0.984 and 0.947 for 1.4x the time, and
+# weighting each agreement by exp(-(h / (c sigma^))^2), h the larger height of the edge over either end's plane
+# (less weight across a thin part), 0.984 at c = 2 and 3, 0.983 at 4, least 0.942: not kept.
 SPECTRAL_MIN_POINTS = 32
 SPECTRAL_TOLERANCE = 1e-5
 SPECTRAL_ITERATIONS = 200
