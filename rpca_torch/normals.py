@@ -30,7 +30,7 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst", "spectral")
 # or 1, to the weights, on the noisy or the paper-filtered positions: mean 0.980 -> 0.981-0.982, cow 50K 0.932 -> 0.919.
 # Nor König and Gumhold's reflected relation n_i . n_j - 2 (n_i . e)(n_j . e) (2009; it flips across a thin part):
 # the noise's share of e flips same-side pairs, mean over 10 clouds 0.977 -> 0.61, 0.73 with e from the filtered
-# points, 0.94 when used only where both heights exceed 3-4 sigma^ (cow 10K 0.94 -> 0.55); nor building the graph and
+# points, 0.93-0.94 when used only where both heights exceed 3-4 sigma^ (cow 10K 0.94 -> 0.55); nor building the graph and
 # the guides on the paper-filtered points (mean 0.977 -> 0.980, fandisk 50K 0.58 in a one-pass variant).
 MST_GUIDE_SCALE = 2
 # "spectral" solves each piece of the kNN graph of at least SPECTRAL_MIN_POINTS points (smaller ones keep the tree's
