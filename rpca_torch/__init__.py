@@ -4,7 +4,7 @@ from .functional import auto_k, rpca_denoise
 from .module import RPCADenoiser
 from .neighbors import knn, knn_points
 from .net import RPCANet
-from .normals import estimate_normals
+from .normals import estimate_normals, orient_normals
 from .options import OPTION_NAMES, CloudDecision, DenoiseOptions, FilterParams, RPCAResult
 from .outliers import outlier_scores, remove_outliers
 from .survey import denoise_tiles
@@ -24,6 +24,7 @@ __all__ = [
     "estimate_normals",
     "knn",
     "knn_points",
+    "orient_normals",
     "outlier_scores",
     "remove_outliers",
     "rpca_denoise",

@@ -17,7 +17,7 @@ from .batching import to_padded
 from .functional import rpca_denoise
 from .neighbors import knn
 
-ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst", "spectral")
+ORIENTATIONS = ("viewpoint", "disambiguate", "mst", "spectral")
 # "mst" propagates the signs of smoother normals, from this many times k neighbours, and gives each
 # normal the sign that agrees with its guide. Measured on the shared meshes at 1 % noise, 10K / 50K
 # points, outward fractions with the guide against without: cow 0.943 / 0.932 against 0.928 / 0.915,
@@ -30,8 +30,8 @@ ORIENTATIONS = (None, "viewpoint", "disambiguate", "mst", "spectral")
 # or 1, to the weights, on the noisy or the paper-filtered positions: mean 0.980 -> 0.981-0.982, cow 50K 0.932 -> 0.919.
 # Nor König and Gumhold's reflected relation n_i . n_j - 2 (n_i . e)(n_j . e) (2009; it flips across a thin part):
 # the noise's share of e flips same-side pairs, mean over 10 clouds 0.977 -> 0.61, 0.73 with e from the filtered
-# points, 0.93-0.94 when used only where both heights exceed 3-4 sigma^ (cow 10K 0.94 -> 0.55); nor building the graph and
-# the guides on the paper-filtered points (mean 0.977 -> 0.980, fandisk 50K 0.58 in a one-pass variant).
+# points, 0.93-0.94 when used only where both heights exceed 3-4 sigma^ (cow 10K 0.94 -> 0.55); nor building the
+# graph and the guides on the paper-filtered points (mean 0.977 -> 0.980, fandisk 50K 0.58 in a one-pass variant).
 MST_GUIDE_SCALE = 2
 # "spectral" solves each piece of the kNN graph of at least SPECTRAL_MIN_POINTS points (smaller ones keep the tree's
 # signs) by LOBPCG from the tree's signs, to this residual tolerance or this many iterations; a piece keeps the
@@ -65,20 +65,10 @@ def estimate_normals(
         k: neighbourhood size (>= 3), the point itself included.
         lengths: (B,) real points of each padded cloud.
         batch: (N,) sorted cloud ids of a packed input.
-        orient: None: the eigenvector's own sign (arbitrary); "viewpoint": towards ``viewpoint``,
-            the origin by default (Open3D's ``orient_normals_towards_camera_location``);
-            "disambiguate": towards the side holding most of the neighbours (PyTorch3D's
-            ``disambiguate_directions``); "mst": consistent over each cloud, propagated along a
-            minimum spanning tree of the kNN graph weighted by 1 - |n_i . n_j| from the point of
-            largest first coordinate, which is turned outward (Hoppe et al. 1992, Open3D's
-            ``orient_normals_consistent_tangent_plane``), on the smoother normals of
-            MST_GUIDE_SCALE * k neighbours, whose signs each normal then follows; on a closed
-            surface that is outward. "spectral": "mst"'s signs, then made to agree over every
-            edge of the graph at once, not only the tree's (:func:`_synchronised_signs`): one
-            wrong tree edge no longer flips all below it. Fewer normals inward than "mst" on
-            the shared meshes (docs/normals.md), for about twice its time.
-        robust: the paper's 1/d weights; False: plain PCA.
+        orient: None: the eigenvector's own sign (arbitrary); else one of ORIENTATIONS, as
+            :func:`orient_normals`' ``method``, with the same k.
         viewpoint: (D,) the point normals face with orient="viewpoint" (None: the origin).
+        robust: the paper's 1/d weights; False: plain PCA (for the guides of "mst" and "spectral" too).
         knn_backend: as in :func:`rpca_torch.knn`.
 
     Returns:
@@ -92,7 +82,7 @@ def estimate_normals(
     [1.0, 1.0, 1.0, 1.0]
     """
     _checks.check_points(x)
-    _checks.check_choice(orient, ORIENTATIONS, "orient")
+    _checks.check_choice(orient, (None, *ORIENTATIONS), "orient")
     robust = _checks.check_switch(robust, "robust")
     normals = rpca_denoise(
         x,
@@ -103,18 +93,76 @@ def estimate_normals(
         bias_correction=False,
         knn_backend=knn_backend,
     ).normals
-    if orient is None or x.numel() == 0:
+    if orient is None:
         return normals
-    if orient == "viewpoint":
+    return orient_normals(
+        x, normals, k, lengths, batch, method=orient, viewpoint=viewpoint, robust=robust, knn_backend=knn_backend
+    )
+
+
+def orient_normals(
+    x: torch.Tensor,
+    normals: torch.Tensor,
+    k: int = 16,
+    lengths: torch.Tensor | None = None,
+    batch: torch.Tensor | None = None,
+    *,
+    method: str = "spectral",
+    viewpoint: Sequence[float] | torch.Tensor | None = None,
+    robust: bool = True,
+    knn_backend: str = "auto",
+) -> torch.Tensor:
+    """Given normals of every point, each turned (times +1 or -1) to one rule's side.
+
+    Args:
+        x: (N, D) one cloud, (B, N, D) a padded batch, or (N, D) packed clouds with ``batch``.
+        normals: x's shape, the normals to turn (any sign): :func:`estimate_normals`', or
+            those of :class:`rpca_torch.RPCADenoiser` ``(return_normals=True)`` at its output points.
+        k: neighbours (>= 3) of the graph of "disambiguate", "mst" and "spectral", the point itself included.
+        lengths: (B,) real points of each padded cloud.
+        batch: (N,) sorted cloud ids of a packed input.
+        method: one of ORIENTATIONS. "viewpoint": towards ``viewpoint``, the origin by default
+            (Open3D's ``orient_normals_towards_camera_location``); "disambiguate": towards the
+            side holding most of the k neighbours (PyTorch3D's ``disambiguate_directions``);
+            "mst": consistent over each cloud, propagated along a minimum spanning tree of the
+            kNN graph weighted by 1 - |n_i . n_j| from the point of largest first coordinate,
+            which is turned outward (Hoppe et al. 1992, Open3D's
+            ``orient_normals_consistent_tangent_plane``), on the smoother normals of
+            MST_GUIDE_SCALE * k neighbours, whose signs each normal then follows; on a closed
+            surface that is outward. "spectral": "mst"'s signs, then made to agree over every
+            edge of the graph at once, not only the tree's (:func:`_synchronised_signs`): one
+            wrong tree edge no longer flips all below it. Fewer normals inward than "mst" on
+            the shared meshes (docs/normals.md), for about twice its time.
+        viewpoint: (D,) the point normals face with method="viewpoint" (None: the origin).
+        robust: the guide normals of "mst" and "spectral" by the paper's 1/d weights; False: plain PCA.
+        knn_backend: as in :func:`rpca_torch.knn`.
+
+    Returns:
+        the normals, x's shape, each times its sign (the signs are constants to autograd).
+
+    >>> line = torch.tensor([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    >>> orient_normals(line, torch.tensor([[0.0, 1.0], [0.0, -1.0], [0.0, 1.0]]), 3, method="viewpoint",
+    ...                viewpoint=[0.0, -4.0])[:, 1].tolist()
+    [-1.0, -1.0, -1.0]
+    """
+    _checks.check_points(x)
+    _checks.check_choice(method, ORIENTATIONS, "method")
+    if normals.shape != x.shape or normals.device != x.device:
+        wanted, got = f"{tuple(x.shape)} on {x.device}", f"{tuple(normals.shape)} on {normals.device}"
+        raise ValueError(f"normals must have x's shape and device, {wanted}; got {got}")
+    robust = _checks.check_switch(robust, "robust")
+    if x.numel() == 0:
+        return normals
+    if method == "viewpoint":
         return _towards(x, normals, viewpoint)
     batch = _checks.check_batch(batch, x)
     padded, lengths, restore = to_padded(x, _checks.check_lengths(lengths, x), batch)
     padded_normals = to_padded(normals, None, batch)[0] if batch is not None else normals.view_as(padded)
     k = min(_checks.check_int(k, 3, "k"), padded.shape[1])
-    if orient == "disambiguate":
+    if method == "disambiguate":
         return restore(_disambiguated(padded.detach(), padded_normals, lengths, k, knn_backend))
     guide = estimate_normals(padded.detach(), MST_GUIDE_SCALE * k, lengths, robust=robust, knn_backend=knn_backend)
-    guide = _propagated(padded.detach(), guide, lengths, k, knn_backend, spectral=orient == "spectral")
+    guide = _propagated(padded.detach(), guide, lengths, k, knn_backend, spectral=method == "spectral")
     agree = (padded_normals.detach() * guide).sum(-1, keepdim=True) >= 0
     return restore(torch.where(agree, padded_normals, -padded_normals))
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 from helpers import data_path, noisy_sphere, require_module
 
-from rpca_torch import RPCADenoiser, estimate_normals, knn, rpca_denoise
+from rpca_torch import RPCADenoiser, estimate_normals, knn, orient_normals, rpca_denoise
 
 
 def test_are_the_first_pass_normals_of_the_filter(generator):
@@ -170,6 +170,29 @@ def test_normals_are_differentiable(generator, orient):
     n = estimate_normals(x, 8, orient=orient)
     (grad,) = torch.autograd.grad((n[:, 2] ** 2).sum(), x)
     assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("method", ["viewpoint", "disambiguate", "mst", "spectral"])
+def test_orient_normals_only_turns_the_filter_output_normals(generator, method):
+    """The normals RPCADenoiser returns at its output points, each kept or negated; outward where the rule says so."""
+    result = RPCADenoiser(k=16, return_normals=True)(noisy_sphere(2000, generator, dtype=torch.float32))
+    oriented = orient_normals(result.points, result.normals, 16, method=method)
+    sign = (oriented * result.normals).sum(-1)
+    torch.testing.assert_close(sign.abs(), torch.ones(2000), rtol=0, atol=1e-6)
+    torch.testing.assert_close(oriented, result.normals * sign.sign()[:, None], rtol=0, atol=0)
+    outward = ((oriented * result.points).sum(-1) > 0).double().mean()
+    if method == "viewpoint":  # towards the origin
+        assert outward == 0
+    elif method != "disambiguate":  # whose side, on a sphere this smooth, the residual noise decides
+        assert outward >= 0.999
+
+
+def test_orient_normals_checks_its_arguments(generator):
+    x = noisy_sphere(100, generator, dtype=torch.float32)
+    with pytest.raises(ValueError, match="normals must have x's shape and device"):
+        orient_normals(x, x[:50], 8)
+    with pytest.raises(ValueError, match="method must be one of"):
+        orient_normals(x, x, 8, method=None)
 
 
 def test_bad_orientation():
