@@ -44,6 +44,7 @@ from .data.io import (
 from .functional import rpca_denoise
 from .module import LEARNED_PRESET, PRESETS
 from .net import RPCANet
+from .normals import ORIENTATIONS, orient_normals
 from .options import CloudDecision, DenoiseOptions
 from .survey import unit_frame
 
@@ -172,6 +173,20 @@ def _output_arguments(group) -> None:
         "--normals",
         action="store_true",
         help="also write the estimated normals: into fields named nx ny nz, else as three new ones",
+    )
+    group.add_argument(
+        "--orient",
+        choices=ORIENTATIONS,
+        help="turn the written normals (with --normals; their signs are arbitrary otherwise): viewpoint (towards "
+        "--viewpoint: a scanner's position), disambiguate (towards most neighbours), mst or spectral (consistent "
+        "over each cloud, outward on a closed surface; spectral leaves fewer inward); rpca_torch.orient_normals",
+    )
+    group.add_argument(
+        "--viewpoint",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="the point --orient viewpoint turns the normals towards, in the files' units (default: the origin)",
     )
     group.add_argument(
         "--format", choices=sorted({s.lstrip(".") for s in FORMATS}), help="output format (default: the input's)"
@@ -317,6 +332,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--spread must be >= 0 rounds, got {args.spread}")
     if args.batch_size < 1 or args.workers < 0:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
+    if args.orient is not None and not args.normals or args.viewpoint is not None and args.orient != "viewpoint":
+        parser.error("--orient turns the written normals: it needs --normals; --viewpoint needs --orient viewpoint")
     if args.seamless:
         _check_seamless(parser, args)
     try:
@@ -365,6 +382,11 @@ def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(f"--seamless searches its halos with a k-d tree; --knn-backend {args.knn_backend} does not apply")
     if args.batch_size != 1 or args.workers or args.preview is not None:
         parser.error("--seamless runs tile by tile in tasks of its own: --batch-size, --workers, --preview don't apply")
+    if args.orient is not None:
+        parser.error(
+            "--seamless cannot take --orient: a consistent orientation spans the whole survey, not a tile; orient the "
+            "merged points' normals with rpca_torch.orient_normals"
+        )
 
 
 def plan(args: argparse.Namespace) -> Run:
@@ -661,7 +683,7 @@ def run_jobs(
             todo.append(job)
         else:
             add(record)
-    settings = (args.k, device, getattr(torch, args.dtype), _switches(args), args.normals)
+    settings = (args.k, device, getattr(torch, args.dtype), _switches(args), _normals_wanted(args))
     progress = None if args.quiet else _progress(len(todo), *where)
     if client is not None:
         from .survey import DaskExecutor
@@ -716,6 +738,11 @@ def _switches(args: argparse.Namespace) -> dict:
         noise=args.noise,
         spread=args.spread,
     )
+
+
+def _normals_wanted(args: argparse.Namespace) -> tuple[str | None, tuple[float, float, float] | None] | None:
+    """None without --normals, else the orientation to give them: (--orient or None, --viewpoint or None)."""
+    return (args.orient, tuple(args.viewpoint) if args.viewpoint else None) if args.normals else None
 
 
 def process_file(job: Job, settings, preview_dir: Path | None, output_dir: Path) -> list[dict]:
@@ -923,7 +950,8 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
 
     Each is moved to its own unit frame in float64 first (bounding-box centre, largest half-width), so float32
     computing keeps the precision of coordinates far from the origin, and of any magnitude. Clouds of fewer than 3
-    points pass through bit for bit.
+    points pass through bit for bit. want_normals: :func:`_normals_wanted`'s; the normals are oriented cloud by
+    cloud at the output points, in the files' units (the viewpoint's).
     """
     frames = [_unit_frame(c.points) for c in clouds]
     lengths = torch.tensor([len(c.points) for c in clouds])
@@ -946,8 +974,23 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
         denoised = cloud.points if n < 3 else points[b, :n] * radius + centre
         if not np.isfinite(denoised).all():
             raise OverflowError("the denoised coordinates exceed the float64 range")
-        out.append((denoised, normals[b, :n] if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
+        kept = _oriented(denoised, normals[b, :n], k, *want_normals) if want_normals and n >= 3 else normals[b, :n]
+        out.append((denoised, kept if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
     return out
+
+
+def _oriented(points: np.ndarray, normals: np.ndarray, k: int | str, orient: str | None, viewpoint) -> np.ndarray:
+    """A cloud's normals (L, 3) at its output points (L, 3) turned as --orient asks (as they are without it).
+
+    The graph of mst, spectral and disambiguate has the filter's k neighbours (16 where k is chosen per cloud).
+    """
+    if orient is None:
+        return normals
+    size = k if isinstance(k, int) else 16
+    turned = orient_normals(
+        torch.from_numpy(points), torch.from_numpy(normals), min(size, len(points)), method=orient, viewpoint=viewpoint
+    )
+    return turned.numpy()
 
 
 @contextmanager

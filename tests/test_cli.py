@@ -317,6 +317,37 @@ def test_format_normals_batches_and_workers(scans, tmp_path):
         np.testing.assert_allclose(np.linalg.norm(a.normals, axis=1), 1.0, atol=1e-5)
 
 
+def test_orient_turns_the_written_normals(tmp_path):
+    """A sphere of radius 3 about (10, -5, 2), in file units: spectral outward, viewpoint towards its centre."""
+    centre = np.array([10.0, -5.0, 2.0])
+    np.savetxt(tmp_path / "s.xyz", 3 * noisy_sphere_array(2000, 0) + centre)
+    common = [str(tmp_path / "s.xyz"), "--normals", "-q", "-o"]
+    assert main([*common, str(tmp_path / "spectral"), "--orient", "spectral"]) == EXIT_OK
+    assert main([*common, str(tmp_path / "view"), "--orient", "viewpoint", "--viewpoint", *map(str, centre)]) == EXIT_OK
+    assert main([*common, str(tmp_path / "plain")]) == EXIT_OK
+    spectral, view, plain = (read_cloud(tmp_path / name / "s.xyz") for name in ("spectral", "view", "plain"))
+    np.testing.assert_array_equal(spectral.points, plain.points)
+    np.testing.assert_allclose(np.abs((spectral.normals * plain.normals).sum(1)), 1.0, atol=1e-6)  # signs only
+    assert ((spectral.normals * (spectral.points - centre)).sum(1) > 0).mean() >= 0.999
+    assert ((view.normals * (centre - view.points)).sum(1) > 0).all()
+    assert ((plain.normals * (plain.points - centre)).sum(1) > 0).mean() < 0.9  # the eigenvectors' own signs
+
+
+def test_orient_is_refused_where_it_cannot_apply(scans, tmp_path, capsys):
+    common = [str(scans / "a.xyz"), "-o", str(tmp_path / "out"), "-q"]
+    for bad in (
+        ["--orient", "spectral"],
+        ["--normals", "--viewpoint", "0", "0", "1"],
+        ["--normals", "--orient", "mst", "--viewpoint", "0", "0", "1"],
+        ["--normals", "--orient", "mst", "--seamless"],
+    ):
+        with pytest.raises(SystemExit) as stop:
+            main([*common, *bad])
+        assert stop.value.code == EXIT_USAGE
+        assert "--orient" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_help_and_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "rpca_torch", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
