@@ -974,8 +974,10 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
         denoised = cloud.points if n < 3 else points[b, :n] * radius + centre
         if not np.isfinite(denoised).all():
             raise OverflowError("the denoised coordinates exceed the float64 range")
-        kept = _oriented(denoised, normals[b, :n], k, *want_normals) if want_normals and n >= 3 else normals[b, :n]
-        out.append((denoised, kept if want_normals else None, _decision_fields(decisions.get(b), k, radius)))
+        kept = None
+        if want_normals:  # a cloud of fewer than 3 points has zero normals, none to turn
+            kept = normals[b, :n] if n < 3 else _oriented(denoised, normals[b, :n], k, *want_normals)
+        out.append((denoised, kept, _decision_fields(decisions.get(b), k, radius)))
     return out
 
 
@@ -987,10 +989,9 @@ def _oriented(points: np.ndarray, normals: np.ndarray, k: int | str, orient: str
     if orient is None:
         return normals
     size = k if isinstance(k, int) else 16
-    turned = orient_normals(
-        torch.from_numpy(points), torch.from_numpy(normals), min(size, len(points)), method=orient, viewpoint=viewpoint
-    )
-    return turned.numpy()
+    return orient_normals(
+        torch.from_numpy(points), torch.from_numpy(normals), size, method=orient, viewpoint=viewpoint
+    ).numpy()
 
 
 @contextmanager

@@ -219,7 +219,7 @@ def _propagated(
     signs = torch.ones(x.shape[:2], dtype=torch.float64)
     for b, length in enumerate(lengths.tolist()):
         if length >= 2:
-            cloud = points[b, :length], unit[b, :length], idx[b, :length]
+            cloud = points[b, :length], unit[b, :length], _edges(idx[b, :length])
             signs[b, :length] = _tree_signs(*cloud)
             if spectral:
                 signs[b, :length] = _synchronised_signs(*cloud, signs[b, :length])
@@ -244,8 +244,8 @@ def _starts(points: torch.Tensor, component: torch.Tensor, count: int) -> torch.
     return torch.full((count,), len(points)).scatter_reduce(0, component, index, "amin")
 
 
-def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """The signs (L,) of :func:`_propagated` for one cloud: points (L, D), normals (L, D), neighbours idx (L, k).
+def _tree_signs(points: torch.Tensor, normals: torch.Tensor, edges: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """The signs (L,) of :func:`_propagated` for one cloud: points (L, D), normals (L, D), its graph's :func:`_edges`.
 
     Vectorised: the forest's pieces hang from one virtual root, so one breadth-first walk gives every
     node's parent; each node's sign is then the product of the signs of the dot products along its path
@@ -256,7 +256,7 @@ def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) 
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
     length = len(points)
-    rows, cols = _edges(idx)
+    rows, cols = edges
     distance = (points[rows] - points[cols]).norm(dim=1)
     agreement = (normals[rows] * normals[cols]).sum(1)
     weight = 1.0 - agreement.abs() + 1e-3 * distance / distance.max().clamp_min(1e-300) + 1e-12
@@ -284,14 +284,14 @@ def _tree_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) 
 
 
 def _synchronised_signs(
-    points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor, signs: torch.Tensor
+    points: torch.Tensor, normals: torch.Tensor, edges: tuple[torch.Tensor, torch.Tensor], signs: torch.Tensor
 ) -> torch.Tensor:
     """The signs (L,) of one cloud made to agree over its whole kNN graph, from the tree's signs (L,).
 
     Args:
         points: (L, D) the cloud.
         normals: (L, D) its unit normals.
-        idx: (L, k) its neighbours.
+        edges: its kNN graph's :func:`_edges`.
         signs: (L,) :func:`_tree_signs`' signs.
 
     Z2 synchronisation (Singer, "Angular synchronization by eigenvectors and semidefinite programming",
@@ -311,7 +311,7 @@ def _synchronised_signs(
     from scipy.sparse.linalg import lobpcg
 
     length = len(points)
-    rows, cols = _edges(idx)
+    rows, cols = edges
     agreement = (normals[rows] * normals[cols]).sum(1)
     ends = torch.cat([rows, cols]).numpy(), torch.cat([cols, rows]).numpy()
     graph = coo_matrix((torch.cat([agreement, agreement]).numpy(), ends), shape=(length, length)).tocsr()

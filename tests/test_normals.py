@@ -90,28 +90,28 @@ def _sphere_and_cap(generator, offset: float = 0.0):
 
 
 def test_synchronisation_unflips_a_cap_in_each_piece_and_keeps_each_start(generator):
-    from rpca_torch.normals import _synchronised_signs
+    from rpca_torch.normals import _edges, _synchronised_signs
 
     (a, normals_a, signs_a), (b, normals_b, signs_b) = _sphere_and_cap(generator), _sphere_and_cap(generator, 40.0)
     points, normals = torch.cat([a, b]), torch.cat([normals_a, normals_b])
     signs = torch.cat([signs_a, -signs_b])  # the second piece's start (largest x, z near 0) at -1
-    out = _synchronised_signs(points, normals, knn(points, 10), signs)
+    out = _synchronised_signs(points, normals, _edges(knn(points, 10)), signs)
     np.testing.assert_array_equal(out[:600].numpy(), np.ones(600))
     np.testing.assert_array_equal(out[600:].numpy(), -np.ones(600))
 
 
 def test_synchronisation_keeps_signs_it_cannot_improve(generator):
     """Signs that already agree on every edge stay; so do those of a piece below SPECTRAL_MIN_POINTS points."""
-    from rpca_torch.normals import SPECTRAL_MIN_POINTS, _synchronised_signs
+    from rpca_torch.normals import SPECTRAL_MIN_POINTS, _edges, _synchronised_signs
 
     x, normals, cap = _sphere_and_cap(generator)
-    idx = knn(x, 10)
+    edges = _edges(knn(x, 10))
     agreeing = torch.ones(600, dtype=torch.float64)
-    assert torch.equal(_synchronised_signs(x, normals, idx, agreeing), agreeing)
+    assert torch.equal(_synchronised_signs(x, normals, edges, agreeing), agreeing)
     few = SPECTRAL_MIN_POINTS - 1
     small = torch.cat([x[:few], x[:few] + 40.0])
     signs = torch.cat([cap[:few], cap[:few]])
-    assert torch.equal(_synchronised_signs(small, normals[:few].repeat(2, 1), knn(small, 10), signs), signs)
+    assert torch.equal(_synchronised_signs(small, normals[:few].repeat(2, 1), _edges(knn(small, 10)), signs), signs)
 
 
 def _naive_tree_signs(points, normals, idx):
@@ -144,7 +144,7 @@ def _naive_tree_signs(points, normals, idx):
 
 @pytest.mark.parametrize("shape", ["sphere", "flat", "pieces", "right_angles"])
 def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
-    from rpca_torch.normals import _tree_signs
+    from rpca_torch.normals import _edges, _tree_signs
 
     x = torch.randn(600, 3, generator=generator, dtype=torch.float64)
     if shape == "sphere":
@@ -161,7 +161,7 @@ def test_mst_signs_equal_a_node_by_node_walk(generator, shape):
         normals[1::2] = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
     idx = knn(x, 8)
     expected = _naive_tree_signs(x, normals, idx)
-    np.testing.assert_array_equal(_tree_signs(x, normals, idx).numpy(), expected)
+    np.testing.assert_array_equal(_tree_signs(x, normals, _edges(idx)).numpy(), expected)
 
 
 @pytest.mark.parametrize("orient", ["mst", "spectral"])
