@@ -65,6 +65,7 @@ def _outward_on_mesh(name: str, seed: int, orient: str) -> float:
 
     mesh = normalise_mesh(load_mesh(data_path("meshes", name)))
     clean, true_normals = sample_mesh(mesh, 10_000, method="poisson", seed=seed)
+    # the noise's seed is the sampling's; sampling 0 (point-cloud-utils' own stream) takes seed 1
     noise = torch.randn(clean.shape, generator=torch.Generator().manual_seed(seed or 1), dtype=clean.dtype)
     n = estimate_normals((clean + 0.01 * noise).float(), 16, orient=orient)
     return float(((n.double() * true_normals).sum(-1) > 0).double().mean())
