@@ -318,10 +318,10 @@ def _synchronised_signs(
     count, component = connected_components(graph, directed=False)
     starts = _starts(points, torch.from_numpy(component).long(), count)
     out = signs.clone()
-    for piece in range(count):
-        members = (component == piece).nonzero()[0]
-        if len(members) < SPECTRAL_MIN_POINTS:
-            continue
+    sizes = np.bincount(component, minlength=count)
+    by_piece, bounds = np.argsort(component, kind="stable"), np.concatenate([[0], np.cumsum(sizes)])
+    for piece in np.flatnonzero(sizes >= SPECTRAL_MIN_POINTS):
+        members = by_piece[bounds[piece] : bounds[piece + 1]]  # ascending
         local = graph[members][:, members] if count > 1 else graph
         # D^1/2, floored where a node's every agreement is exactly 0 (its row and column then stay 0)
         scale = np.sqrt(np.asarray(abs(local).sum(1)).ravel()).clip(min=np.finfo(np.float64).tiny)
