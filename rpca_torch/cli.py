@@ -178,8 +178,9 @@ def _output_arguments(group) -> None:
         "--orient",
         choices=ORIENTATIONS,
         help="turn the written normals (with --normals; their signs are arbitrary otherwise): viewpoint (towards "
-        "--viewpoint: a scanner's position), disambiguate (towards most neighbours), mst or spectral (consistent "
-        "over each cloud, outward on a closed surface; spectral leaves fewer inward); rpca_torch.orient_normals",
+        "--viewpoint: a scanner's position; the one --seamless takes), disambiguate (towards most neighbours), mst "
+        "or spectral (consistent over each cloud, outward on a closed surface; spectral leaves fewer inward); "
+        "rpca_torch.orient_normals",
     )
     group.add_argument(
         "--viewpoint",
@@ -382,10 +383,11 @@ def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(f"--seamless searches its halos with a k-d tree; --knn-backend {args.knn_backend} does not apply")
     if args.batch_size != 1 or args.workers or args.preview is not None:
         parser.error("--seamless runs tile by tile in tasks of its own: --batch-size, --workers, --preview don't apply")
-    if args.orient is not None:
+    if args.orient not in (None, "viewpoint"):
         parser.error(
-            "--seamless cannot take --orient: a consistent orientation spans the whole survey, not a tile; orient the "
-            "merged points' normals with rpca_torch.orient_normals"
+            f"--seamless takes only --orient viewpoint, which turns each normal on its own: --orient {args.orient} "
+            "follows each point's neighbours, which a tile's border cuts off; orient the merged points' normals with "
+            "rpca_torch.orient_normals"
         )
 
 
@@ -775,6 +777,8 @@ def run_survey(run: Run, args: argparse.Namespace, add) -> None:
         dtype=args.dtype,
         device=str(run.device),
         normals=args.normals,
+        orient=args.orient,
+        viewpoint=args.viewpoint,
         executor=executor,
         write=[record is None for _, record in settled],
         **_switches(args),

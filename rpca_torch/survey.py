@@ -41,6 +41,7 @@ import torch
 
 from .data.io import read_cloud, replaced_atomically, write_cloud
 from .neighbors import self_first, spatial_order
+from .normals import orient_normals
 from .options import DenoiseOptions, DenoisePlan
 from .passes import bias_corrected, rpca_pass, stepped
 from .selection import noise_sigma
@@ -69,7 +70,9 @@ class Survey:
     tiles: (source, target) paths, one pair per tile; work: the folder of the waves' points
     (shared by every worker); k: the neighbourhood size; options: the filter's options;
     dtype: "float32" or "float64", the compute precision; device: where the filter runs;
-    normals: also write the last pass's normals.
+    normals: also write the last pass's normals; facing: the point (3,), in the files' units, that
+    they are turned towards (``orient_normals``' "viewpoint", per point, so tiles agree), None: the
+    fits' own signs.
     """
 
     tiles: tuple[tuple[Path, Path], ...]
@@ -79,6 +82,7 @@ class Survey:
     dtype: str
     device: str
     normals: bool
+    facing: tuple[float, ...] | None = None
 
     @property
     def waves(self) -> int:
@@ -233,6 +237,12 @@ def write_tile(survey: Survey, frame: Frame, tile: int) -> tuple[int, float]:
         normals = np.zeros_like(cloud.points) if survey.normals else None
     if not np.isfinite(denoised).all():
         raise OverflowError("the denoised coordinates exceed the float64 range")
+    if normals is not None and survey.facing is not None:
+        facing = torch.as_tensor(survey.facing, dtype=torch.float64)
+        normals = orient_normals(
+            torch.from_numpy(denoised), torch.from_numpy(normals), method="viewpoint", viewpoint=facing
+        )
+        normals = normals.numpy()
     write_cloud(target, cloud, denoised, normals)
     return len(cloud.points), time.perf_counter() - began
 
@@ -245,6 +255,8 @@ def denoise_tiles(
     dtype: str = "float32",
     device: str = "cpu",
     normals: bool = False,
+    orient: str | None = None,
+    viewpoint: Sequence[float] | None = None,
     executor: Executor | None = None,
     write: Sequence[bool] | None = None,
     **options: Any,
@@ -260,6 +272,10 @@ def denoise_tiles(
         dtype: "float32" or "float64", the compute precision.
         device: where the filter runs.
         normals: also write the last pass's normals.
+        orient: None (the fits' own signs) or "viewpoint": the written normals turned towards
+            ``viewpoint``, as :func:`rpca_torch.orient_normals` turns them, point by point (so tiles
+            agree); the orientations that follow neighbours would stop at a tile's border.
+        viewpoint: (3,) the point they face, in the files' units, a scanner's position (default: the origin).
         executor: :class:`LocalExecutor` (the default), :class:`TorchrunExecutor` or :class:`DaskExecutor`.
         write: per tile, whether to write its output (default all; False: its points serve as halo only).
         **options: the options of :func:`rpca_torch.rpca_denoise`, less those a tile cannot run exactly
@@ -277,9 +293,30 @@ def denoise_tiles(
         raise ValueError("denoise_tiles cannot take recompute_knn=False: each pass searches its halo afresh")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"dtype must be 'float32' or 'float64', got {dtype!r}")
+    facing = _facing(normals, orient, viewpoint)
     absolute = tuple((Path(os.path.abspath(a)), Path(os.path.abspath(b))) for a, b in tiles)
-    survey = Survey(absolute, Path(os.path.abspath(work_dir)) / WORK_FOLDER, k, o, dtype, str(device), normals)
+    work = Path(os.path.abspath(work_dir)) / WORK_FOLDER
+    survey = Survey(absolute, work, k, o, dtype, str(device), normals, facing)
     return denoise_survey(survey, executor or LocalExecutor(), [True] * len(tiles) if write is None else write)
+
+
+def _facing(normals: bool, orient: str | None, viewpoint: Sequence[float] | None) -> tuple[float, ...] | None:
+    """:func:`denoise_tiles`' orientation checked: the point (3,) the normals face, or None."""
+    if orient not in (None, "viewpoint"):
+        raise ValueError(
+            f"denoise_tiles orients normals only towards a viewpoint, got orient={orient!r}: {orient!r} follows "
+            "each point's neighbours, which a tile's border cuts off; orient the merged points' normals instead"
+        )
+    if orient is not None and not normals:
+        raise ValueError("orient turns the written normals: it needs normals=True")
+    if viewpoint is not None and orient is None:
+        raise ValueError("viewpoint is the point orient='viewpoint' turns the normals towards: it needs that orient")
+    if orient is None:
+        return None
+    facing = tuple(float(c) for c in (viewpoint if viewpoint is not None else (0.0, 0.0, 0.0)))
+    if len(facing) != 3 or not all(np.isfinite(facing)):
+        raise ValueError(f"viewpoint must be 3 finite coordinates, got {viewpoint!r}")
+    return facing
 
 
 @dataclass

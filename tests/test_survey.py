@@ -15,7 +15,7 @@ from helpers import require_module
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
 from rpca_torch.data.io import read_cloud, save_ply
 from rpca_torch.data.scenes import terrain_scan, tile_index
-from rpca_torch.survey import LocalExecutor, Survey, denoise_survey
+from rpca_torch.survey import LocalExecutor, Survey, denoise_survey, denoise_tiles
 from rpca_torch.tiling import exact_neighbours
 
 PER_SIDE = 3  # 9 tiles
@@ -73,6 +73,48 @@ def test_seamless_equals_the_merged_survey_and_per_file_does_not(survey, tmp_pat
     assert main([str(folder), "-o", str(tmp_path / "per_file"), "-q", "--dtype", dtype]) == EXIT_FAILED
     for i in (0, 4, 7):
         assert np.abs(read_cloud(tmp_path / "per_file" / f"t{i}.ply").points - expected[i]).max() > 1e-4 * scale
+
+
+def test_seamless_normals_face_the_viewpoint_as_the_merged_survey_does(survey, tmp_path):
+    """--orient viewpoint turns each normal on its own, so the tiles' normals are the merged survey's, turned alike."""
+    folder, tiles = survey
+    scanner = np.array([0.5, 0.5, 2.0])
+    facing = ["--normals", "--orient", "viewpoint", "--viewpoint", *map(str, scanner)]
+    merged_run(tmp_path, tiles, *facing)
+    want = np.split(read_cloud(tmp_path / "merged_out" / "all.ply").normals, np.cumsum([len(t) for t in tiles])[:-1])
+    for name, flags in (("turned", facing), ("plain", ["--normals"])):
+        assert main([str(folder), "-o", str(tmp_path / name), "--seamless", "-q", *flags]) == EXIT_OK
+    checked = 0
+    for i, tile in enumerate(tiles):
+        if not len(tile):
+            continue
+        turned, plain = (read_cloud(tmp_path / name / f"t{i}.ply") for name in ("turned", "plain"))
+        towards = scanner - turned.points
+        cosine = (turned.normals * towards).sum(1) / np.linalg.norm(towards, axis=1)
+        assert (cosine >= -1e-6).all()  # every one faces the scanner (the written values round)
+        np.testing.assert_allclose(np.abs((turned.normals * plain.normals).sum(1)), 1.0, atol=1e-5)  # signs only
+        decided = np.abs(cosine) > 1e-3  # where a rounding cannot flip the rule, the merged survey's very normals
+        np.testing.assert_allclose(turned.normals[decided], want[i][decided], atol=1e-5)
+        checked += int(decided.sum())
+    assert checked > 0.99 * sum(len(t) for t in tiles)
+    assert (np.concatenate(want)[:, 2] > 0).mean() > 0.9  # the ground and roofs face up, to the scanner
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (dict(normals=True, orient="spectral"), "only towards a viewpoint"),
+        (dict(orient="viewpoint"), "needs normals=True"),
+        (dict(normals=True, viewpoint=(0, 0, 1)), "needs that orient"),
+        (dict(normals=True, orient="viewpoint", viewpoint=(0, 1)), "3 finite coordinates"),
+        (dict(normals=True, orient="viewpoint", viewpoint=(0, 0, float("nan"))), "3 finite coordinates"),
+    ],
+)
+def test_denoise_tiles_refuses_an_orientation_it_cannot_give(survey, tmp_path, arguments, message):
+    folder, _ = survey
+    with pytest.raises(ValueError, match=message):
+        denoise_tiles([(folder / "t0.ply", tmp_path / "t0.ply")], work_dir=tmp_path, **arguments)
+    assert not (tmp_path / "t0.ply").exists()
 
 
 def test_halo_search_equals_the_whole_cloud_search(survey):
