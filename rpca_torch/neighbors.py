@@ -42,6 +42,8 @@ CPU_BRUTE_MAX_POINTS = 256
 # 4.8 ms with both; on another day 4.1 against 3.6 ms, and from 65536 results on the threads won by
 # 1.6-1.9x every time (1024-4096 points, k = 8-64).
 KDTREE_THREADS_MIN_RESULTS = 65536
+# A k-d tree is asked this many results (queries x k) at a time (tree_query).
+TREE_QUERY_RESULTS = 1 << 22
 # On CUDA without torch-cluster, the cloud size from which the O(N k) grid search replaces the
 # O(N^2) brute force. An estimate, not a measurement: no GPU was lent to this project (a GPU run
 # of benchmarks/knn_backends.py through .ci/gpu_check.sh measures the crossover).
@@ -255,13 +257,10 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool,
         points = points + offsets[:, None] * np.eye(points.shape[1])[0]
     # Queries run in Z-order: 3x faster on large clouds than in random order.
     queries = None if z_ordered else (spatial_order(x.detach().cpu(), lengths.cpu()).numpy() + starts[:, None])[valid]
-    found = tree_query(points, points if queries is None else points[queries], min(k, len(points)), library)[1]
-    packed = found.reshape(len(points), -1)
-    if queries is not None:
-        packed = np.empty_like(packed)
-        packed[queries] = found.reshape(len(points), -1)
+    asked = points if queries is None else points[queries]
+    packed = tree_query(points, asked, min(k, len(points)), library, rows=queries)[1]  # (M, k), in points' order
     if batch_size > 1:  # to indices within each cloud; only a cloud of fewer than k points reaches into others
-        packed = packed - starts[cloud][:, None]
+        packed -= starts[cloud][:, None]
         own_length = lengths_np[cloud]
         short = own_length < packed.shape[1]
         if short.any():
@@ -276,27 +275,50 @@ def _knn_kdtree(x: torch.Tensor, lengths: torch.Tensor, k: int, z_ordered: bool,
     return torch.from_numpy(idx).to(x.device)
 
 
-def tree_query(points: np.ndarray, queries: np.ndarray, k: int, library: str) -> tuple[np.ndarray, np.ndarray]:
+def tree_query(
+    points: np.ndarray, queries: np.ndarray, k: int, library: str, rows: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The k nearest of points (M, D) float64 to each query (Q, D), nearest first, from a k-d tree.
 
     Args:
         points: (M, D) float64, C-contiguous.
         queries: (Q, D) float64, C-contiguous.
-        k: neighbours per query, at most M.
+        k: neighbours per query, 1 to M.
         library: "kdtree" (scipy's cKDTree) or "pykdtree".
+        rows: (Q,) int64, a permutation of 0 .. Q - 1: the row of the results each query's fill
+            (default: its own), so that queries asked in another order need no second (Q, k) array.
 
     Returns:
-        distances (Q, k) float64 and indices (Q, k) int64 (for k = 1, (Q,) each).
+        each query's k-th distance (Q,) float64 and the indices (Q, k) int64.
+
+    The tree is built once and asked TREE_QUERY_RESULTS results at a time, so the libraries' own
+    results (all k distances as float64, pykdtree's indices as uint32) never exceed one chunk's.
     """
     if library == "pykdtree":
         from pykdtree.kdtree import KDTree
 
-        dist, idx = KDTree(points, leafsize=16).query(queries, k=k)
-        return dist, idx.astype(np.int64)  # its indices are uint32
-    from scipy.spatial import cKDTree
+        tree = KDTree(points, leafsize=16)
 
-    workers = -1 if len(queries) * k >= KDTREE_THREADS_MIN_RESULTS else 1
-    return cKDTree(points).query(queries, k=k, workers=workers)
+        def ask(chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return tree.query(chunk, k=k)
+    else:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(points)
+        workers = -1 if len(queries) * k >= KDTREE_THREADS_MIN_RESULTS else 1
+
+        def ask(chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return tree.query(chunk, k=k, workers=workers)
+
+    kth = np.empty(len(queries), dtype=np.float64)
+    idx = np.empty((len(queries), k), dtype=np.int64)
+    step = max(1, TREE_QUERY_RESULTS // k)
+    for begin in range(0, len(queries), step):
+        dist, found = ask(queries[begin : begin + step])
+        filled = slice(begin, begin + len(dist)) if rows is None else rows[begin : begin + len(dist)]
+        kth[filled] = dist.reshape(len(dist), k)[:, -1]
+        idx[filled] = found.reshape(len(dist), k)
+    return kth, idx
 
 
 def _separating_offsets(points: np.ndarray, cloud: np.ndarray, batch_size: int) -> np.ndarray | None:

@@ -199,10 +199,8 @@ def exact_neighbours(
         if len(points) < k:  # a sparse corner: widen until the box holds k points at all
             halo = 2.0 * halo if halo > 0 else 1.0
             continue
-        dist, local = tree_query(points, tile, k, library)
-        farthest = dist.reshape(len(tile), k)[:, -1].max()
-        del dist  # (n, k) float64: at 10^6 points and k = 16, 128 MB
-        local = local.reshape(len(tile), k)
+        kth, local = tree_query(points, tile, k, library)
+        farthest = kth.max()
         if farthest <= halo:  # every k-th neighbour lies within the halo: none is missing
             return torch.from_numpy(np.asarray(ids)[local]), points, float(farthest)
         halo = farthest  # >= each point's true k-th distance, so the next round is exact
@@ -211,5 +209,4 @@ def exact_neighbours(
 def _halo_estimate(tile: np.ndarray, k: int, library: str) -> float:
     """Twice the largest k-th neighbour distance within the tile (n, D) over a sample of its points."""
     sample = tile[np.random.default_rng(0).choice(len(tile), min(len(tile), 2048), replace=False)]
-    dist = tree_query(tile, sample, min(k, len(tile)), library)[0]
-    return 2.0 * float(np.max(dist))
+    return 2.0 * float(np.max(tree_query(tile, sample, min(k, len(tile)), library)[0]))

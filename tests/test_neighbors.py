@@ -270,3 +270,27 @@ class TestKnnPoints:
             knn_points(torch.rand(1, 5, 3), torch.rand(1, 5, 2))
         with pytest.raises(TypeError, match=r"\(B, P, D\)"):
             knn_points(torch.rand(5, 3), torch.rand(5, 3))
+
+
+@pytest.mark.parametrize("tree", ["kdtree", "pykdtree"])
+@pytest.mark.parametrize("k", [1, 7])
+def test_a_tree_asked_in_chunks_answers_as_asked_at_once(tree, k, monkeypatch):
+    """tree_query asked 5 results at a time (at k = 7, one query a call) answers as asked at once."""
+    import rpca_torch.neighbors as nb
+
+    if tree == "pykdtree":
+        require_module("pykdtree")
+    points = unit_sphere(300, torch.Generator().manual_seed(5)).numpy()
+    queries = points[::3].copy()
+    whole = nb.tree_query(points, queries, k, tree)
+    monkeypatch.setattr(nb, "TREE_QUERY_RESULTS", 5)
+    chunked = nb.tree_query(points, queries, k, tree)
+    assert chunked[1].shape == (len(queries), k) and chunked[1].dtype == np.int64
+    np.testing.assert_array_equal(chunked[1], whole[1])
+    np.testing.assert_array_equal(chunked[0], whole[0])
+    want = np.sort(((queries[:, None] - points[None]) ** 2).sum(-1), 1)[:, k - 1] ** 0.5
+    np.testing.assert_allclose(chunked[0], want, rtol=1e-12)  # the k-th distance of each query
+    rows = np.random.default_rng(0).permutation(len(queries))  # each answer to the row it is sent to
+    placed = nb.tree_query(points, queries, k, tree, rows=rows)
+    np.testing.assert_array_equal(placed[1][rows], whole[1])
+    np.testing.assert_array_equal(placed[0][rows], whole[0])
