@@ -335,6 +335,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--batch-size must be >= 1 and --workers >= 0")
     if args.orient is not None and not args.normals or args.viewpoint is not None and args.orient != "viewpoint":
         parser.error("--orient turns the written normals: it needs --normals; --viewpoint needs --orient viewpoint")
+    if args.viewpoint is not None and not all(map(math.isfinite, args.viewpoint)):
+        parser.error(f"--viewpoint takes finite coordinates, got {' '.join(map(str, args.viewpoint))}")
     if args.seamless:
         _check_seamless(parser, args)
     try:

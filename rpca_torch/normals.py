@@ -176,6 +176,8 @@ def _towards(x: torch.Tensor, normals: torch.Tensor, viewpoint) -> torch.Tensor:
     )
     if target.shape != (x.shape[-1],):
         raise ValueError(f"viewpoint must have shape ({x.shape[-1]},), got {tuple(target.shape)}")
+    if not bool(torch.isfinite(target).all()):
+        raise ValueError(f"viewpoint must be finite, got {target.tolist()}")
     sign = torch.where(((target - x.detach()) * normals.detach()).sum(-1, keepdim=True) < 0, -1.0, 1.0)
     return normals * sign
 

@@ -238,11 +238,10 @@ def write_tile(survey: Survey, frame: Frame, tile: int) -> tuple[int, float]:
     if not np.isfinite(denoised).all():
         raise OverflowError("the denoised coordinates exceed the float64 range")
     if normals is not None and survey.facing is not None:
-        facing = torch.as_tensor(survey.facing, dtype=torch.float64)
-        normals = orient_normals(
-            torch.from_numpy(denoised), torch.from_numpy(normals), method="viewpoint", viewpoint=facing
+        turned = orient_normals(
+            torch.from_numpy(denoised), torch.from_numpy(normals), method="viewpoint", viewpoint=survey.facing
         )
-        normals = normals.numpy()
+        normals = turned.numpy()
     write_cloud(target, cloud, denoised, normals)
     return len(cloud.points), time.perf_counter() - began
 

@@ -340,11 +340,14 @@ def test_orient_is_refused_where_it_cannot_apply(scans, tmp_path, capsys):
         ["--normals", "--viewpoint", "0", "0", "1"],
         ["--normals", "--orient", "mst", "--viewpoint", "0", "0", "1"],
         ["--normals", "--orient", "mst", "--seamless"],
+        ["--normals", "--orient", "viewpoint", "--viewpoint", "nan", "0", "1"],
+        ["--normals", "--orient", "viewpoint", "--viewpoint", "0", "inf", "1", "--seamless"],
     ):
         with pytest.raises(SystemExit) as stop:
             main([*common, *bad])
         assert stop.value.code == EXIT_USAGE
-        assert "--orient" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert "--orient" in err or "--viewpoint takes finite coordinates" in err
     assert not (tmp_path / "out").exists()
 
 

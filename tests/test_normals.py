@@ -37,6 +37,8 @@ def test_viewpoint(generator):
     assert ((outward * (torch.tensor([0.0, 0.0, 100.0]) - x)).sum(-1) > 0).all()
     with pytest.raises(ValueError, match="viewpoint must have shape"):
         estimate_normals(x, 16, orient="viewpoint", viewpoint=[0.0, 1.0])
+    with pytest.raises(ValueError, match="viewpoint must be finite"):  # every comparison with NaN is False
+        estimate_normals(x, 16, orient="viewpoint", viewpoint=[0.0, float("nan"), 1.0])
 
 
 def test_disambiguate_follows_the_majority_of_neighbours(generator):
