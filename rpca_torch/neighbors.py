@@ -285,8 +285,9 @@ def tree_query(
         queries: (Q, D) float64, C-contiguous.
         k: neighbours per query, 1 to M.
         library: "kdtree" (scipy's cKDTree) or "pykdtree".
-        rows: (Q,) int64, a permutation of 0 .. Q - 1: the row of the results each query's fill
-            (default: its own), so that queries asked in another order need no second (Q, k) array.
+        rows: (Q,) int64, a permutation of 0 .. Q - 1: the row of the results that each query's
+            answer fills (default: its own), so that queries asked in another order need no second
+            (Q, k) array.
 
     Returns:
         each query's k-th distance (Q,) float64 and the indices (Q, k) int64.
