@@ -61,38 +61,40 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
-    found = _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device))
+    found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
+    _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device), found)
+    if batch_size > 1:  # indices within each cloud
+        found = torch.where(found >= 0, found - segment_starts(lengths)[cloud][:, None], -1)
+    if len(points) == batch_size * num_points:  # no padding: the table is already laid out
+        return found.view(batch_size, num_points, k)
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
-    starts = segment_starts(lengths)
-    idx[valid] = torch.where(found >= 0, found - starts[cloud][:, None], -1)
+    idx[valid] = found
     return idx
 
 
-def _search_or_refine(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
-    """The k nearest (Q, k) of the queries todo (Q,), as indices into grid.points.
+def _search_or_refine(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> None:
+    """Writes the k nearest of the queries todo (Q,), as indices into grid.points, into their rows of out (M, k).
 
     The queries in crowded cells go to finer grids, each holding only the points near them (see
     :meth:`_Grid.region`), refined again where still crowded (a density without bound, as at a
     scanner's position); the rest are searched here.
     """
-    found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
     refined = torch.zeros(len(grid.points), dtype=torch.bool, device=todo.device)
     for width, members, reach in grid.finer_levels(todo):
         region = grid.region(members, reach)
         local = torch.full((len(grid.points),), -1, dtype=torch.long, device=todo.device)
         local[region] = torch.arange(len(region), device=todo.device)
         lengths = torch.bincount(grid.cloud[region], minlength=len(grid.lengths))
-        finer = _Grid(grid.points[region], grid.cloud[region], lengths, grid.k, width)
-        near = _search_or_refine(finer, local[members])
-        found[members] = torch.where(near >= 0, region[near.clamp_min(0)], -1)
+        near = torch.full((len(region), grid.k), -1, dtype=torch.long, device=todo.device)
+        _search_or_refine(_Grid(grid.points[region], grid.cloud[region], lengths, grid.k, width), local[members], near)
+        near = near[local[members]]
+        out[members] = torch.where(near >= 0, region[near.clamp_min(0)], -1)
         refined[members] = True
-    direct = todo[~refined[todo]]
-    found[direct] = _search_until_proven(grid, direct)
-    return found[todo]
+    _search_until_proven(grid, todo[~refined[todo]], out)
 
 
-def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
-    """The k nearest (Q, k) of the queries todo (Q,), ring by ring until each k-th is proven.
+def _search_until_proven(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> None:
+    """Writes the k nearest of the queries todo (Q,) into their rows of out (M, k), ring by ring until proven.
 
     The first ring goes cell by cell (:meth:`_Grid.first_ring`) over the cells holding a query. The
     k-th distance a ring finds bounds the true one, so a query it does not prove is searched within
@@ -100,36 +102,42 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor) -> torch.Tensor:
     first ring leaves many such queries (TREE_SHARE of the grid's points or more: building it costs
     about what that many wider rings do); else by the ring that reaches the bound, query by query,
     which takes every point of its block, crowds included. A query with fewer than k found (a sparse
-    edge) gets its ring doubled.
+    edge) gets its ring doubled. A row the first ring does not prove holds its guess until a later
+    search overwrites it.
     """
-    cloud, lengths = grid.cloud, grid.lengths
-    found = torch.full((len(grid.points), grid.k), -1, dtype=torch.long, device=todo.device)
+    cloud = grid.cloud
     rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
-    queries, first = todo, True
+    first = True
     while len(todo):
         wide = grid.block_cells(rings[todo]) > grid.occupied[cloud[todo]]
         if bool(wide.any()):  # a block larger than the cloud's occupied cells: the whole cloud
-            found[todo[wide]] = grid.brute(todo[wide])
+            out[todo[wide]] = grid.brute(todo[wide])
             todo = todo[~wide]
         if not len(todo):
             break
-        idx, kth = (t[todo] for t in grid.first_ring(todo)) if first else grid.search(todo, rings[todo])
+        if first:  # written straight into out
+            idx, kth = None, grid.first_ring(todo, out)[todo]
+        else:
+            idx, kth = grid.search(todo, rings[todo])
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
         # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
-        # of the cell assignment), or the block held the whole (smaller than k) cloud
-        reach = ring * width + margin
-        proven = (kth <= reach * (1 - 1e-5)) | ((idx >= 0).sum(1) == lengths[cloud[todo]])
-        found[todo[proven]] = idx[proven]
+        # of the cell assignment), or the block held the whole cloud (one of at most k points)
+        small = (grid.lengths[cloud[todo]] <= grid.k).nonzero()[:, 0]
+        found = out[todo[small]] if idx is None else idx[small]
+        whole = torch.zeros(len(todo), dtype=torch.bool, device=todo.device)
+        whole[small] = (found >= 0).sum(1) == grid.lengths[cloud[todo[small]]]
+        proven = (kth <= (ring * width + margin) * (1 - 1e-5)) | whole
+        if idx is not None:
+            out[todo[proven]] = idx[proven]
         bounded = ~proven & torch.isfinite(kth)
         if first and int(bounded.sum()) >= TREE_SHARE * len(grid.points):
             rows = todo[bounded]
-            found[rows] = MortonTree(grid.points, grid.cloud).nearest(rows, kth[bounded], grid.k)
+            out[rows] = MortonTree(grid.points, grid.cloud).nearest(rows, kth[bounded], grid.k)
             proven = proven | bounded
         wanted = torch.ceil((kth - margin) / width).clamp(0, 1 << 20).long()
         wanted = torch.where(torch.isinf(kth), 2 * ring, wanted)
         rings[todo] = torch.maximum(ring + 1, wanted)
         todo, first = todo[~proven], False
-    return found[queries]
 
 
 class _Grid:
@@ -186,6 +194,20 @@ class _Grid:
         for axis in range(self.dim):
             key = key * (self.cell_max[axis] + 1) + cells[..., axis]
         return torch.where(inside, key, -1)
+
+    @functools.cached_property
+    def sorted_points(self) -> torch.Tensor:
+        """The points (M + 1, D) in their sorted order, then one at infinity for padding slots.
+
+        A cell's block reads them in a few runs of neighbouring memory.
+        """
+        far = torch.full((1, self.dim), float("inf"), dtype=self.points.dtype, device=self.points.device)
+        return torch.cat([self.points[self.order], far])
+
+    @functools.cached_property
+    def sorted_index(self) -> torch.Tensor:
+        """The point (M + 1,) at each sorted position, then -1 for the padding slots."""
+        return torch.cat([self.order, self.order.new_full((1,), -1)])
 
     @functools.cached_property
     def boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -270,20 +292,22 @@ class _Grid:
         steps = [torch.arange(-r, r + 1, device=self.cell_max.device) for r in reach]
         return torch.cartesian_prod(*steps).view(-1, self.dim)
 
-    def first_ring(self, queries: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`search` in the block of ring 1 of every point in a cell holding one of queries (Q,).
+    def first_ring(self, queries: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """:meth:`search` in the block of ring 1 of the queries (Q,), written into their rows of out (M, k).
 
         The points of a cell share their candidates, so each cell's are looked up and gathered once,
         and cells of alike numbers of points and of candidates go together (each within 5/4 of the
         chunk's least), so that little of a chunk is padding, but for chunks of fewer than
         SMALL_CHUNK_ELEMENTS distances. A cell whose points times candidates exceed
         GRID_CHUNK_ELEMENTS goes point by point through :meth:`_nearest_in_blocks` instead, which
-        chunks by rows. The points of the other cells are left out (at -1 and inf).
+        chunks by rows. The other rows of out are left as they are.
 
         Returns:
-            indices (M, k) into the points and the k-th distances (M,), in the points' order.
+            the k-th distances (M,) in the points' order, inf but at the queries.
         """
         device = queries.device
+        wanted = torch.zeros(len(self.points), dtype=torch.bool, device=device)
+        wanted[queries] = True
         asked = torch.zeros(len(self.counts), dtype=torch.bool, device=device)
         asked[self.cell_of[queries]] = True
         cells = asked.nonzero()[:, 0]
@@ -291,13 +315,13 @@ class _Grid:
         offsets = self.ring_offsets(1)
         counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (V, C)
         totals, own = counts.sum(1), self.counts[cells]
-        idx = torch.full((len(self.points), self.k), -1, dtype=torch.long, device=device)
         kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=device)
         oversized = own * totals > GRID_CHUNK_ELEMENTS
         if bool(oversized.any()):
             asked[cells[~oversized]] = False
             rows = self.points_of(asked)
-            idx[rows], kth[rows] = self._nearest_in_blocks(rows, offsets)
+            rows = rows[wanted[rows]]
+            out[rows], kth[rows] = self._nearest_in_blocks(rows, offsets)
         # by bucket of own points (factors of 2^(1/4)), then by candidates
         chosen = (~oversized).nonzero()[:, 0]
         chosen = chosen[torch.sort(totals[chosen], stable=True).indices]
@@ -316,9 +340,9 @@ class _Grid:
             padded = torch.cummax(own[chosen[window]], 0).values * torch.cummax(widths[window], 0).values
             padded = padded * torch.arange(1, len(padded) + 1, device=device)
             stop = max(stop, begin + int((padded <= min(SMALL_CHUNK_ELEMENTS, GRID_CHUNK_ELEMENTS)).sum()))
-            self._first_ring_chunk(cells, chosen[begin:stop], counts, starts, idx, kth)
+            self._first_ring_chunk(cells, chosen[begin:stop], counts, starts, wanted, out, kth)
             begin = stop
-        return idx, kth
+        return kth
 
     def _first_ring_chunk(
         self,
@@ -326,27 +350,29 @@ class _Grid:
         chunk: torch.Tensor,
         counts: torch.Tensor,
         starts: torch.Tensor,
-        idx: torch.Tensor,
+        wanted: torch.Tensor,
+        out: torch.Tensor,
         kth: torch.Tensor,
     ) -> None:
-        """Fills idx (M, k) and kth (M,) for the points of the cells cells[chunk] (U,).
+        """Fills out (M, k) and kth (M,) for the points of the cells cells[chunk] (U,) that wanted (M,) marks.
 
         Their blocks' counts and starts are counts[chunk] and starts[chunk] (U, C).
         """
         block_counts = counts[chunk]
-        queries, candidates, inside = self._cell_rows(cells[chunk], block_counts, starts[chunk])
-        # padding slots read a point at infinity; direct differences (not |a|^2 + |b|^2 - 2ab), exact as
-        # the brute-force search is
-        far = torch.where(inside[..., None], self.points[candidates], float("inf"))
-        dist = torch.cdist(self.points[queries], far, compute_mode="donot_use_mm_for_euclid_dist")
+        positions, slots = self._cell_rows(cells[chunk], block_counts, starts[chunk])
+        # direct differences (not |a|^2 + |b|^2 - 2ab), exact as the brute-force search is
+        dist = torch.cdist(
+            self.sorted_points[positions], self.sorted_points[slots], compute_mode="donot_use_mm_for_euclid_dist"
+        )
         # self first, even among duplicates: each cell's own points sit in its block's middle cell
-        columns = torch.arange(queries.shape[1], device=queries.device)
+        columns = torch.arange(positions.shape[1], device=positions.device)
         own = block_counts[:, : block_counts.shape[1] // 2].sum(1)[:, None] + columns
-        rows = torch.arange(len(chunk), device=queries.device)[:, None].expand_as(own)
+        rows = torch.arange(len(chunk), device=positions.device)[:, None].expand_as(own)
         dist[rows, columns.expand_as(own), own.clamp(max=dist.shape[-1] - 1)] = -1.0
-        found, last = self._nearest(dist, candidates[:, None].expand(-1, queries.shape[1], -1))
-        real = columns < self.counts[cells[chunk], None]  # (U, Q)
-        idx[queries[real]], kth[queries[real]] = found[real], last[real]
+        found, last = self._nearest(dist, slots[:, None].expand(-1, positions.shape[1], -1))
+        queries = self.order[positions]
+        real = (columns < self.counts[cells[chunk], None]) & wanted[queries]  # (U, Q)
+        out[queries[real]], kth[queries[real]] = found[real], last[real]
 
     def _block(
         self, cloud: torch.Tensor, cells: torch.Tensor, offsets: torch.Tensor
@@ -362,22 +388,20 @@ class _Grid:
         return torch.where(present, self.counts[where], 0), self.starts[where]
 
     def _cell_rows(self, cells: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor):
-        """The points and candidates of occupied cells (U,), from their blocks' counts and starts (U, C).
+        """The sorted positions of occupied cells' points and candidates, from their blocks' counts and starts (U, C).
 
         Returns:
-            the cells' own points (U, Q), padded by repeating the last, the candidates (U, W) and
-            which candidate slots are real (U, W).
+            the cells' own points (U, Q), padded by repeating the last, and the candidates (U, W)
+            (:meth:`_slots`).
         """
         own = self.starts[cells, None] + torch.arange(int(self.counts[cells].max()), device=cells.device)
-        queries = self.order[torch.minimum(own, (self.starts[cells] + self.counts[cells] - 1)[:, None])]
-        candidates, inside = self._slots(counts, starts)
-        return queries, candidates, inside
+        own = torch.minimum(own, (self.starts[cells] + self.counts[cells] - 1)[:, None])
+        return own, self._slots(counts, starts)
 
-    def _slots(self, counts: torch.Tensor, starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The points (R, W) of the cells given by counts and starts (R, C), row by row.
+    def _slots(self, counts: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        """The sorted positions (R, W) of the points of the cells given by counts and starts (R, C), row by row.
 
-        Returns:
-            the points, and which of the W slots hold one (rows with fewer are padded).
+        A row with fewer points is padded with position M, the point at infinity of :attr:`sorted_points`.
         """
         width = max(int(counts.sum(1).max()), 1)
         ends = torch.cumsum(counts, 1)  # (R, C)
@@ -386,7 +410,7 @@ class _Grid:
         inside = cell < counts.shape[1]
         cell = cell.clamp(max=counts.shape[1] - 1)
         position = torch.gather(starts, 1, cell) + slot - torch.gather(ends - counts, 1, cell)
-        return self.order[position.clamp(0, len(self.order) - 1)], inside
+        return torch.where(inside, position, len(self.order))
 
     def search(self, queries: torch.Tensor, rings: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The k nearest among the cells within each query's ring r (Q,).
@@ -423,16 +447,16 @@ class _Grid:
             begin = stop
         return idx, kth
 
-    def _nearest(self, dist: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The k smallest of distances dist (..., W) to candidates (..., W), self marked -1.
+    def _nearest(self, dist: torch.Tensor, slots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The k smallest of distances dist (..., W) to the points at sorted positions slots (..., W), self marked -1.
 
         Returns:
-            their candidates (..., k), sorted, -1 where fewer are real (inf), and the k-th
-            distance (...,), inf where fewer.
+            their points (..., k) (indices into points), sorted, -1 where fewer are real (padding
+            slots, at inf), and the k-th distance (...,), inf where fewer.
         """
         take = min(self.k, dist.shape[-1])
         dist, pick = torch.topk(dist, take, dim=-1, largest=False, sorted=True)
-        idx = torch.where(torch.isinf(dist), -1, torch.gather(candidates, -1, pick))
+        idx = self.sorted_index[torch.gather(slots, -1, pick)]
         kth = dist[..., -1].clamp_min(0) if take == self.k else torch.full_like(dist[..., 0], float("inf"))
         return torch.nn.functional.pad(idx, (0, self.k - take), value=-1), kth
 
@@ -440,11 +464,12 @@ class _Grid:
         self, queries: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k nearest of the candidates in the cells given by counts and starts (Q, C)."""
-        candidate, inside = self._slots(counts, starts)
-        dist = (self.points[candidate] - self.points[queries, None]).square().sum(-1)
-        dist = torch.where(candidate == queries[:, None], -1.0, dist)  # self first, even among duplicates
-        dist = torch.where(inside, dist, float("inf"))  # slots past a row's candidates
-        idx, kth = self._nearest(dist, candidate)
+        slots = self._slots(counts, starts)
+        dist = (self.sorted_points[slots] - self.points[queries, None]).square().sum(-1)  # inf at padding slots
+        dist = torch.where(
+            self.sorted_index[slots] == queries[:, None], -1.0, dist
+        )  # self first, even among duplicates
+        idx, kth = self._nearest(dist, slots)
         return idx, kth.sqrt()
 
     def brute(self, queries: torch.Tensor) -> torch.Tensor:

@@ -108,9 +108,9 @@ def recorded_grids(monkeypatch) -> list[tuple[int, int]]:
     """(points, queries) of every search on a grid, in the order they end (finer grids first)."""
     searches, search = [], grid._search_until_proven
 
-    def recorded(on, todo):
+    def recorded(on, todo, out):
         searches.append((len(on.points), len(todo)))
-        return search(on, todo)
+        search(on, todo, out)
 
     monkeypatch.setattr(grid, "_search_until_proven", recorded)
     return searches
