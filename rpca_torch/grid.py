@@ -283,14 +283,16 @@ class _Grid:
         """
         return torch.prod(2 * torch.minimum(rings[:, None], self.cell_max) + 1, dim=1)
 
-    def ring_offsets(self, ring: int) -> torch.Tensor:
-        """The cell offsets (C, D) of the block of a ring, row-major (the centre cell in the middle).
+    def ring_runs(self, ring: int) -> torch.Tensor:
+        """The leading-axis offsets (C, D - 1) of the runs of a ring's block, row-major (the centre run in the middle).
 
-        Each axis goes only as far as the grid spans: a flat cloud's block is one cell thick.
+        A run is the block's cells along the last axis at given offsets along the others: their keys,
+        and so their points, are consecutive in the sorted order. Each axis goes only as far as the grid
+        spans: a flat cloud's block is one cell thick.
         """
-        reach = torch.clamp(self.cell_max, max=ring).tolist()
+        reach = torch.clamp(self.cell_max[:-1], max=ring).tolist()
         steps = [torch.arange(-r, r + 1, device=self.cell_max.device) for r in reach]
-        return torch.cartesian_prod(*steps).view(-1, self.dim)
+        return torch.cartesian_prod(*steps).view(-1, self.dim - 1) if steps else self.cell_max.new_zeros((1, 0))
 
     def first_ring(self, queries: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
         """:meth:`search` in the block of ring 1 of the queries (Q,), written into their rows of out (M, k).
@@ -312,8 +314,7 @@ class _Grid:
         asked[self.cell_of[queries]] = True
         cells = asked.nonzero()[:, 0]
         first = self.order[self.starts[cells]]  # a point of each cell
-        offsets = self.ring_offsets(1)
-        counts, starts = self._block(self.cloud[first], self.cells[first], offsets)  # (V, C)
+        counts, starts = self._block(self.cloud[first], self.cells[first], 1)  # (V, C)
         totals, own = counts.sum(1), self.counts[cells]
         kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=device)
         oversized = own * totals > GRID_CHUNK_ELEMENTS
@@ -321,7 +322,7 @@ class _Grid:
             asked[cells[~oversized]] = False
             rows = self.points_of(asked)
             rows = rows[wanted[rows]]
-            out[rows], kth[rows] = self._nearest_in_blocks(rows, offsets)
+            out[rows], kth[rows] = self._nearest_in_blocks(rows, 1)
         # by bucket of own points (factors of 2^(1/4)), then by candidates
         chosen = (~oversized).nonzero()[:, 0]
         chosen = chosen[torch.sort(totals[chosen], stable=True).indices]
@@ -364,9 +365,12 @@ class _Grid:
         dist = torch.cdist(
             self.sorted_points[positions], self.sorted_points[slots], compute_mode="donot_use_mm_for_euclid_dist"
         )
-        # self first, even among duplicates: each cell's own points sit in its block's middle cell
+        # self first, even among duplicates: each cell's own points follow the runs before its block's centre
+        # run and, within it, the points before its own cell
         columns = torch.arange(positions.shape[1], device=positions.device)
-        own = block_counts[:, : block_counts.shape[1] // 2].sum(1)[:, None] + columns
+        centre = block_counts.shape[1] // 2
+        before = block_counts[:, :centre].sum(1) + self.starts[cells[chunk]] - starts[chunk][:, centre]
+        own = before[:, None] + columns
         rows = torch.arange(len(chunk), device=positions.device)[:, None].expand_as(own)
         dist[rows, columns.expand_as(own), own.clamp(max=dist.shape[-1] - 1)] = -1.0
         found, last = self._nearest(dist, slots[:, None].expand(-1, positions.shape[1], -1))
@@ -374,18 +378,22 @@ class _Grid:
         real = (columns < self.counts[cells[chunk], None]) & wanted[queries]  # (U, Q)
         out[queries[real]], kth[queries[real]] = found[real], last[real]
 
-    def _block(
-        self, cloud: torch.Tensor, cells: torch.Tensor, offsets: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The cells at ``offsets`` (C, D) from the rows' (cloud (R,), cell (R, D)).
+    def _block(self, cloud: torch.Tensor, cells: torch.Tensor, ring: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The block of a ring around the rows' (cloud (R,), cell (R, D)), as its runs (:meth:`ring_runs`).
 
         Returns:
-            each one's point count (R, C), 0 where no point is, and first sorted position (R, C).
+            each run's point count (R, C), 0 where no point is, and first sorted position (R, C).
         """
-        keys = self._key(cloud[:, None], cells[:, None] + offsets)  # (R, C)
-        where = torch.searchsorted(self.unique, keys).clamp(max=len(self.unique) - 1)
-        present = (keys >= 0) & (self.unique[where] == keys)
-        return torch.where(present, self.counts[where], 0), self.starts[where]
+        last = self.dim - 1
+        lead = cells[:, None, :last] + self.ring_runs(ring)  # (R, C, D - 1)
+        along = cells[:, None, last:].expand(-1, lead.shape[1], 1)
+        reach = min(ring, int(self.cell_max[last]))
+        low = self._key(cloud[:, None], torch.cat([lead, (along - reach).clamp_min(0)], -1))  # (R, C)
+        high = self._key(cloud[:, None], torch.cat([lead, (along + reach).clamp(max=self.cell_max[last])], -1))
+        bounds = torch.cat([self.starts, self.starts.new_full((1,), len(self.order))])  # each cell's, then the end
+        first = bounds[torch.searchsorted(self.unique, low)]
+        counts = torch.where(low >= 0, bounds[torch.searchsorted(self.unique, high, right=True)] - first, 0)
+        return counts, first.clamp(max=len(self.order) - 1)
 
     def _cell_rows(self, cells: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor):
         """The sorted positions of occupied cells' points and candidates, from their blocks' counts and starts (U, C).
@@ -423,16 +431,15 @@ class _Grid:
         kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
         for ring in rings.unique().tolist():
             rows = (rings == ring).nonzero()[:, 0]
-            offsets = self.ring_offsets(ring)
-            idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], offsets)
+            idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], ring)
         return idx, kth
 
-    def _nearest_in_blocks(self, queries: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`search` for queries (Q,) sharing one block of cell offsets (C, D).
+    def _nearest_in_blocks(self, queries: torch.Tensor, ring: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`search` for queries (Q,) sharing one ring.
 
         Queries go by chunks of similar candidate counts, at most GRID_CHUNK_ELEMENTS distances.
         """
-        counts, starts = self._block(self.cloud[queries], self.cells[queries], offsets)  # (Q, C)
+        counts, starts = self._block(self.cloud[queries], self.cells[queries], ring)  # (Q, C)
         by_count = torch.argsort(counts.sum(1))
         totals = counts.sum(1)[by_count].clamp_min(1)
         idx = torch.empty((len(queries), self.k), dtype=torch.long, device=queries.device)
