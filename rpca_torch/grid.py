@@ -102,8 +102,8 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> 
     first ring leaves many such queries (TREE_SHARE of the grid's points or more: building it costs
     about what that many wider rings do); else by the ring that reaches the bound, query by query,
     which takes every point of its block, crowds included. A query with fewer than k found (a sparse
-    edge) gets its ring doubled. A row the first ring does not prove holds its guess until a later
-    search overwrites it.
+    edge) gets its ring doubled. Each search writes its rows into out; a row it does not prove holds
+    that guess until a later search overwrites it.
     """
     cloud = grid.cloud
     rings = torch.ones(len(grid.points), dtype=torch.long, device=todo.device)
@@ -115,20 +115,14 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> 
             todo = todo[~wide]
         if not len(todo):
             break
-        if first:  # written straight into out
-            idx, kth = None, grid.first_ring(todo, out)[todo]
-        else:
-            idx, kth = grid.search(todo, rings[todo])
+        kth = grid.first_ring(todo, out)[todo] if first else grid.search(todo, rings[todo], out)
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
         # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
         # of the cell assignment), or the block held the whole cloud (one of at most k points)
         small = (grid.lengths[cloud[todo]] <= grid.k).nonzero()[:, 0]
-        found = out[todo[small]] if idx is None else idx[small]
         whole = torch.zeros(len(todo), dtype=torch.bool, device=todo.device)
-        whole[small] = (found >= 0).sum(1) == grid.lengths[cloud[todo[small]]]
+        whole[small] = (out[todo[small]] >= 0).sum(1) == grid.lengths[cloud[todo[small]]]
         proven = (kth <= (ring * width + margin) * (1 - 1e-5)) | whole
-        if idx is not None:
-            out[todo[proven]] = idx[proven]
         bounded = ~proven & torch.isfinite(kth)
         if first and int(bounded.sum()) >= TREE_SHARE * len(grid.points):
             rows = todo[bounded]
@@ -382,7 +376,8 @@ class _Grid:
         """The block of a ring around the rows' (cloud (R,), cell (R, D)), as its runs (:meth:`ring_runs`).
 
         Returns:
-            each run's point count (R, C), 0 where no point is, and first sorted position (R, C).
+            each run's point count (R, C), 0 where no point is, and first sorted position (R, C), which
+            an empty run's readers never use (it may be M, past the last point).
         """
         last = self.dim - 1
         lead = cells[:, None, :last] + self.ring_runs(ring)  # (R, C, D - 1)
@@ -393,7 +388,7 @@ class _Grid:
         bounds = torch.cat([self.starts, self.starts.new_full((1,), len(self.order))])  # each cell's, then the end
         first = bounds[torch.searchsorted(self.unique, low)]
         counts = torch.where(low >= 0, bounds[torch.searchsorted(self.unique, high, right=True)] - first, 0)
-        return counts, first.clamp(max=len(self.order) - 1)
+        return counts, first
 
     def _cell_rows(self, cells: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor):
         """The sorted positions of occupied cells' points and candidates, from their blocks' counts and starts (U, C).
@@ -420,19 +415,17 @@ class _Grid:
         position = torch.gather(starts, 1, cell) + slot - torch.gather(ends - counts, 1, cell)
         return torch.where(inside, position, len(self.order))
 
-    def search(self, queries: torch.Tensor, rings: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The k nearest among the cells within each query's ring r (Q,).
+    def search(self, queries: torch.Tensor, rings: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """The k nearest among the cells within each query's ring r (Q,), written into the queries' rows of out (M, k).
 
         Returns:
-            indices (Q, k) into the points (-1 where fewer were found) and the k-th distance (Q,),
-            inf where fewer were found.
+            the k-th distance (Q,), inf where fewer than k were found (their rows padded with -1).
         """
-        idx = torch.empty((len(queries), self.k), dtype=torch.long, device=queries.device)
         kth = torch.empty(len(queries), dtype=self.points.dtype, device=queries.device)
         for ring in rings.unique().tolist():
             rows = (rings == ring).nonzero()[:, 0]
-            idx[rows], kth[rows] = self._nearest_in_blocks(queries[rows], ring)
-        return idx, kth
+            out[queries[rows]], kth[rows] = self._nearest_in_blocks(queries[rows], ring)
+        return kth
 
     def _nearest_in_blocks(self, queries: torch.Tensor, ring: int) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`search` for queries (Q,) sharing one ring.
