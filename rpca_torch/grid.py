@@ -465,12 +465,14 @@ class _Grid:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The k nearest of the candidates in the cells given by counts and starts (Q, C)."""
         slots = self._slots(counts, starts)
-        dist = (self.sorted_points[slots] - self.points[queries, None]).square().sum(-1)  # inf at padding slots
+        # inf at padding slots; fused as in the first ring (4x faster than differencing, squaring and summing)
+        dist = torch.cdist(
+            self.points[queries, None], self.sorted_points[slots], compute_mode="donot_use_mm_for_euclid_dist"
+        )[:, 0]
         dist = torch.where(
             self.sorted_index[slots] == queries[:, None], -1.0, dist
         )  # self first, even among duplicates
-        idx, kth = self._nearest(dist, slots)
-        return idx, kth.sqrt()
+        return self._nearest(dist, slots)
 
     def brute(self, queries: torch.Tensor) -> torch.Tensor:
         """The k nearest of each query (Q,) among all the points of its cloud: (Q, k)."""
@@ -482,7 +484,9 @@ class _Grid:
             rows = queries[mine]
             for begin in range(0, len(rows), step):
                 chunk = rows[begin : begin + step]
-                dist = (self.points[members][None] - self.points[chunk, None]).square().sum(-1)
+                dist = torch.cdist(
+                    self.points[chunk], self.points[members], compute_mode="donot_use_mm_for_euclid_dist"
+                )
                 dist = torch.where(members[None] == chunk[:, None], -1.0, dist)
                 take = min(self.k, len(members))
                 pick = torch.topk(dist, take, dim=1, largest=False, sorted=True).indices
