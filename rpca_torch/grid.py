@@ -169,7 +169,11 @@ class _Grid:
 
     def _sort(self) -> None:
         """Cell coordinates of every point, the points' order by (cloud, cell) and each cell's run."""
-        self.cells = torch.floor((self.points - self.lowest[self.cloud]) / self.width[self.cloud, None]).long()
+        cells = torch.floor((self.points - self.lowest[self.cloud]) / self.width[self.cloud, None]).long()
+        # the axes by ascending span, so that runs (ring_runs) go along the longest: a flat cloud's ring-1 block
+        # is 3 runs of 3 cells, not 9 of one
+        self.axes = torch.argsort(cells.amax(0), stable=True)
+        self.cells = cells[:, self.axes]  # (M, D) in the order of self.axes, as every cell below
         self.cell_max = self.cells.amax(0)  # (D,) every cloud's cells lie in [0, cell_max]
         self.keys, self.order = torch.sort(self._key(self.cloud, self.cells), stable=True)
         self.unique, self.counts = torch.unique_consecutive(self.keys, return_counts=True)
@@ -267,7 +271,7 @@ class _Grid:
     def margin(self, rows: torch.Tensor) -> torch.Tensor:
         """Each point's (R,) distance to the nearest face of its own cell."""
         cloud = self.cloud[rows]
-        inside = (self.points[rows] - self.lowest[cloud]) / self.width[cloud, None] - self.cells[rows]
+        inside = ((self.points[rows] - self.lowest[cloud]) / self.width[cloud, None])[:, self.axes] - self.cells[rows]
         return torch.minimum(inside, 1 - inside).clamp_min(0).amin(-1) * self.width[cloud]
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:

@@ -54,6 +54,16 @@ def test_strongly_non_uniform_and_far_outliers(generator, device):
     assert_same_as_kdtree(torch.cat([sphere, torch.tensor([[40.0, 40, 40], [-30.0, 0, 5]])]), 16, device)
 
 
+@pytest.mark.parametrize("spans", [(0.05, 1.0, 3.0), (3.0, 0.05, 1.0), (1.0, 3.0, 0.05), (0.0, 2.0, 1.0)])
+def test_any_axis_may_be_the_flat_or_the_long_one(spans, generator, device):
+    # the cells' runs go along the axis of most cells, whichever it is
+    box = torch.rand(6000, 3, generator=generator) * torch.tensor(spans)
+    assert_same_as_kdtree(box, 16, device)
+    assert grid._Grid(box, torch.zeros(6000, dtype=torch.long), torch.tensor([6000]), 16).axes.tolist() == sorted(
+        range(3), key=lambda axis: spans[axis]
+    )
+
+
 def test_duplicates_2d_and_tiny_clouds(generator, device):
     sphere = noisy_unit_sphere(500, 0.01)[1]
     assert_same_as_kdtree(torch.cat([sphere, torch.zeros(300, 3), sphere[:50]]), 16, device)
