@@ -33,6 +33,8 @@ from .bvh import MortonTree
 CELL_POINTS_PER_NEIGHBOUR = 0.5
 # Candidate distances (queries x candidates) held at once.
 GRID_CHUNK_ELEMENTS = 1 << 24
+# Cell coordinates (rows x runs x D) of the blocks looked up at once.
+BLOCK_LOOKUP_ELEMENTS = 1 << 21
 # A first-ring chunk of fewer distances takes cells of any sizes, padded.
 SMALL_CHUNK_ELEMENTS = 1 << 18
 # The share of a grid's points that its first ring must leave unproven for the hierarchy to search them.
@@ -61,8 +63,9 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
     points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
+    grid = _Grid(points, cloud, lengths, k)  # before the table: the sorts' transients and the table never meet
     found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
-    _search_or_refine(_Grid(points, cloud, lengths, k), torch.arange(len(points), device=x.device), found)
+    _search_or_refine(grid, torch.arange(len(points), device=x.device), found)
     if batch_size > 1:  # indices within each cloud
         found = torch.where(found >= 0, found - segment_starts(lengths)[cloud][:, None], -1)
     if len(points) == batch_size * num_points:  # no padding: the table is already laid out
@@ -269,10 +272,14 @@ class _Grid:
         return inside.all(-1).nonzero()[:, 0]
 
     def margin(self, rows: torch.Tensor) -> torch.Tensor:
-        """Each point's (R,) distance to the nearest face of its own cell."""
+        """Each point's (R,) distance to the nearest face of its own cell (axis by axis: no (R, D) temporaries)."""
         cloud = self.cloud[rows]
-        inside = ((self.points[rows] - self.lowest[cloud]) / self.width[cloud, None])[:, self.axes] - self.cells[rows]
-        return torch.minimum(inside, 1 - inside).clamp_min(0).amin(-1) * self.width[cloud]
+        width = self.width[cloud]
+        nearest = torch.full_like(width, float("inf"))
+        for slot, axis in enumerate(self.axes.tolist()):
+            inside = (self.points[rows, axis] - self.lowest[cloud, axis]) / width - self.cells[rows, slot]
+            nearest = torch.minimum(nearest, torch.minimum(inside, 1 - inside).clamp_min(0))
+        return nearest * width
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:
         """Cells (R,) of the block of each ring r (R,) that can be occupied.
@@ -379,20 +386,38 @@ class _Grid:
     def _block(self, cloud: torch.Tensor, cells: torch.Tensor, ring: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The block of a ring around the rows' (cloud (R,), cell (R, D)), as its runs (:meth:`ring_runs`).
 
+        Rows go BLOCK_LOOKUP_ELEMENTS run coordinates at a time: the first ring looks up every
+        occupied cell's block, whose (R, C, D) coordinates would outgrow the neighbour table.
+
         Returns:
             each run's point count (R, C), 0 where no point is, and first sorted position (R, C), which
             an empty run's readers never use (it may be M, past the last point).
         """
+        runs = self.ring_runs(ring)  # (C, D - 1)
+        counts = cells.new_empty((len(cells), len(runs)))
+        first = torch.empty_like(counts)
+        bounds = torch.cat([self.starts, self.starts.new_full((1,), len(self.order))])  # each cell's, then the end
+        step = max(1, BLOCK_LOOKUP_ELEMENTS // (len(runs) * self.dim))
+        for begin in range(0, len(cells), step):
+            rows = slice(begin, begin + step)
+            low, high = self._run_keys(cloud[rows], cells[rows], runs, ring)
+            first[rows] = bounds[torch.searchsorted(self.unique, low)]
+            counts[rows] = torch.where(
+                low >= 0, bounds[torch.searchsorted(self.unique, high, right=True)] - first[rows], 0
+            )
+        return counts, first
+
+    def _run_keys(
+        self, cloud: torch.Tensor, cells: torch.Tensor, runs: torch.Tensor, ring: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The keys (R, C) of the first and last cells of each run (C, D - 1) of the rows' blocks; -1 outside."""
         last = self.dim - 1
-        lead = cells[:, None, :last] + self.ring_runs(ring)  # (R, C, D - 1)
+        lead = cells[:, None, :last] + runs  # (R, C, D - 1)
         along = cells[:, None, last:].expand(-1, lead.shape[1], 1)
         reach = min(ring, int(self.cell_max[last]))
-        low = self._key(cloud[:, None], torch.cat([lead, (along - reach).clamp_min(0)], -1))  # (R, C)
+        low = self._key(cloud[:, None], torch.cat([lead, (along - reach).clamp_min(0)], -1))
         high = self._key(cloud[:, None], torch.cat([lead, (along + reach).clamp(max=self.cell_max[last])], -1))
-        bounds = torch.cat([self.starts, self.starts.new_full((1,), len(self.order))])  # each cell's, then the end
-        first = bounds[torch.searchsorted(self.unique, low)]
-        counts = torch.where(low >= 0, bounds[torch.searchsorted(self.unique, high, right=True)] - first, 0)
-        return counts, first
+        return low, high
 
     def _cell_rows(self, cells: torch.Tensor, counts: torch.Tensor, starts: torch.Tensor):
         """The sorted positions of occupied cells' points and candidates, from their blocks' counts and starts (U, C).
