@@ -121,11 +121,12 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> 
         kth = grid.first_ring(todo, out)[todo] if first else grid.search(todo, rings[todo], out)
         ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
         # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
-        # of the cell assignment), or the block held the whole cloud (one of at most k points)
+        # of the cell assignment; a side with no cells beyond it is no boundary), or the block held the
+        # whole cloud (one of at most k points)
         small = (grid.lengths[cloud[todo]] <= grid.k).nonzero()[:, 0]
         whole = torch.zeros(len(todo), dtype=torch.bool, device=todo.device)
         whole[small] = (out[todo[small]] >= 0).sum(1) == grid.lengths[cloud[todo[small]]]
-        proven = (kth <= (ring * width + margin) * (1 - 1e-5)) | whole
+        proven = (kth <= grid.boundary(todo, ring) * (1 - 1e-5)) & torch.isfinite(kth) | whole
         bounded = ~proven & torch.isfinite(kth)
         if first and int(bounded.sum()) >= TREE_SHARE * len(grid.points):
             rows = todo[bounded]
@@ -279,6 +280,23 @@ class _Grid:
         for slot, axis in enumerate(self.axes.tolist()):
             inside = (self.points[rows, axis] - self.lowest[cloud, axis]) / width - self.cells[rows, slot]
             nearest = torch.minimum(nearest, torch.minimum(inside, 1 - inside).clamp_min(0))
+        return nearest * width
+
+    def boundary(self, rows: torch.Tensor, rings: torch.Tensor) -> torch.Tensor:
+        """Each row's (R,) distance to the boundary of its block of ring r (R,).
+
+        r * width + margin, but where the block reaches the grid's first or last cell along an axis,
+        no point lies beyond that side (inf where the block reaches every side).
+        """
+        cloud = self.cloud[rows]
+        width = self.width[cloud]
+        nearest = torch.full_like(width, float("inf"))
+        for slot, axis in enumerate(self.axes.tolist()):
+            cell = self.cells[rows, slot]
+            inside = ((self.points[rows, axis] - self.lowest[cloud, axis]) / width - cell).clamp(0, 1)
+            below = torch.where(cell - rings > 0, rings + inside, float("inf"))
+            above = torch.where(cell + rings < self.cell_max[slot], rings + 1 - inside, float("inf"))
+            nearest = torch.minimum(nearest, torch.minimum(below, above))
         return nearest * width
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:

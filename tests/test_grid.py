@@ -64,6 +64,23 @@ def test_any_axis_may_be_the_flat_or_the_long_one(spans, generator, device):
     )
 
 
+def test_a_block_side_with_no_cells_beyond_it_is_no_boundary(generator):
+    n = 20_000
+    plane = torch.cat([torch.rand(n, 2, generator=generator), torch.zeros(n, 1)], 1)  # one cell thick
+    cells = grid._Grid(plane, torch.zeros(n, dtype=torch.long), torch.tensor([n]), 16)
+    rows, rings = torch.arange(n), torch.ones(n, dtype=torch.long)
+    assert (cells.margin(rows) == 0).all()  # z = 0 lies on every cell's lowest face
+    flat, long = cells.axes[0], cells.axes[1:]
+    assert int(cells.cell_max[0]) == 0 and int(flat) == 2
+    inside = (plane[:, long] - cells.lowest[0, long]) / cells.width - cells.cells[:, 1:]
+    expected = (1 + torch.minimum(inside, 1 - inside).amin(1)) * cells.width  # along x and y only
+    interior = ((cells.cells[:, 1:] >= 2) & (cells.cells[:, 1:] <= cells.cell_max[1:] - 2)).all(1)
+    boundary = cells.boundary(rows, rings)
+    torch.testing.assert_close(boundary[interior], expected[interior], rtol=1e-5, atol=0)
+    assert (boundary >= expected * (1 - 1e-5)).all() and bool(torch.isfinite(boundary).all())
+    assert_same_as_kdtree(plane, 16, torch.device("cpu"))
+
+
 def test_duplicates_2d_and_tiny_clouds(generator, device):
     sphere = noisy_unit_sphere(500, 0.01)[1]
     assert_same_as_kdtree(torch.cat([sphere, torch.zeros(300, 3), sphere[:50]]), 16, device)
