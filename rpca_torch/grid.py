@@ -2,8 +2,9 @@
 
 Points are sorted by (cloud, cell); each query looks first at the 3^D cells around its own, cell by
 cell (the points of a cell share their candidates). A point outside that block is farther from the
-query than one cell width plus the query's distance to the faces of its own cell, so the k found
-are exact once the k-th is nearer than that. A query whose k-th is not gets that k-th distance as a
+query than one cell width plus the query's distance to the faces of its own cell (a side of the
+block with no cells beyond it does not count), so the k found are exact once the k-th is nearer
+than that. A query whose k-th is not gets that k-th distance as a
 bound on its true one and is searched within it by the Morton-order hierarchy of rpca_torch/bvh.py,
 whose leaves follow the density (a wider ring would take every point of its block, crowds
 included); a query with fewer than k in its block (a sparse edge) gets a wider ring first, and one
