@@ -63,7 +63,8 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     """
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
-    points, cloud = x[valid], torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
+    points = x.reshape(-1, dim) if bool(valid.all()) else x[valid]  # no copy without padding
+    cloud = torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
     grid = _Grid(points, cloud, lengths, k)  # before the table: the sorts' transients and the table never meet
     found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
     _search_or_refine(grid, torch.arange(len(points), device=x.device), found)
@@ -178,16 +179,24 @@ class _Grid:
         # the axes by ascending span, so that runs (ring_runs) go along the longest: a flat cloud's ring-1 block
         # is 3 runs of 3 cells, not 9 of one
         self.axes = torch.argsort(cells.amax(0), stable=True)
-        self.cells = cells[:, self.axes]  # (M, D) in the order of self.axes, as every cell below
-        self.cell_max = self.cells.amax(0)  # (D,) every cloud's cells lie in [0, cell_max]
-        self.keys, self.order = torch.sort(self._key(self.cloud, self.cells), stable=True)
-        self.unique, self.counts = torch.unique_consecutive(self.keys, return_counts=True)
+        cells = cells[:, self.axes]  # in the order of self.axes, as every cell below (see cells_of)
+        self.cell_max = cells.amax(0)  # (D,) every cloud's cells lie in [0, cell_max]
+        keys, self.order = torch.sort(self._key(self.cloud, cells), stable=True)
+        self.unique, self.counts = torch.unique_consecutive(keys, return_counts=True)
         self.starts = segment_starts(self.counts)
         self.occupied = torch.bincount(self.cloud[self.order[self.starts]], minlength=len(self.width))
         self.cell_of = torch.empty_like(self.order)  # each point's occupied cell, in 0 .. U - 1
         self.cell_of[self.order] = torch.repeat_interleave(
             torch.arange(len(self.counts), device=self.order.device), self.counts
         )
+
+    def cells_of(self, rows: torch.Tensor) -> torch.Tensor:
+        """The cells (R, D) of the points rows (R,), axes in the order of self.axes (the sort's own arithmetic).
+
+        Computed when asked, not kept: (M, D) int64 would outweigh the rest of the grid.
+        """
+        cloud = self.cloud[rows]
+        return torch.floor((self.points[rows] - self.lowest[cloud]) / self.width[cloud, None])[:, self.axes].long()
 
     def _key(self, cloud: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
         """One int64 per (cloud, cell) for cells (..., D) in [0, cell_max]; -1 for a cell outside."""
@@ -273,15 +282,23 @@ class _Grid:
         inside = ((self.points - lowest[self.cloud]) >= -reach) & ((highest[self.cloud] - self.points) >= -reach)
         return inside.all(-1).nonzero()[:, 0]
 
-    def margin(self, rows: torch.Tensor) -> torch.Tensor:
-        """Each point's (R,) distance to the nearest face of its own cell (axis by axis: no (R, D) temporaries)."""
+    def _along(self, rows: torch.Tensor):
+        """Axis by axis (slots of self.axes): each row's cell (R,) and its place in it (R,), in cell widths.
+
+        The sort's own arithmetic, one axis at a time: no (R, D) temporaries.
+        """
         cloud = self.cloud[rows]
-        width = self.width[cloud]
-        nearest = torch.full_like(width, float("inf"))
-        for slot, axis in enumerate(self.axes.tolist()):
-            inside = (self.points[rows, axis] - self.lowest[cloud, axis]) / width - self.cells[rows, slot]
+        for axis in self.axes.tolist():
+            scaled = (self.points[rows, axis] - self.lowest[cloud, axis]) / self.width[cloud]
+            cell = torch.floor(scaled)
+            yield cell.long(), scaled - cell
+
+    def margin(self, rows: torch.Tensor) -> torch.Tensor:
+        """Each point's (R,) distance to the nearest face of its own cell."""
+        nearest = torch.full((len(rows),), float("inf"), dtype=self.points.dtype, device=rows.device)
+        for _, inside in self._along(rows):
             nearest = torch.minimum(nearest, torch.minimum(inside, 1 - inside).clamp_min(0))
-        return nearest * width
+        return nearest * self.width[self.cloud[rows]]
 
     def boundary(self, rows: torch.Tensor, rings: torch.Tensor) -> torch.Tensor:
         """Each row's (R,) distance to the boundary of its block of ring r (R,).
@@ -289,16 +306,13 @@ class _Grid:
         r * width + margin, but where the block reaches the grid's first or last cell along an axis,
         no point lies beyond that side (inf where the block reaches every side).
         """
-        cloud = self.cloud[rows]
-        width = self.width[cloud]
-        nearest = torch.full_like(width, float("inf"))
-        for slot, axis in enumerate(self.axes.tolist()):
-            cell = self.cells[rows, slot]
-            inside = ((self.points[rows, axis] - self.lowest[cloud, axis]) / width - cell).clamp(0, 1)
+        nearest = torch.full((len(rows),), float("inf"), dtype=self.points.dtype, device=rows.device)
+        for slot, (cell, inside) in enumerate(self._along(rows)):
+            inside = inside.clamp(0, 1)
             below = torch.where(cell - rings > 0, rings + inside, float("inf"))
             above = torch.where(cell + rings < self.cell_max[slot], rings + 1 - inside, float("inf"))
             nearest = torch.minimum(nearest, torch.minimum(below, above))
-        return nearest * width
+        return nearest * self.width[self.cloud[rows]]
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:
         """Cells (R,) of the block of each ring r (R,) that can be occupied.
@@ -338,7 +352,7 @@ class _Grid:
         asked[self.cell_of[queries]] = True
         cells = asked.nonzero()[:, 0]
         first = self.order[self.starts[cells]]  # a point of each cell
-        counts, starts = self._block(self.cloud[first], self.cells[first], 1)  # (V, C)
+        counts, starts = self._block(self.cloud[first], self.cells_of(first), 1)  # (V, C)
         totals, own = counts.sum(1), self.counts[cells]
         kth = torch.full((len(self.points),), float("inf"), dtype=self.points.dtype, device=device)
         oversized = own * totals > GRID_CHUNK_ELEMENTS
@@ -480,7 +494,7 @@ class _Grid:
 
         Queries go by chunks of similar candidate counts, at most GRID_CHUNK_ELEMENTS distances.
         """
-        counts, starts = self._block(self.cloud[queries], self.cells[queries], ring)  # (Q, C)
+        counts, starts = self._block(self.cloud[queries], self.cells_of(queries), ring)  # (Q, C)
         by_count = torch.argsort(counts.sum(1))
         totals = counts.sum(1)[by_count].clamp_min(1)
         idx = torch.empty((len(queries), self.k), dtype=torch.long, device=queries.device)

@@ -72,9 +72,10 @@ def test_a_block_side_with_no_cells_beyond_it_is_no_boundary(generator):
     assert (cells.margin(rows) == 0).all()  # z = 0 lies on every cell's lowest face
     flat, long = cells.axes[0], cells.axes[1:]
     assert int(cells.cell_max[0]) == 0 and int(flat) == 2
-    inside = (plane[:, long] - cells.lowest[0, long]) / cells.width - cells.cells[:, 1:]
+    cell = cells.cells_of(rows)[:, 1:]
+    inside = (plane[:, long] - cells.lowest[0, long]) / cells.width - cell
     expected = (1 + torch.minimum(inside, 1 - inside).amin(1)) * cells.width  # along x and y only
-    interior = ((cells.cells[:, 1:] >= 2) & (cells.cells[:, 1:] <= cells.cell_max[1:] - 2)).all(1)
+    interior = ((cell >= 2) & (cell <= cells.cell_max[1:] - 2)).all(1)
     boundary = cells.boundary(rows, rings)
     torch.testing.assert_close(boundary[interior], expected[interior], rtol=1e-5, atol=0)
     assert (boundary >= expected * (1 - 1e-5)).all() and bool(torch.isfinite(boundary).all())
