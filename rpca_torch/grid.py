@@ -63,14 +63,15 @@ def knn_grid(x: torch.Tensor, lengths: torch.Tensor, k: int) -> torch.Tensor:
     """
     batch_size, num_points, dim = x.shape
     valid = lengths_to_mask(lengths, num_points)
-    points = x.reshape(-1, dim) if bool(valid.all()) else x[valid]  # no copy without padding
+    padded = not bool(valid.all())
+    points = x[valid] if padded else x.reshape(-1, dim)  # no copy without padding
     cloud = torch.repeat_interleave(torch.arange(batch_size, device=x.device), lengths)
     grid = _Grid(points, cloud, lengths, k)  # before the table: the sorts' transients and the table never meet
     found = torch.full((len(points), k), -1, dtype=torch.long, device=x.device)
     _search_or_refine(grid, torch.arange(len(points), device=x.device), found)
     if batch_size > 1:  # indices within each cloud
         found = torch.where(found >= 0, found - segment_starts(lengths)[cloud][:, None], -1)
-    if len(points) == batch_size * num_points:  # no padding: the table is already laid out
+    if not padded:  # the table is already laid out
         return found.view(batch_size, num_points, k)
     idx = torch.full((batch_size, num_points, k), -1, dtype=torch.long, device=x.device)
     idx[valid] = found
@@ -121,14 +122,15 @@ def _search_until_proven(grid: _Grid, todo: torch.Tensor, out: torch.Tensor) -> 
         if not len(todo):
             break
         kth = grid.first_ring(todo, out)[todo] if first else grid.search(todo, rings[todo], out)
-        ring, width, margin = rings[todo], grid.width[cloud[todo]], grid.margin(todo)
+        ring, width = rings[todo], grid.width[cloud[todo]]
+        margin, boundary = grid.faces(todo, ring)
         # exact: the k-th lies nearer than the block's boundary (less a relative 1e-5 for the rounding
         # of the cell assignment; a side with no cells beyond it is no boundary), or the block held the
         # whole cloud (one of at most k points)
         small = (grid.lengths[cloud[todo]] <= grid.k).nonzero()[:, 0]
         whole = torch.zeros(len(todo), dtype=torch.bool, device=todo.device)
         whole[small] = (out[todo[small]] >= 0).sum(1) == grid.lengths[cloud[todo[small]]]
-        proven = (kth <= grid.boundary(todo, ring) * (1 - 1e-5)) & torch.isfinite(kth) | whole
+        proven = (kth <= boundary * (1 - 1e-5)) & torch.isfinite(kth) | whole
         bounded = ~proven & torch.isfinite(kth)
         if first and int(bounded.sum()) >= TREE_SHARE * len(grid.points):
             rows = todo[bounded]
@@ -195,8 +197,7 @@ class _Grid:
 
         Computed when asked, not kept: (M, D) int64 would outweigh the rest of the grid.
         """
-        cloud = self.cloud[rows]
-        return torch.floor((self.points[rows] - self.lowest[cloud]) / self.width[cloud, None])[:, self.axes].long()
+        return torch.stack([cell for cell, _ in self._along(rows)], -1)
 
     def _key(self, cloud: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
         """One int64 per (cloud, cell) for cells (..., D) in [0, cell_max]; -1 for a cell outside."""
@@ -293,26 +294,22 @@ class _Grid:
             cell = torch.floor(scaled)
             yield cell.long(), scaled - cell
 
-    def margin(self, rows: torch.Tensor) -> torch.Tensor:
-        """Each point's (R,) distance to the nearest face of its own cell."""
-        nearest = torch.full((len(rows),), float("inf"), dtype=self.points.dtype, device=rows.device)
-        for _, inside in self._along(rows):
-            nearest = torch.minimum(nearest, torch.minimum(inside, 1 - inside).clamp_min(0))
-        return nearest * self.width[self.cloud[rows]]
+    def faces(self, rows: torch.Tensor, rings: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each row's (R,) distance to the nearest face of its cell, and to the boundary of its block of ring r (R,).
 
-    def boundary(self, rows: torch.Tensor, rings: torch.Tensor) -> torch.Tensor:
-        """Each row's (R,) distance to the boundary of its block of ring r (R,).
-
-        r * width + margin, but where the block reaches the grid's first or last cell along an axis,
-        no point lies beyond that side (inf where the block reaches every side).
+        The boundary is r * width + that margin, but where the block reaches the grid's first or last
+        cell along an axis, no point lies beyond that side (inf where the block reaches every side).
         """
-        nearest = torch.full((len(rows),), float("inf"), dtype=self.points.dtype, device=rows.device)
+        margin = torch.full((len(rows),), float("inf"), dtype=self.points.dtype, device=rows.device)
+        boundary = torch.full_like(margin, float("inf"))
         for slot, (cell, inside) in enumerate(self._along(rows)):
+            margin = torch.minimum(margin, torch.minimum(inside, 1 - inside).clamp_min(0))
             inside = inside.clamp(0, 1)
             below = torch.where(cell - rings > 0, rings + inside, float("inf"))
             above = torch.where(cell + rings < self.cell_max[slot], rings + 1 - inside, float("inf"))
-            nearest = torch.minimum(nearest, torch.minimum(below, above))
-        return nearest * self.width[self.cloud[rows]]
+            boundary = torch.minimum(boundary, torch.minimum(below, above))
+        width = self.width[self.cloud[rows]]
+        return margin * width, boundary * width
 
     def block_cells(self, rings: torch.Tensor) -> torch.Tensor:
         """Cells (R,) of the block of each ring r (R,) that can be occupied.

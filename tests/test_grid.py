@@ -69,14 +69,14 @@ def test_a_block_side_with_no_cells_beyond_it_is_no_boundary(generator):
     plane = torch.cat([torch.rand(n, 2, generator=generator), torch.zeros(n, 1)], 1)  # one cell thick
     cells = grid._Grid(plane, torch.zeros(n, dtype=torch.long), torch.tensor([n]), 16)
     rows, rings = torch.arange(n), torch.ones(n, dtype=torch.long)
-    assert (cells.margin(rows) == 0).all()  # z = 0 lies on every cell's lowest face
+    margin, boundary = cells.faces(rows, rings)
+    assert (margin == 0).all()  # z = 0 lies on every cell's lowest face
     flat, long = cells.axes[0], cells.axes[1:]
     assert int(cells.cell_max[0]) == 0 and int(flat) == 2
     cell = cells.cells_of(rows)[:, 1:]
     inside = (plane[:, long] - cells.lowest[0, long]) / cells.width - cell
     expected = (1 + torch.minimum(inside, 1 - inside).amin(1)) * cells.width  # along x and y only
     interior = ((cell >= 2) & (cell <= cells.cell_max[1:] - 2)).all(1)
-    boundary = cells.boundary(rows, rings)
     torch.testing.assert_close(boundary[interior], expected[interior], rtol=1e-5, atol=0)
     assert (boundary >= expected * (1 - 1e-5)).all() and bool(torch.isfinite(boundary).all())
     assert_same_as_kdtree(plane, 16, torch.device("cpu"))
