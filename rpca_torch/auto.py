@@ -21,6 +21,7 @@ from .selection import (
     noise_sigma,
     normal_residual,
     recorrupted,
+    sided_noise_sigma,
 )
 
 # Per cloud, the candidate size (of options.AUTO_K_CANDIDATES, or k_candidates) and pass count (of AUTO_PASSES with
@@ -77,7 +78,7 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     """
     with torch.no_grad():
         crops, crop_lengths, counted = padded_crops(x, lengths)
-        sigma = trial_noise(crops, crop_lengths, plan.options.noise)
+        sigma = trial_noise(crops, crop_lengths, plan.options.noise, whole=crop_lengths == lengths)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
         widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts), "noise": None})
         draws = [
@@ -99,11 +100,32 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     return sigma, tried
 
 
-def trial_noise(crops: torch.Tensor, crop_lengths: torch.Tensor, given) -> torch.Tensor:
-    """Each cloud's noise sigma (B,) for the trials: the given ones, or estimated on its crop (B, C, D)."""
+def trial_noise(
+    crops: torch.Tensor, crop_lengths: torch.Tensor, given, whole: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Each cloud's noise sigma (B,) for the trials: the given ones, or estimated on its crop.
+
+    Args:
+        crops: (B, C, D) each cloud's crop (:func:`padded_crops`).
+        crop_lengths: (B,) real points per crop.
+        given: the ``noise`` option (None: estimate).
+        whole: (B,) bool, the clouds whose crop is the whole cloud: estimated by
+            :func:`rpca_torch.selection.sided_noise_sigma`; the others, and all for None, by
+            :func:`rpca_torch.selection.noise_sigma`. A larger cloud's crop is patches, open pieces
+            that the views of the sided estimate see from both sides (on the 50K mesh samples of
+            benchmarks/quality.py, sigma^ fell to 0.74 sigma there). RPCANet passes None: its size
+            choice with the sided estimate was no better on the 45 whole clouds of that benchmark
+            (geometric mean 1.002x, 6 of 45 more than 5 % worse), and its inputs were trained on noise_sigma.
+    """
     if given is not None:
         return noise_per_cloud(given, len(crop_lengths), crops)
-    return torch.stack([noise_sigma(crops[b, :n]) for b, n in enumerate(crop_lengths.tolist())])
+    sided = [False] * len(crop_lengths) if whole is None else whole.tolist()
+    return torch.stack(
+        [
+            (sided_noise_sigma if side else noise_sigma)(crops[b, :n])
+            for b, (n, side) in enumerate(zip(crop_lengths.tolist(), sided, strict=True))
+        ]
+    )
 
 
 def _least_within(tried: list, counts: tuple[int, ...], sigma: torch.Tensor, tolerance: float, first_k: int):

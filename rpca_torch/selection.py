@@ -24,6 +24,7 @@ import torch
 
 from .adaptive import MAD_TO_SIGMA
 from .neighbors import knn_points
+from .visibility import visibility_signs
 
 # The sizes tried for the noise estimate, the neighbourhood radius it needs (in noise sigmas) and
 # the points it queries per cloud.
@@ -34,6 +35,9 @@ NOISE_QUERIES = 4096
 # RPCANet's passes on 6 of the quality benchmark's 5K clouds (PU-Net's, at 1 and 3 %), 88 of 117
 # estimates stopped at the first size (8); a 128-wide search of 5000 points took 4.5x a 16-wide one.
 NOISE_FIRST_SEARCH = 16
+# sided_noise_sigma: the radius its normals' neighbourhoods reach, in sigmas, and its rounds at most.
+SIDE_RADIUS = 2.0
+SIDE_ROUNDS = 3
 # Recorruption: alpha, the draws averaged and the seed of the first draw: fixed, so the choice is
 # deterministic and the same on every device, and not a small number, which test data is often
 # drawn with (a draw equal to the data's own noise would make the two halves dependent).
@@ -66,12 +70,18 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
     their heights too (the search prefers points at the query's own height) and sigma comes out
     low, most where the noise exceeds the point spacing. On Poisson-disk samples of the benchmark
     meshes (unit sphere, 10K and 50K points, sigma 1-3 %) it gives 0.87-1.11 sigma; on sparse clouds
-    with thin parts it is high (5K points of PU-Net's casting at 2 %: 1.9 sigma).
+    with thin parts it is high (5K points of PU-Net's casting at 2 %: 1.9 sigma):
+    :func:`sided_noise_sigma` keeps the pairs to one side.
     """
+    return _tangential_pairs(points)[0]
+
+
+def _tangential_pairs(points: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """:func:`noise_sigma` (0-dim) of points (N, D) and the neighbourhood size it settled at (0 for too few points)."""
     count, dim = points.shape
     if count <= dim:
-        return points.new_zeros(())
-    queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
+        return points.new_zeros(()), 0
+    queries = _noise_queries(points)
     widest = min(NOISE_SIZES[-1], count)
     searched = 0
     for size in [s for s in NOISE_SIZES if s < widest] + [widest]:
@@ -80,17 +90,89 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
             found = knn_points(points[queries][None], points[None], K=searched, return_nn=True)
             offsets = found.knn[0] - points[queries][:, None]  # (S, K, D); slot 0 the query itself
             radius = found.dists[0].sqrt()
-        local = offsets[:, :size]
-        centred = local - local.mean(1, keepdim=True)
-        normal = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors[..., 0]  # (S, D)
-        height = (local * normal[:, None]).sum(-1)  # (S, size)
-        tangential = (local.square().sum(-1) - height.square()).clamp_min(0)
-        tangential[:, 0] = math.inf
-        pair = height.gather(1, tangential.argmin(1, keepdim=True))
-        sigma = MAD_TO_SIGMA * pair.abs().median() / math.sqrt(2)
+        sigma = _pair_sigma(offsets[:, :size])
         if radius[:, size - 1].median() >= NOISE_RADIUS * sigma:
             break
+    return sigma, size
+
+
+def _noise_queries(points: torch.Tensor) -> torch.Tensor:
+    """The (S,) rows of points (N, D) the noise estimates measure: NOISE_QUERIES of them, drawn from a fixed seed."""
+    return torch.randperm(len(points), generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
+
+
+def _pair_sigma(local: torch.Tensor, same_side: torch.Tensor | None = None) -> torch.Tensor:
+    """Sigma (0-dim) from each query's pair of tangential neighbours (:func:`noise_sigma`).
+
+    Args:
+        local: (S, K, D) each query's K nearest, relative to it; slot 0 the query itself.
+        same_side: (S, K) bool, the neighbours that may fit the plane and pair with the query
+            (slot 0 True); None: all.
+    """
+    if same_side is None:
+        centred = local - local.mean(1, keepdim=True)
+    else:
+        keep = same_side.to(local.dtype)[..., None]
+        centred = (local - (local * keep).sum(1, keepdim=True) / keep.sum(1, keepdim=True)) * keep
+    normal = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors[..., 0]  # (S, D)
+    height = (local * normal[:, None]).sum(-1)  # (S, K)
+    tangential = (local.square().sum(-1) - height.square()).clamp_min(0)
+    if same_side is not None:
+        tangential = tangential.masked_fill(~same_side, math.inf)
+    tangential[:, 0] = math.inf
+    pair = height.gather(1, tangential.argmin(1, keepdim=True))
+    return MAD_TO_SIGMA * pair.abs().median() / math.sqrt(2)
+
+
+def sided_noise_sigma(points: torch.Tensor) -> torch.Tensor:
+    """:func:`noise_sigma` (0-dim) of one cloud with each pair kept to one side of a thin part.
+
+    Args:
+        points: (N, D) one cloud, D = 2 or 3 (other D: :func:`noise_sigma`); N >= D + 1.
+
+    Where the noise ball of :func:`noise_sigma` reaches across a thin part (a wall, a leg, a chair's
+    slat), the plane is fitted to both sides and many pairs join a point to the other side, so sigma
+    comes out high, and k="auto" then smooths the part away. Here each point has a normal turned
+    outward by :func:`rpca_torch.visibility.visibility_signs`, which gives a thin part's two sides
+    opposite normals; at :func:`noise_sigma`'s neighbourhood size, only the neighbours whose normal
+    agrees with the query's fit its plane and may pair with it. The normals come from the smallest
+    of NOISE_SIZES whose median radius reaches SIDE_RADIUS sigma (in smaller balls they are mostly
+    noise), sigma being the last estimate, for up to SIDE_ROUNDS rounds or until that size repeats.
+    On the quality benchmark's 30 PU-Net clouds (5K points, 1-3 %) sigma^ / sigma spans 0.79-1.40
+    (noise_sigma: 0.82-1.91; casting at 2 %: 1.40 against 1.91, chair at 1 %: 1.09 against 1.40); on
+    its 15 mesh samples of 10K points 0.84-1.08 (0.85-1.13). It runs low where the views see a part
+    from both sides: two open sheets 5 sigma apart 0.80 (noise_sigma 0.94), the open patches of a
+    larger cloud's crop down to 0.74 (0.88), which is why k="auto" uses it on whole clouds only.
+    """
+    dim = points.shape[-1]
+    sigma, size = _tangential_pairs(points)
+    if dim not in (2, 3) or size == 0 or float(sigma) == 0:
+        return sigma
+    queries = _noise_queries(points)
+    widest = min(NOISE_SIZES[-1], len(points))
+    found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
+    local = found.knn[0] - points[queries][:, None]  # (S, widest, D)
+    radii = found.dists[0].sqrt().median(0).values  # (widest,)
+    sizes = [s for s in NOISE_SIZES if s < widest] + [widest]
+    normal_sizes = []
+    for _ in range(SIDE_ROUNDS):
+        reaching = [s for s in sizes if radii[s - 1] >= SIDE_RADIUS * sigma]
+        normal_size = reaching[0] if reaching else sizes[-1]
+        if normal_sizes and normal_size == normal_sizes[-1]:
+            break
+        normal_sizes.append(normal_size)
+        normals = _outward_normals(points, normal_size)
+        same_side = (normals[found.idx[0]] * normals[queries][:, None]).sum(-1) > 0  # (S, widest)
+        sigma = _pair_sigma(local[:, :size], same_side[:, :size])
     return sigma
+
+
+def _outward_normals(points: torch.Tensor, size: int) -> torch.Tensor:
+    """Unit normals (N, D) of points (N, D), D = 2 or 3, by plain PCA of their ``size`` nearest, turned outward."""
+    idx = knn_points(points[None], points[None], K=size).idx[0]  # (N, size), itself first
+    local = points[idx] - points[idx].mean(1, keepdim=True)
+    normals = torch.linalg.eigh(local.transpose(1, 2) @ local).eigenvectors[..., 0]
+    return normals * visibility_signs(points, normals, idx).to(normals.dtype)[:, None]
 
 
 def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:
@@ -103,7 +185,7 @@ def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:
     count = len(points)
     if count == 0:
         return points.new_zeros(len(sizes))
-    queries = torch.randperm(count, generator=_generator(RECORRUPTION_SEED))[:NOISE_QUERIES].to(points.device)
+    queries = _noise_queries(points)
     widest = min(sizes[-1], count)
     radius = knn_points(points[queries][None], points[None], K=widest).dists[0].sqrt()  # (Q, widest)
     return torch.stack([radius[:, min(k, widest) - 1].median() for k in sizes])

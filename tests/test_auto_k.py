@@ -23,6 +23,7 @@ from rpca_torch.selection import (
     noise_sigma,
     normal_residual,
     recorrupted,
+    sided_noise_sigma,
 )
 
 
@@ -89,6 +90,38 @@ class TestEstimates:
         sizes = (8, 16, 96, 600)
         expected = torch.stack([kth[:, min(k, 500) - 1].median() for k in sizes])
         torch.testing.assert_close(selection.median_radii(x, sizes), expected)
+
+    @pytest.mark.parametrize("seed", [0, 1])
+    def test_sided_noise_sigma_keeps_pairs_off_a_thin_parts_other_side(self, seed):
+        """Two sheets 3 sigma apart: noise_sigma pairs across them (measured 1.77 and 1.87 sigma for seeds 0
+        and 1), the sided estimate much less (1.28 and 1.32)."""
+        x, _ = thin_plate(seed, thickness=0.03, sigma=0.01)
+        plain, sided = float(noise_sigma(x)) / 0.01, float(sided_noise_sigma(x)) / 0.01
+        assert plain > 1.6, plain
+        assert sided < 1.4, sided
+        assert float(sided_noise_sigma(x)) / 0.01 == sided  # deterministic
+
+    @pytest.mark.parametrize("dim", [2, 3])
+    def test_sided_noise_sigma_equals_noise_sigma_where_nothing_is_thin(self, dim):
+        """On a sphere or a circle, where every ball has one side, both estimates agree (measured within 0.5 %)."""
+        g = torch.Generator().manual_seed(0)
+        x = torch.randn(5000, dim, generator=g)
+        x = x / x.norm(dim=-1, keepdim=True) + 0.01 * torch.randn(5000, dim, generator=g)
+        torch.testing.assert_close(sided_noise_sigma(x), noise_sigma(x), rtol=0.02, atol=0)
+
+    def test_sided_noise_sigma_falls_back_to_noise_sigma(self):
+        """Outside 2-D and 3-D (no views), and for too few points, it is noise_sigma itself."""
+        x = torch.randn(500, 4, generator=torch.Generator().manual_seed(0))
+        assert torch.equal(sided_noise_sigma(x), noise_sigma(x))
+        assert float(sided_noise_sigma(x[:3, :3])) == 0.0
+
+    def test_trial_noise_is_sided_only_for_clouds_that_are_their_own_crop(self):
+        """k="auto" estimates a cloud measured whole by sided_noise_sigma, a cropped one by noise_sigma."""
+        crops = torch.stack([thin_plate(seed)[0] for seed in (0, 1)])
+        lengths = torch.tensor([5000, 5000])
+        sigma = auto.trial_noise(crops, lengths, None, whole=torch.tensor([True, False]))
+        torch.testing.assert_close(sigma, torch.stack([sided_noise_sigma(crops[0]), noise_sigma(crops[1])]))
+        torch.testing.assert_close(auto.trial_noise(crops, lengths, None), torch.stack(list(map(noise_sigma, crops))))
 
     def test_noise_sigma_of_a_clean_cloud_is_about_zero(self):
         x = sphere(5000, generator=torch.Generator().manual_seed(0)).points.double()
@@ -222,18 +255,20 @@ class TestKnownNoise:
 
     def test_the_estimate_given_changes_nothing(self):
         x = noisy_unit_sphere(5000, 0.02)[1]
-        estimate = float(noise_sigma(x.to(compute_dtype(x.dtype))))  # the whole cloud is its own crop
+        estimate = float(sided_noise_sigma(x.to(compute_dtype(x.dtype))))  # the whole cloud is its own crop
         assert torch.equal(RPCADenoiser.preset("auto")(x), RPCADenoiser.preset("auto", noise=estimate)(x))
 
     def test_a_thin_plate_given_its_noise_keeps_both_sheets(self):
-        """Two sheets 3 sigma apart read as one sheet of about 1.8 sigma; the known sigma keeps them apart
-        (measured: 2.36x the paper's error with the estimate, 1.00x given sigma, k 64 against 24)."""
+        """Two sheets 3 sigma apart read as one sheet of 1.28 sigma (noise_sigma: 1.77); the known sigma keeps
+        them apart (measured: 1.18x the paper's error with the estimate, 2.36x with noise_sigma's, 1.00x
+        given sigma; k 32 against 24)."""
         sigma = 0.01
         x, error = thin_plate(sigma=sigma)
         paper = error(rpca_denoise(x).points)
         estimated = error(RPCADenoiser.preset("auto")(x))
         given = error(RPCADenoiser.preset("auto", noise=sigma)(x))
-        assert given < 1.1 * paper and given < 0.6 * estimated, (given, paper, estimated)
+        assert given < 1.1 * paper and given < 0.9 * estimated, (given, paper, estimated)
+        assert estimated < 1.4 * paper, (estimated, paper)
         assert int(auto_k(x, iterations="auto", noise=sigma)) < int(auto_k(x, iterations="auto"))
 
     def test_one_per_cloud_of_a_batch(self):
