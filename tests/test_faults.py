@@ -188,8 +188,14 @@ def test_a_signal_stops_cleanly_with_the_report_of_what_was_done(tmp_path, monke
         write(path, cloud, points, normals)
 
     monkeypatch.setitem(io._WRITERS, "npy", interrupted)
+    # Ctrl-C as an interactive shell delivers it: Python's own handler, whatever this process inherited
+    # (a shell starts background jobs with SIGINT ignored) or an earlier test left.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
     out, report = tmp_path / "out", tmp_path / "r.json"
-    assert run(tmp_path, "-o", out, "--report", report) == 128 + signum
+    try:
+        assert run(tmp_path, "-o", out, "--report", report) == 128 + signum
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     assert sorted(p.name for p in out.iterdir()) == ["s0.npy"]
     assert [(Path(r["path"]).name, r["status"]) for r in report_lines(report)] == [("s0.npy", "done")]
     assert f"stopped by {signal.Signals(signum).name} after 1 of 3 files" in capsys.readouterr().err
