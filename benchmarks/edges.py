@@ -267,6 +267,12 @@ def main() -> None:
     parser.add_argument(
         "--render-only", action="store_true", help="rewrite docs/edges.md from the rows of its .json, running nothing"
     )
+    parser.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="METHOD",
+        help="run only these methods' no-ground-truth rows again, keeping every other row from OUTPUT's .json",
+    )
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "edges.md")
     args = parser.parse_args()
     pcl = PCLWorker()
@@ -274,6 +280,9 @@ def main() -> None:
     cases = list(mesh_cases(args.quick)) + ([] if args.quick or args.figure_only else list(pointfilter_cases()))
     if args.render_only:
         rows, seconds = json.loads(args.output.with_suffix(".json").read_text()), None
+    elif args.rerun:
+        rows, seconds = rerun_rows(json.loads(args.output.with_suffix(".json").read_text()), cases, table, args.rerun)
+        args.output.with_suffix(".json").write_text(json.dumps(rows, indent=1))
     elif not args.figure_only:
         start = time.perf_counter()
         rows = [row for case in cases for row in case_rows(case, table, oracle=not args.quick, started=start)]
@@ -286,6 +295,33 @@ def main() -> None:
     if args.render_only:
         return
     plot([c for c in cases if c.shape in SLICES and c.sigma == 0.01], table, args.output.with_suffix(".png"))
+
+
+def rerun_rows(rows: list, cases: list, table: dict, names: list) -> tuple[list, None]:
+    """``rows`` with the no-ground-truth rows of the methods ``names`` run again on every case, in place."""
+    unknown = set(names) - set(table)
+    if unknown:
+        raise SystemExit(f"--rerun: no method {sorted(unknown)}; the methods are {list(table)}")
+    fresh = {}
+    start = time.perf_counter()
+    for case in cases:
+        for name in names:
+            run, default_k, _ = table[name]
+            began = time.perf_counter()
+            out = run(case.noisy, default_k)
+            seconds = time.perf_counter() - began
+            fresh[(case.shape, case.sigma, name)] = dict(
+                shape=case.shape,
+                sigma=case.sigma,
+                method=name,
+                table="defaults",
+                k=default_k,
+                seconds=seconds,
+                **score(case, *out),
+            )
+        print(f"{case.shape} {case.sigma:.2%} done at {time.perf_counter() - start:.0f} s", flush=True)
+    replaced = [fresh.get((r["shape"], r["sigma"], r["method"]), r) if r["table"] == "defaults" else r for r in rows]
+    return replaced, None
 
 
 def case_rows(case: Case, table: dict, oracle: bool, started: float) -> list:
@@ -374,7 +410,7 @@ COLUMNS = (
 
 def render(rows, cases, args, seconds) -> str:
     cmd = "python benchmarks/edges.py" + (" --quick" if args.quick else "")
-    took = f"{seconds / 60:.0f} min" if seconds is not None else "the rows of its last run (--render-only)"
+    took = f"{seconds / 60:.0f} min" if seconds is not None else "rows of its runs (--render-only, --rerun)"
     lines = [
         f"# Sharp edges (`{cmd}`, {took} on {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__})",
         "",

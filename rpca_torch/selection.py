@@ -24,7 +24,7 @@ import torch
 
 from .adaptive import MAD_TO_SIGMA
 from .neighbors import knn_points
-from .visibility import visibility_signs
+from .visibility import outward_signs, visibility_votes
 
 # The sizes tried for the noise estimate, the neighbourhood radius it needs (in noise sigmas) and
 # the points it queries per cloud.
@@ -35,9 +35,14 @@ NOISE_QUERIES = 4096
 # RPCANet's passes on 6 of the quality benchmark's 5K clouds (PU-Net's, at 1 and 3 %), 88 of 117
 # estimates stopped at the first size (8); a 128-wide search of 5000 points took 4.5x a 16-wide one.
 NOISE_FIRST_SEARCH = 16
-# sided_noise_sigma: the radius its normals' neighbourhoods reach, in sigmas, and its rounds at most.
+# sided_noise_sigma: the radius its normals' neighbourhoods reach, in sigmas, and its rounds at most; a
+# cloud is taken for an open surface, and estimated by noise_sigma, when fewer than SIDE_VOTED_SHARE of its
+# points have a visibility vote of at least SIDE_VOTE (closed shapes of benchmarks/quality.py measured whole:
+# 0.42-1.00; noisy open planes of 5K and 20K points at 1-3 %: 0.06-0.48).
 SIDE_RADIUS = 2.0
 SIDE_ROUNDS = 3
+SIDE_VOTE = 0.25
+SIDE_VOTED_SHARE = 0.25
 # Recorruption: alpha, the draws averaged and the seed of the first draw: fixed, so the choice is
 # deterministic and the same on every device, and not a small number, which test data is often
 # drawn with (a draw equal to the data's own noise would make the two halves dependent).
@@ -140,14 +145,17 @@ def sided_noise_sigma(points: torch.Tensor) -> torch.Tensor:
     noise), sigma being the last estimate, for up to SIDE_ROUNDS rounds or until that size repeats.
     On the quality benchmark's 30 PU-Net clouds (5K points, 1-3 %) sigma^ / sigma spans 0.79-1.40
     (noise_sigma: 0.82-1.91; casting at 2 %: 1.40 against 1.91, chair at 1 %: 1.09 against 1.40); on
-    its 15 mesh samples of 10K points 0.84-1.08 (0.85-1.13). It runs low where the views see a part
-    from both sides: two open sheets 5 sigma apart 0.80 (noise_sigma 0.94), the open patches of a
-    larger cloud's crop down to 0.74 (0.88), which is why k="auto" uses it on whole clouds only.
+    its 15 mesh samples of 10K points 0.84-1.08 (0.85-1.13). Where the views see a surface from both
+    sides the signs follow the noise and the estimate runs low (noisy open planes: 0.66-0.80; the open
+    patches of a larger cloud's crop: down to 0.74, against noise_sigma's 0.85-0.98 and 0.88), so a
+    cloud with fewer than SIDE_VOTED_SHARE of its points voted SIDE_VOTE or more gets noise_sigma, and
+    k="auto" uses this estimate on whole clouds only.
     """
     dim = points.shape[-1]
-    sigma, size = _tangential_pairs(points)
-    if dim not in (2, 3) or size == 0 or float(sigma) == 0:
-        return sigma
+    plain, size = _tangential_pairs(points)
+    if dim not in (2, 3) or size == 0 or float(plain) == 0:
+        return plain
+    sigma = plain
     queries = _noise_queries(points)
     widest = min(NOISE_SIZES[-1], len(points))
     found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
@@ -161,18 +169,26 @@ def sided_noise_sigma(points: torch.Tensor) -> torch.Tensor:
         if normal_sizes and normal_size == normal_sizes[-1]:
             break
         normal_sizes.append(normal_size)
-        normals = _outward_normals(points, normal_size)
+        normals, voted = _outward_normals(points, normal_size)
+        if voted < SIDE_VOTED_SHARE:  # an open surface, seen from both sides
+            return plain
         same_side = (normals[found.idx[0]] * normals[queries][:, None]).sum(-1) > 0  # (S, widest)
         sigma = _pair_sigma(local[:, :size], same_side[:, :size])
     return sigma
 
 
-def _outward_normals(points: torch.Tensor, size: int) -> torch.Tensor:
-    """Unit normals (N, D) of points (N, D), D = 2 or 3, by plain PCA of their ``size`` nearest, turned outward."""
+def _outward_normals(points: torch.Tensor, size: int) -> tuple[torch.Tensor, float]:
+    """Normals (N, D) of points (N, D), D = 2 or 3, by plain PCA of their ``size`` nearest, turned outward.
+
+    Also the share of the points whose vote (:func:`rpca_torch.visibility.visibility_votes`) is at least
+    SIDE_VOTE in size: where it is low the views saw the surface from both sides.
+    """
     idx = knn_points(points[None], points[None], K=size).idx[0]  # (N, size), itself first
     local = points[idx] - points[idx].mean(1, keepdim=True)
     normals = torch.linalg.eigh(local.transpose(1, 2) @ local).eigenvectors[..., 0]
-    return normals * visibility_signs(points, normals, idx).to(normals.dtype)[:, None]
+    vote = visibility_votes(points, normals, idx)
+    signs = outward_signs(normals, idx, vote)
+    return normals * signs.to(normals.dtype)[:, None], float((vote.abs() >= SIDE_VOTE).double().mean())
 
 
 def median_radii(points: torch.Tensor, sizes: tuple[int, ...]) -> torch.Tensor:

@@ -53,6 +53,21 @@ def visibility_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Ten
     Returns:
         (L,) +1 or -1, float64.
     """
+    normals = normals.double()
+    return outward_signs(normals, idx, visibility_votes(points, normals, idx))
+
+
+def outward_signs(normals: torch.Tensor, idx: torch.Tensor, vote: torch.Tensor) -> torch.Tensor:
+    """:func:`visibility_signs` from the votes (L,) of :func:`visibility_votes`, for normals (L, D) and idx (L, k)."""
+    return _swept(normals.double(), idx[:, 1:], vote)
+
+
+def visibility_votes(points: torch.Tensor, normals: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """The votes (L,), float64: v_i = n_i . (the mean of the directions point i is seen along).
+
+    Arguments as :func:`visibility_signs`'. Large on a closed surface (on a noisy sphere the median of
+    |v| is 0.78), near 0 on an open one, which the views see from both sides (a noisy plane: 0.09).
+    """
     points, normals = points.double(), normals.double()
     valid = idx >= 0
     neighbours = points[idx.clamp(min=0)]  # (L, k, D)
@@ -60,8 +75,7 @@ def visibility_signs(points: torch.Tensor, normals: torch.Tensor, idx: torch.Ten
     pixel = PIXEL_SCALE * float(kth.median()) if kth.numel() else 0.0
     tolerance = DEPTH_SPREADS * _spread(neighbours, valid, normals)
     seen_sum, seen_count = _views(points, pixel, max(tolerance, pixel))
-    vote = (normals * seen_sum).sum(-1) / seen_count.clamp(min=1)
-    return _swept(normals, idx[:, 1:], vote)
+    return (normals * seen_sum).sum(-1) / seen_count.clamp(min=1)
 
 
 def _spread(neighbours: torch.Tensor, valid: torch.Tensor, normals: torch.Tensor) -> float:

@@ -103,6 +103,23 @@ def thin_plate(seed: int = 0, thickness: float = 0.03, sigma: float = 0.01):
     return x, error
 
 
+def slab(count: int, thickness: float, generator, sigma: float = 0.005):
+    """count noisy points on the box [-1, 1]^2 x [-thickness / 2, thickness / 2], and their true normals."""
+    half = torch.tensor([1.0, 1.0, thickness / 2], dtype=torch.float64)
+    face = torch.multinomial(
+        torch.stack([half[1] * half[2], half[0] * half[2], half[0] * half[1]]).repeat_interleave(2),
+        count,
+        replacement=True,
+        generator=generator,
+    )
+    axis, side = face // 2, ((face % 2) * 2 - 1).double()
+    points = (torch.rand(count, 3, generator=generator, dtype=torch.float64) * 2 - 1) * half
+    points[torch.arange(count), axis] = side * half[axis]
+    normals = torch.zeros(count, 3, dtype=torch.float64)
+    normals[torch.arange(count), axis] = side
+    return (points + sigma * torch.randn(count, 3, generator=generator, dtype=torch.float64)).float(), normals
+
+
 def noisy_sphere_array(n: int, seed: int = 0, sigma: float = 0.01) -> np.ndarray:
     """(n, 3) float64 NumPy points on the unit sphere with noise of ``sigma``, for files."""
     return noisy_unit_sphere(n, sigma, seed, torch.float64)[1].numpy()

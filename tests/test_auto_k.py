@@ -4,7 +4,7 @@ import logging
 
 import pytest
 import torch
-from helpers import noisy_unit_sphere, thin_plate
+from helpers import noisy_unit_sphere, slab, thin_plate
 
 from rpca_torch import RPCADenoiser, auto, auto_k, rpca_denoise, selection
 from rpca_torch.auto import _Ladder, _least_within, _TrialDraw
@@ -93,13 +93,22 @@ class TestEstimates:
 
     @pytest.mark.parametrize("seed", [0, 1])
     def test_sided_noise_sigma_keeps_pairs_off_a_thin_parts_other_side(self, seed):
-        """Two sheets 3 sigma apart: noise_sigma pairs across them (measured 1.77 and 1.87 sigma for seeds 0
-        and 1), the sided estimate much less (1.28 and 1.32)."""
-        x, _ = thin_plate(seed, thickness=0.03, sigma=0.01)
+        """A closed box 5 sigma thin: noise_sigma pairs across its faces (measured 1.29 and 1.32 sigma for seeds
+        0 and 1), the sided estimate does not (1.00 and 1.00)."""
+        x, _ = slab(5000, 0.05, torch.Generator().manual_seed(seed), sigma=0.01)
         plain, sided = float(noise_sigma(x)) / 0.01, float(sided_noise_sigma(x)) / 0.01
-        assert plain > 1.6, plain
-        assert sided < 1.4, sided
+        assert plain > 1.2, plain
+        assert abs(sided - 1) < 0.1, sided
         assert float(sided_noise_sigma(x)) / 0.01 == sided  # deterministic
+
+    @pytest.mark.parametrize("sigma", [0.01, 0.03])
+    def test_sided_noise_sigma_of_an_open_surface_is_noise_sigma(self, sigma):
+        """A plane is seen from both sides: too few points are voted (under SIDE_VOTED_SHARE in a round), and the
+        estimate is noise_sigma's (without that guard it came out 0.76 and 0.77 sigma)."""
+        g = torch.Generator().manual_seed(0)
+        x = plane(5000, generator=g).points
+        x = x + sigma * torch.randn(x.shape, generator=g)
+        assert torch.equal(sided_noise_sigma(x), noise_sigma(x))
 
     @pytest.mark.parametrize("dim", [2, 3])
     def test_sided_noise_sigma_equals_noise_sigma_where_nothing_is_thin(self, dim):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from helpers import data_path, noisy_sphere, require_module
+from helpers import data_path, noisy_sphere, require_module, slab
 
 from rpca_torch import RPCADenoiser, estimate_normals, knn, orient_normals, rpca_denoise
 
@@ -211,27 +211,10 @@ def test_module_returns_normals(generator):
     assert "return_normals=True" in repr(RPCADenoiser(return_normals=True))
 
 
-def _slab(count: int, thickness: float, generator, sigma: float = 0.005):
-    """count noisy points on the box [-1, 1]^2 x [-thickness / 2, thickness / 2], and their true normals."""
-    half = torch.tensor([1.0, 1.0, thickness / 2], dtype=torch.float64)
-    face = torch.multinomial(
-        torch.stack([half[1] * half[2], half[0] * half[2], half[0] * half[1]]).repeat_interleave(2),
-        count,
-        replacement=True,
-        generator=generator,
-    )
-    axis, side = face // 2, ((face % 2) * 2 - 1).double()
-    points = (torch.rand(count, 3, generator=generator, dtype=torch.float64) * 2 - 1) * half
-    points[torch.arange(count), axis] = side * half[axis]
-    normals = torch.zeros(count, 3, dtype=torch.float64)
-    normals[torch.arange(count), axis] = side
-    return (points + sigma * torch.randn(count, 3, generator=generator, dtype=torch.float64)).float(), normals
-
-
 def test_visibility_turns_both_sides_of_a_thin_part_outward(generator):
     """A slab 0.1 thick whose kNN graph joins its two faces: spectral turns one face inward (measured 0.520
     outward), the views see each face from its own side (measured 0.990)."""
-    x, true = _slab(4000, 0.1, generator)
+    x, true = slab(4000, 0.1, generator)
     outward = {
         orient: float(((estimate_normals(x, 16, orient=orient).double() * true).sum(-1) > 0).double().mean())
         for orient in ("spectral", "visibility")
@@ -250,7 +233,7 @@ def test_visibility_orients_the_thin_parts_of_a_real_mesh():
 def test_visibility_is_not_blinded_by_far_outliers(generator):
     """The slab 0.1 thick with five points 100 units away, which would stretch the images' pixels: measured 0.766
     outward before the image box left such points out, 0.990 after (as without them)."""
-    x, true = _slab(4000, 0.1, generator)
+    x, true = slab(4000, 0.1, generator)
     outliers = 100 * torch.randn(5, 3, generator=generator)
     n = estimate_normals(torch.cat([x, outliers]), 16, orient="visibility")[:4000]
     assert ((n.double() * true).sum(-1) > 0).double().mean() >= 0.95
