@@ -162,13 +162,13 @@ def sided_noise_sigma(points: torch.Tensor) -> torch.Tensor:
     local = found.knn[0] - points[queries][:, None]  # (S, widest, D)
     radii = found.dists[0].sqrt().median(0).values  # (widest,)
     sizes = [s for s in NOISE_SIZES if s < widest] + [widest]
-    normal_sizes = []
+    last_size = None
     for _ in range(SIDE_ROUNDS):
         reaching = [s for s in sizes if radii[s - 1] >= SIDE_RADIUS * sigma]
         normal_size = reaching[0] if reaching else sizes[-1]
-        if normal_sizes and normal_size == normal_sizes[-1]:
+        if normal_size == last_size:
             break
-        normal_sizes.append(normal_size)
+        last_size = normal_size
         normals, voted = _outward_normals(points, normal_size)
         if voted < SIDE_VOTED_SHARE:  # an open surface, seen from both sides
             return plain
