@@ -45,8 +45,9 @@ from .functional import rpca_denoise
 from .module import LEARNED_PRESET, PRESETS
 from .net import RPCANet
 from .normals import ORIENTATIONS, orient_normals
-from .options import CloudDecision, DenoiseOptions
+from .options import CloudDecision, DenoiseOptions, DenoisePlan, RPCAResult
 from .survey import unit_frame
+from .tiling import refuse_untileable, rpca_denoise_tiled
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 # The options a --preset sets; the command line's own flags for them override it.
@@ -232,6 +233,14 @@ def _run_arguments(group) -> None:
         "so float32 keeps the file's precision at any scale)",
     )
     group.add_argument(
+        "--max-tile-points",
+        type=int,
+        default=None,
+        help="denoise a file of more points than this tile by tile, with the memory of one tile and its halo "
+        "(rpca_torch.rpca_denoise_tiled: the same output; --k auto is chosen once for the whole file); "
+        "not with --sharpness-angle, --spread, --preset learned or --iterations auto with an integer --k",
+    )
+    group.add_argument(
         "--batch-size",
         type=int,
         default=1,
@@ -340,6 +349,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--viewpoint takes finite coordinates, got {' '.join(map(str, args.viewpoint))}")
     if args.seamless:
         _check_seamless(parser, args)
+    if args.max_tile_points is not None:
+        _check_tiled(parser, args)
     try:
         run = plan(args)
     except UsageError as error:
@@ -392,6 +403,19 @@ def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             "follows each point's neighbours, which a tile's border cuts off; orient the merged points' normals with "
             "rpca_torch.orient_normals"
         )
+
+
+def _check_tiled(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse, with the reason, a --max-tile-points run that a tile cannot give exactly."""
+    if args.max_tile_points < 1:
+        parser.error(f"--max-tile-points must be >= 1, got {args.max_tile_points}")
+    if args.preset == LEARNED_PRESET or args.seamless:
+        parser.error("--max-tile-points tiles the filter of one file: not --preset learned, nor --seamless (a survey)")
+    plan = DenoisePlan.validated(k=args.k, **_switches(args))
+    try:
+        refuse_untileable(plan.options, "--max-tile-points", plan.k_mode)
+    except ValueError as error:
+        parser.error(str(error))
 
 
 def plan(args: argparse.Namespace) -> Run:
@@ -688,7 +712,14 @@ def run_jobs(
             todo.append(job)
         else:
             add(record)
-    settings = (args.k, device, getattr(torch, args.dtype), _switches(args), _normals_wanted(args))
+    settings = (
+        args.k,
+        device,
+        getattr(torch, args.dtype),
+        _switches(args),
+        _normals_wanted(args),
+        args.max_tile_points,
+    )
     progress = None if args.quiet else _progress(len(todo), *where)
     if client is not None:
         from .survey import DaskExecutor
@@ -952,14 +983,19 @@ def _write_preview(path: Path, before: np.ndarray, after: np.ndarray, title: str
         before_after(temporary, before, after, title)
 
 
-def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
+def _denoise_batch(clouds, k, device, dtype, switches, want_normals, max_tile_points=None):
     """Denoise clouds as one padded batch.
 
     Each is moved to its own unit frame in float64 first (bounding-box centre, largest half-width), so float32
     computing keeps the precision of coordinates far from the origin, and of any magnitude. Clouds of fewer than 3
     points pass through bit for bit. want_normals: :func:`_normals_wanted`'s; the normals are oriented cloud by
-    cloud at the output points, in the files' units (the viewpoint's).
+    cloud at the output points, in the files' units (the viewpoint's). A cloud of more than max_tile_points is
+    denoised alone, tile by tile (:func:`rpca_torch.rpca_denoise_tiled`).
     """
+    tiled = max_tile_points is not None and any(len(c.points) > max_tile_points for c in clouds)
+    if tiled and len(clouds) > 1:
+        settings = (k, device, dtype, switches, want_normals, max_tile_points)
+        return [one for cloud in clouds for one in _denoise_batch([cloud], *settings)]
     frames = [_unit_frame(c.points) for c in clouds]
     lengths = torch.tensor([len(c.points) for c in clouds])
     padded = torch.zeros(len(clouds), int(lengths.max()), 3, dtype=dtype)
@@ -972,6 +1008,10 @@ def _denoise_batch(clouds, k, device, dtype, switches, want_normals):
             net = RPCANet.pretrained(k, return_normals=True, noise=noise).to(device)
             with torch.no_grad():
                 res = net(padded.to(device), lengths.to(device))
+        elif tiled:
+            given = {**switches, "noise": noise[0] if noise else None}
+            res = rpca_denoise_tiled(padded[0].to(device), k, max_tile_points=max_tile_points, **given)
+            res = RPCAResult(res.points[None], res.normals[None])
         else:
             res = rpca_denoise(padded.to(device), k, lengths.to(device), **{**switches, "noise": noise})
     points, normals = res.points.cpu().double().numpy(), res.normals.cpu().double().numpy()

@@ -10,31 +10,43 @@ the order of exact distance ties), while the search memory is that of one tile.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
 import torch
 
 from . import _checks
+from .auto import auto_settings
 from .batching import cloud_frame, compute_dtype
 from .neighbors import has_pykdtree, self_first, spatial_order, tree_query
-from .options import DenoiseOptions, DenoisePlan, RPCAResult
+from .options import OPTION_NAMES, CloudDecision, DenoiseOptions, DenoisePlan, RPCAResult
 from .passes import bias_corrected, rpca_pass, stepped
+from .selection import noise_sigma
+
+_log = logging.getLogger("rpca_torch")
 
 
 @torch.no_grad()
-def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1_000_000, **options: Any) -> RPCAResult:
+def rpca_denoise_tiled(
+    x: torch.Tensor, k: int | str = 16, *, max_tile_points: int = 1_000_000, **options: Any
+) -> RPCAResult:
     """:func:`rpca_torch.rpca_denoise` on one large cloud x (N, D), tile by tile.
 
     The neighbour search is a k-d tree on the CPU (the filter itself runs
     on x's device); no gradients. Memory grows with ``max_tile_points``, not N.
 
     Takes the options of :func:`rpca_torch.rpca_denoise` (:class:`rpca_torch.DenoiseOptions`,
-    checked the same way) and refuses, with the reason, those a tile cannot run exactly:
-    k="auto" or "adaptive", iterations="auto" and bias_correction="auto" (whole-cloud
-    statistics or per-tile choices, which would leave seams), sharpness_angle and spread (their
-    wider neighbourhood rings), and a knn_backend other than "auto", "kdtree" or "pykdtree" (the
-    halo search is a k-d tree: pykdtree's where installed and asked for or "auto", else cKDTree).
+    checked the same way). k="auto" (with ``iterations`` "auto" or an integer, ``k_candidates``
+    and ``noise``, as there) is chosen once for the whole cloud, by the trials
+    :func:`rpca_torch.rpca_denoise` makes (on a crop of a large cloud, so the choice is the same),
+    and every tile then runs at that size and pass count: the result is the untiled call's, with
+    the memory of a tile at the chosen size (which may be 6x the paper's 16). Refused, with the
+    reason, are those a tile cannot run exactly: k="adaptive", iterations="auto" with an integer
+    k and bias_correction="auto" (whole-cloud statistics or per-tile choices, which would leave
+    seams), sharpness_angle and spread (their wider neighbourhood rings), and a knn_backend other
+    than "auto", "kdtree" or "pykdtree" (the halo search is a k-d tree: pykdtree's where installed
+    and asked for or "auto", else cKDTree).
 
     Returns:
         :class:`RPCAResult`, points and normals (N, D), as the untiled call gives.
@@ -42,25 +54,30 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
     _checks.check_points(x)
     if x.dim() != 2:
         raise ValueError(f"rpca_denoise_tiled takes one cloud of shape (N, D), got {tuple(x.shape)}")
-    if isinstance(k, str):
+    if isinstance(k, str) and k != "auto":
         raise ValueError(
-            f"rpca_denoise_tiled takes an integer k, got {k!r}: a size chosen per tile would differ between "
-            "neighbouring tiles and leave seams; choose it once with rpca_torch.auto_k on a spatial crop of the cloud "
-            "(a crop keeps the density, a random subsample would not)"
+            f"rpca_denoise_tiled takes an integer k or 'auto', got {k!r}: a size chosen per point would differ "
+            "across a tile's border and leave seams"
         )
     plan = DenoisePlan.validated(k=k, **options)
-    refuse_untileable(plan.options, "rpca_denoise_tiled")
     max_tile_points = _checks.check_int(max_tile_points, 1, "max_tile_points")
     _checks.check_finite(x, torch.ones(x.shape[0], dtype=torch.bool, device=x.device)[None])
+    refuse_untileable(plan.options, "rpca_denoise_tiled", plan.k_mode)
+    work = x.to(compute_dtype(x.dtype))
+    chosen = plan.k_mode == "auto"
+    given_noise = plan.options.noise
+    if chosen:
+        plan = chosen_plan(work, plan)
     num_points, dim = x.shape
     if num_points < dim:
         return RPCAResult(x.clone(), torch.zeros_like(x))
     k = min(plan.k, num_points)  # a cloud of fewer than k points uses all of them
 
-    work = x.to(compute_dtype(x.dtype))
     everything = torch.ones(1, num_points, dtype=torch.bool, device=x.device)
     centre, scale = cloud_frame(work[None], everything)
     current, normals, order = _tiled_passes(work, centre[0], scale[0], k, max_tile_points, plan.options)
+    if _log.isEnabledFor(logging.INFO):
+        _log_decision(((work - centre[0]) / scale[0])[order], scale[0], plan, chosen, given_noise)
 
     inverse = torch.empty_like(order)
     inverse[order] = torch.arange(num_points, device=x.device)
@@ -68,10 +85,38 @@ def rpca_denoise_tiled(x: torch.Tensor, k: int = 16, *, max_tile_points: int = 1
     return RPCAResult(points, normals[inverse].to(x.dtype))
 
 
-def refuse_untileable(o: DenoiseOptions, caller: str) -> None:
-    """Raise ValueError for the validated options (``o``) a tiled run (``caller``) cannot give exactly."""
+def chosen_plan(work: torch.Tensor, plan: DenoisePlan) -> DenoisePlan:
+    """The plan of a k="auto" ``plan`` with the size and pass count it gives the one cloud work (N, D).
+
+    work is the cloud in its compute dtype, as :func:`rpca_torch.rpca_denoise` hands it to the
+    trials (:func:`rpca_torch.auto.auto_settings`), so the choice is that call's; its final run
+    is the fixed plan returned, every other option kept.
+    """
+    sizes, counts = auto_settings(work[None], torch.tensor([len(work)], device=work.device), plan)
+    given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
+    return DenoisePlan.validated(
+        **{**given, "k": int(sizes[0]), "iterations": int(counts[0]), "noise": None, "k_candidates": None}
+    )
+
+
+def _log_decision(table: torch.Tensor, scale: torch.Tensor, plan: DenoisePlan, chosen: bool, noise) -> None:
+    """The INFO record of :func:`rpca_torch.rpca_denoise` for the cloud: table (N, D) in its unit frame and Z-order.
+
+    scale (1, 1): the frame's; noise: the given ``noise`` option (None: estimated on the table, as there).
+    """
+    if noise is None:
+        noise = float(noise_sigma(table) * scale.view(-1)[0])
+    decision = CloudDecision(0, 1, plan.k if chosen else None, plan.iterations, noise, None, bool(plan.bias_correction))
+    _log.info("%s", decision.describe(), extra={"decision": decision})
+
+
+def refuse_untileable(o: DenoiseOptions, caller: str, k_mode: str = "fixed") -> None:
+    """Raise ValueError for the validated options (``o``) a tiled run (``caller``) cannot give exactly.
+
+    iterations="auto" is taken with k="auto" (``k_mode``), whose trials choose the count once for the cloud.
+    """
     refused = {
-        "iterations": o.iterations == "auto",
+        "iterations": o.iterations == "auto" and k_mode != "auto",
         "bias_correction": o.bias_correction == "auto",
         "sharpness_angle": o.sharpness_angle is not None,
         "spread": o.spread > 0,

@@ -439,3 +439,34 @@ def test_importing_main_runs_nothing(monkeypatch):
 
     monkeypatch.setattr(sys, "argv", ["rpca-denoise", "--no-such-option"])
     importlib.import_module("rpca_torch.__main__")
+
+
+def test_max_tile_points_gives_the_whole_file_output_and_report(tmp_path, capsys):
+    """--max-tile-points: a file past the limit is denoised tile by tile, batched with others or not, to the bytes
+    and the report record of the untiled run; a file within it, as before."""
+    folder = tmp_path / "clouds"
+    folder.mkdir()
+    np.savetxt(folder / "big.xyz", 5.0 * noisy_sphere_array(6000, 0) + 100.0)
+    np.savetxt(folder / "small.xyz", noisy_sphere_array(500, 1))
+    runs = {}
+    for name, extra in (("whole", []), ("tiled", ["--max-tile-points", "1000", "--batch-size", "2"])):
+        out, report = tmp_path / name, tmp_path / f"{name}.json"
+        command = [str(folder), "-o", str(out), "--report", str(report), "--preset", "auto", "--normals", "-q"]
+        assert main([*command, *extra]) == EXIT_OK
+        records = {Path(r["path"]).name: r for r in read_report(report)}
+        runs[name] = (digests(out), {file: r | {"seconds": 0, "output": ""} for file, r in records.items()})
+    assert runs["tiled"] == runs["whole"]
+    assert runs["tiled"][1]["big.xyz"]["k"] in PRESETS_AUTO_CANDIDATES
+    common = [str(folder / "big.xyz"), "-o", str(tmp_path / "o"), "-q", "--max-tile-points"]
+    for bad in (
+        ["0"],
+        ["1000", "--sharpness-angle", "20"],
+        ["1000", "--spread", "2"],
+        ["1000", "--preset", "learned"],
+        ["1000", "--k", "16", "--iterations", "auto"],
+        ["1000", "--k", "16", "--seamless"],
+    ):
+        with pytest.raises(SystemExit) as stop:
+            main([*common, *bad])
+        assert stop.value.code == EXIT_USAGE
+        assert "--max-tile-points" in capsys.readouterr().err

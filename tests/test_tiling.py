@@ -1,8 +1,11 @@
+import logging
+
 import pytest
 import torch
-from helpers import unit_sphere
+from helpers import noisy_sphere, unit_sphere
 
 from rpca_torch import FilterParams, rpca_denoise, rpca_denoise_tiled
+from rpca_torch.selection import CROP_PATCH_POINTS, CROP_PATCHES
 
 
 @pytest.fixture
@@ -94,9 +97,42 @@ def test_options_are_checked_as_rpca_denoise_checks_them():
         rpca_denoise_tiled(torch.rand(100, 3), iterations=0)
 
 
-def test_auto_k_is_refused_with_the_reason():
+def test_adaptive_k_is_refused_with_the_reason():
     with pytest.raises(ValueError, match="leave seams"):
-        rpca_denoise_tiled(torch.rand(100, 3), k="auto")
+        rpca_denoise_tiled(torch.rand(100, 3), k="adaptive")
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"iterations": "auto"},
+        {"iterations": 2, "k_candidates": (8, 16, 24)},
+        {"iterations": "auto", "noise": 0.01, "bias_correction": False},
+    ],
+)
+def test_auto_k_is_chosen_once_for_the_cloud_and_gives_the_untiled_result(cloud, options):
+    whole = rpca_denoise(cloud, k="auto", **options)
+    tiled = rpca_denoise_tiled(cloud, k="auto", max_tile_points=700, **options)
+    torch.testing.assert_close(tiled.points, whole.points, rtol=0, atol=1e-12)
+
+
+def test_auto_k_on_a_cloud_measured_on_a_crop_gives_the_untiled_result(generator):
+    """Past CROP_PATCHES x CROP_PATCH_POINTS points the trials run on a crop: the one choice is the untiled one."""
+    noisy = noisy_sphere(CROP_PATCHES * CROP_PATCH_POINTS + 500, generator, dtype=torch.float32)
+    whole = rpca_denoise(noisy, k="auto", iterations="auto").points
+    tiled = rpca_denoise_tiled(noisy, k="auto", iterations="auto", max_tile_points=9000).points
+    assert torch.equal(tiled, whole)
+
+
+def test_auto_k_on_clouds_too_small_to_filter():
+    for n in (0, 2, 3):
+        x = torch.rand(n, 3, generator=torch.Generator().manual_seed(n))
+        torch.testing.assert_close(
+            rpca_denoise_tiled(x, k="auto", iterations="auto").points,
+            rpca_denoise(x, k="auto", iterations="auto").points,
+            rtol=0,
+            atol=0,
+        )
 
 
 def test_huge_k_and_huge_coordinates():
@@ -104,3 +140,14 @@ def test_huge_k_and_huge_coordinates():
     x = torch.rand(300, 3, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(rpca_denoise_tiled(x, k=10**12).points, rpca_denoise(x, k=300).points, rtol=0, atol=1e-6)
     assert torch.isfinite(rpca_denoise_tiled(x * 1e37).points).all()
+
+
+@pytest.mark.parametrize("k, options", [("auto", {"iterations": "auto"}), (12, {}), ("auto", {"noise": 0.02})])
+def test_the_tiled_run_logs_the_decision_of_the_untiled_one(cloud, caplog, k, options):
+    decisions = []
+    for run in (rpca_denoise, lambda x, k, **o: rpca_denoise_tiled(x, k, max_tile_points=700, **o)):
+        with caplog.at_level(logging.INFO, logger="rpca_torch"):
+            caplog.clear()
+            run(cloud, k, **options)
+        decisions.append([record.decision for record in caplog.records if hasattr(record, "decision")])
+    assert decisions[1] == decisions[0] and len(decisions[0]) == 1
