@@ -5,7 +5,8 @@
 The quality benchmark's PU-Net clouds (../shared/data/punet_mc5k: 10 clean 5000-point clouds in
 the unit sphere, Gaussian noise of 1, 2, 3 % of the radius, the first draw of benchmarks/quality.py)
 and its score (P2S: mean squared distance to the clean point's tangent plane, x 1e4). Per cloud:
-the paper's defaults, preset('auto') as a user gets it (sigma estimated, rpca_torch.selection.noise_sigma),
+the paper's defaults, preset('auto') as a user gets it (sigma estimated: rpca_torch.selection.sided_noise_sigma
+on these whole clouds; both it and noise_sigma are printed over the true sigma),
 and the same preset with ``noise`` given as the true sigma and as 0.8 and 1.25 times it (a sensor's
 figure is rarely exact); then preset('learned') (RPCANet, whose size choice takes the same option)
 estimating sigma and given it. About 14 minutes on 2 cores.
@@ -18,7 +19,7 @@ import torch
 from quality import DATA, tangent_plane_distance, unit_frame
 
 from rpca_torch import RPCADenoiser, rpca_denoise
-from rpca_torch.selection import noise_sigma
+from rpca_torch.selection import noise_sigma, sided_noise_sigma
 
 NOISES = (0.01, 0.02, 0.03)
 GIVEN = (1.0, 0.8, 1.25)  # the noise given, in true sigmas
@@ -26,7 +27,7 @@ GIVEN = (1.0, 0.8, 1.25)  # the noise given, in true sigmas
 
 def main() -> None:
     columns = ["estimated"] + [f"given {g:g} sigma" for g in GIVEN] + ["learned, estimated", "learned, given sigma"]
-    print("cloud            sigma^/sigma   paper " + " ".join(f"{c:>16}" for c in columns))
+    print("cloud            noise_sigma  sided   paper " + " ".join(f"{c:>16}" for c in columns))
     ratios = {c: [] for c in columns}
     for path in sorted((DATA / "punet_mc5k").glob("*.xyz")):
         table = np.loadtxt(path)
@@ -45,7 +46,8 @@ def main() -> None:
                 ratios[column].append(error / paper)
             print(
                 f"{path.stem} {sigma:.0%}".ljust(16)
-                + f"{float(noise_sigma(noisy)) / sigma:13.2f} {paper:7.3f} "
+                + f"{float(noise_sigma(noisy)) / sigma:12.2f} {float(sided_noise_sigma(noisy)) / sigma:6.2f}"
+                + f" {paper:7.3f} "
                 + " ".join(f"{e:9.3f} ({e / paper:4.2f})" for e in errors),
                 flush=True,
             )
