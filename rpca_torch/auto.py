@@ -48,10 +48,27 @@ def auto_settings(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan) -> 
         lengths: (B,) real points per cloud.
         plan: the call's plan; each trial runs it with a fixed size and pass count.
     """
-    counts = _pass_counts(plan)
     if x.numel() == 0:  # no cloud, or none with a point: nothing to choose
-        return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, counts[0])
-    sigma, tried = _trials(x, lengths, plan, counts)
+        return torch.full_like(lengths, plan.candidates[0]), torch.full_like(lengths, _pass_counts(plan)[0])
+    with torch.no_grad():
+        crops, crop_lengths, counted = padded_crops(x, lengths)
+    return settings_on_crops(crops, crop_lengths, counted, crop_lengths == lengths, plan)
+
+
+def settings_on_crops(
+    crops: torch.Tensor, crop_lengths: torch.Tensor, counted: torch.Tensor, whole: torch.Tensor, plan: DenoisePlan
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`auto_settings` from each cloud's crop (:func:`padded_crops`), made by the caller.
+
+    Args:
+        crops: (B, C, D) each cloud's crop, padded, in its compute dtype.
+        crop_lengths: (B,) real points per crop.
+        counted: (B, C) bool, the rows whose error counts.
+        whole: (B,) bool, the clouds whose crop is the whole cloud (:func:`trial_noise`).
+        plan: the call's plan.
+    """
+    counts = _pass_counts(plan)
+    sigma, tried = _trials(crops, crop_lengths, counted, whole, plan, counts)
     tolerance = AUTO_TOLERANCE if plan.sharpness_angle is None else SHARP_TOLERANCE
     return _least_within(tried, counts, sigma, tolerance, plan.candidates[0])
 
@@ -61,12 +78,14 @@ def _pass_counts(plan: DenoisePlan) -> tuple[int, ...]:
     return AUTO_PASSES if plan.iterations == "auto" else (plan.iterations,)
 
 
-def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: tuple[int, ...]) -> tuple:
+def _trials(crops, crop_lengths, counted, whole, plan: DenoisePlan, counts: tuple[int, ...]) -> tuple:
     """k="auto"'s trials: each cloud's noise estimate sigma (B,) and the trials tried.
 
     Args:
-        x: (B, N, D) the padded batch (not empty), detached, in its compute dtype.
-        lengths: (B,) real points per cloud.
+        crops: (B, C, D) the crops (not empty), as :func:`settings_on_crops` takes them.
+        crop_lengths: (B,) real points per crop.
+        counted: (B, C) bool, the rows whose error counts.
+        whole: (B,) bool, the clouds whose crop is the whole cloud.
         plan: the call's plan.
         counts: the pass counts to try, ascending.
 
@@ -77,8 +96,7 @@ def _trials(x: torch.Tensor, lengths: torch.Tensor, plan: DenoisePlan, counts: t
     each size's passes (:meth:`_TrialDraw.errors`).
     """
     with torch.no_grad():
-        crops, crop_lengths, counted = padded_crops(x, lengths)
-        sigma = trial_noise(crops, crop_lengths, plan.options.noise, whole=crop_lengths == lengths)
+        sigma = trial_noise(crops, crop_lengths, plan.options.noise, whole=whole)
         given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
         widest = DenoisePlan.validated(**{**given, "k": plan.candidates[-1], "iterations": max(counts), "noise": None})
         draws = [

@@ -385,11 +385,11 @@ def _check_learned(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
 
 def _check_seamless(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse, with the reason, what a seamless survey cannot run exactly."""
-    if args.k == "auto" or args.iterations == "auto" or args.sharpness_angle is not None:
+    if args.iterations == "auto" and args.k != "auto" or args.sharpness_angle is not None:
         parser.error(
-            "--seamless needs an integer --k and --iterations and no --sharpness-angle: a choice made per tile (or "
-            "the sharp variant's wider rings) would differ across a border; to see the k that --preset auto picks, "
-            "run it on one tile with --report, then pass that --k"
+            "--seamless needs --k auto or an integer --iterations, and no --sharpness-angle: the noise-ratio rule's "
+            "passes (or the sharp variant's wider rings) would differ across a border; --k auto (--preset auto) is "
+            "chosen once, for the merged survey"
         )
     if args.spread:
         parser.error("--seamless cannot take --spread: its rounds reach beyond a tile's halo")
@@ -794,8 +794,8 @@ def run_survey(run: Run, args: argparse.Namespace, add) -> None:
     from .survey import DaskExecutor, LocalExecutor, TorchrunExecutor, denoise_tiles
 
     settled = list(_existing_outputs(run.jobs, args))
-    passes = args.iterations + (not args.no_bias_correction)
-    total = len(run.jobs) * (passes + 2) if run.world == 1 else None  # a rank runs an uneven share of each wave
+    passes = None if args.k == "auto" else args.iterations + (not args.no_bias_correction)  # "auto": not known yet
+    total = len(run.jobs) * (passes + 2) if run.world == 1 and passes else None  # a rank runs an uneven share
     progress = None if args.quiet else _progress(total, run.rank, run.world, "task")
     done = progress.update if progress is not None else lambda: None
     if run.client is not None:
@@ -819,12 +819,12 @@ def run_survey(run: Run, args: argparse.Namespace, add) -> None:
     )
     if progress is not None:
         progress.close()
-    decision = {"k": args.k, "passes": args.iterations, "bias_correction": not args.no_bias_correction}
     for (job, record), outcome in zip(settled, outcomes, strict=True):
         if run.rank:
             continue
         if record is None:
             status = "done" if outcome.error is None else "failed"
+            decision = {"k": outcome.k, "passes": outcome.passes, "bias_correction": not args.no_bias_correction}
             noise = {"noise": None if outcome.noise is None else float(f"{outcome.noise:.4g}")}
             record = {**_record(job, status, outcome.points, outcome.seconds, outcome.error), **decision, **noise}
         add(record)

@@ -32,19 +32,20 @@ import shutil
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 
+from .auto import settings_on_crops
 from .data.io import read_cloud, replaced_atomically, write_cloud
 from .neighbors import self_first, spatial_order
 from .normals import orient_normals
-from .options import DenoiseOptions, DenoisePlan
+from .options import OPTION_NAMES, DenoiseOptions, DenoisePlan
 from .passes import bias_corrected, rpca_pass, stepped
-from .selection import noise_sigma
+from .selection import CROP_CORE_SHARE, CROP_PATCH_POINTS, CROP_PATCHES, RECORRUPTION_SEED, noise_sigma
 from .tiling import exact_neighbours, refuse_untileable, tree_library
 
 # The folder a run makes in its work_dir, and removes at the end (never the work_dir itself).
@@ -77,7 +78,7 @@ class Survey:
 
     tiles: tuple[tuple[Path, Path], ...]
     work: Path
-    k: int
+    k: int | str  # "auto" until :func:`_chosen` fixes it
     options: DenoiseOptions
     dtype: str
     device: str
@@ -264,7 +265,9 @@ def denoise_tiles(
 
     Args:
         tiles: (input path, output path) per tile, in any format :func:`rpca_torch.data.io.read_cloud` reads.
-        k: the neighbourhood size (an integer: a size chosen per tile would differ across a border).
+        k: the neighbourhood size: an integer, or "auto" (with ``iterations`` "auto" or an integer, and
+            ``noise`` in the files' units): the size and passes k="auto" gives the merged survey in one
+            piece, chosen once (:func:`survey_settings`), so no tile's differs from its neighbour's.
         work_dir: the folder in which the run makes its work folder, ``.rpca-seamless``, for the
             passes' points (12 or 24 bytes per point and pass; every worker of a cluster must see it
             at this path); only that folder is removed at the end.
@@ -284,10 +287,13 @@ def denoise_tiles(
     Returns:
         one :class:`TileRecord` per tile, in order.
     """
-    if isinstance(k, str):
-        raise ValueError(f"denoise_tiles takes an integer k, got {k!r}: a size chosen per tile would leave seams")
-    o = DenoisePlan.validated(k=k, **options).options
-    refuse_untileable(o, "denoise_tiles")
+    if isinstance(k, str) and k != "auto":
+        raise ValueError(
+            f"denoise_tiles takes an integer k or 'auto', got {k!r}: a size chosen per point would leave seams"
+        )
+    plan = DenoisePlan.validated(k=k, **options)
+    o = plan.options
+    refuse_untileable(o, "denoise_tiles", plan.k_mode)
     if not o.recompute_knn:
         raise ValueError("denoise_tiles cannot take recompute_knn=False: each pass searches its halo afresh")
     if dtype not in ("float32", "float64"):
@@ -326,6 +332,8 @@ class TileRecord:
     seconds: float = 0.0
     error: str | None = None
     noise: float | None = None  # the estimated noise sigma of its points, in the files' units
+    k: int | None = None  # the survey's neighbourhood size (chosen, with k="auto")
+    passes: int | None = None  # and its passes before the bias correction
 
 
 def denoise_survey(survey: Survey, executor: Executor, write: Sequence[bool]) -> list[TileRecord]:
@@ -353,6 +361,10 @@ def denoise_survey(survey: Survey, executor: Executor, write: Sequence[bool]) ->
                 bounds[t], counts[t], seconds = result
                 records[t].seconds += seconds
         frame = _survey_frame(bounds, counts)
+        if survey.k == "auto":
+            survey = _chosen(survey, frame, counts)
+        for record in records:
+            record.k, record.passes = survey.k, survey.options.iterations
         if frame.points >= 3 and not _run_waves(survey, executor, frame, bounds, records):
             return records
         todo = [t for t in range(len(records)) if write[t] and records[t].error is None]
@@ -364,6 +376,88 @@ def denoise_survey(survey: Survey, executor: Executor, write: Sequence[bool]) ->
     finally:
         shutil.rmtree(survey.work, ignore_errors=True)
     return records
+
+
+def _chosen(survey: Survey, frame: Frame, counts: Sequence[int]) -> Survey:
+    """The survey with the size and pass count :func:`survey_settings` gives it (k="auto")."""
+    given = {name: getattr(survey.options, name) for name in OPTION_NAMES}
+    noise = given["noise"]
+    if noise is not None:  # in the files' units; the trials see the frame's
+        noise = tuple(n / frame.radius for n in noise) if isinstance(noise, tuple) else noise / frame.radius
+    plan = DenoisePlan.validated(**{**given, "noise": noise})
+    size, passes = survey_settings(survey, frame, counts, plan)
+    options = DenoisePlan.validated(**{**given, "k": size, "iterations": passes, "noise": None, "k_candidates": None})
+    return replace(survey, k=size, options=options.options)
+
+
+def survey_settings(survey: Survey, frame: Frame, counts: Sequence[int], plan: DenoisePlan) -> tuple[int, int]:
+    """The size and pass count k="auto" (``plan``) gives the merged survey: its tiles in order, in the frame.
+
+    The trials run on the crop :func:`rpca_torch.selection.crop` takes of the merged cloud: every point
+    of a survey of up to CROP_PATCHES x CROP_PATCH_POINTS points; else the CROP_PATCH_POINTS nearest
+    of each of its seed points, found tile by tile (each tile's nearest to each seed, then the nearest
+    of those), so no more than one tile is in memory. Ties between equal distances go to the earlier
+    point, as the merged cloud's k-d tree may not order them.
+    """
+    total = int(sum(counts))
+    if total < 3:
+        return plan.candidates[0], 1 if plan.iterations == "auto" else plan.iterations
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    if total <= CROP_PATCHES * CROP_PATCH_POINTS:
+        merged = np.concatenate([_original(survey, frame, t) for t in range(len(counts)) if counts[t]])
+        crop = torch.from_numpy(merged)[None]
+        counted = torch.ones(1, total, dtype=torch.bool)
+    else:
+        seeds = torch.randperm(total, generator=torch.Generator().manual_seed(RECORRUPTION_SEED))[:CROP_PATCHES]
+        ids, points = _seed_patches(survey, frame, counts, starts, seeds.numpy())
+        index, inverse = np.unique(ids.reshape(-1), return_inverse=True)
+        crop_points = np.empty((len(index), 3), dtype=points.dtype)
+        crop_points[inverse] = points.reshape(-1, 3)
+        core = np.zeros(len(index), dtype=bool)
+        core[inverse.reshape(ids.shape)[:, : CROP_PATCH_POINTS // CROP_CORE_SHARE].reshape(-1)] = True
+        crop, counted = torch.from_numpy(crop_points)[None], torch.from_numpy(core)[None]
+    lengths = torch.tensor([crop.shape[1]])
+    sizes, passes = settings_on_crops(crop, lengths, counted, lengths == total, plan)
+    return int(sizes[0]), int(passes[0])
+
+
+def _original(survey: Survey, frame: Frame, tile: int) -> np.ndarray:
+    """A staged tile's points (N, 3) in the frame and compute dtype, in the file's own order."""
+    staged = _in_frame(survey, frame, 0, np.load(_wave_path(survey, 0, tile)))
+    points = np.empty_like(staged)
+    points[np.load(survey.work / "order" / f"{tile}.npy")] = staged
+    return points
+
+
+def _seed_patches(survey: Survey, frame: Frame, counts, starts, seeds: np.ndarray):
+    """The CROP_PATCH_POINTS nearest of the merged survey to each seed: ids (S, P) and points (S, P, 3).
+
+    seeds: (S,) merged ids. Nearest first, a tie to the smaller id; each tile is read once, for every seed.
+    """
+    where = np.searchsorted(starts, seeds, side="right") - 1  # each seed's tile
+    centres = np.empty((len(seeds), 3))
+    for t in np.unique(where):
+        centres[where == t] = _original(survey, frame, int(t))[seeds[where == t] - starts[t]]
+    best = [(np.empty(0), np.empty(0, dtype=np.int64), np.empty((0, 3))) for _ in seeds]
+    for t in range(len(counts)):
+        if not counts[t]:
+            continue
+        points = _original(survey, frame, t)
+        wide = points.astype(np.float64)
+        for s, centre in enumerate(centres):
+            squared = ((wide - centre) ** 2).sum(1)
+            keep = (
+                np.argpartition(squared, CROP_PATCH_POINTS)[:CROP_PATCH_POINTS]
+                if len(points) > CROP_PATCH_POINTS
+                else slice(None)
+            )
+            distance, ids, kept = best[s]
+            distance = np.concatenate([distance, squared[keep]])
+            ids = np.concatenate([ids, starts[t] + np.arange(len(points))[keep]])
+            kept = np.concatenate([kept, points[keep]])
+            order = np.lexsort((ids, distance))[:CROP_PATCH_POINTS]
+            best[s] = (distance[order], ids[order], kept[order])
+    return np.stack([ids for _, ids, _ in best]), np.stack([kept for _, _, kept in best])
 
 
 def _survey_frame(bounds: Sequence[Bounds], counts: Sequence[int]) -> Frame:

@@ -1,11 +1,13 @@
 """Seamless surveys: tiles denoised as one cloud, here, over torchrun and on a Dask cluster."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,8 @@ from helpers import require_module
 from rpca_torch.cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, main
 from rpca_torch.data.io import read_cloud, save_ply
 from rpca_torch.data.scenes import terrain_scan, tile_index
+from rpca_torch.options import AUTO_K_CANDIDATES
+from rpca_torch.selection import CROP_PATCH_POINTS, CROP_PATCHES
 from rpca_torch.survey import LocalExecutor, Survey, denoise_survey, denoise_tiles
 from rpca_torch.tiling import exact_neighbours
 
@@ -73,6 +77,61 @@ def test_seamless_equals_the_merged_survey_and_per_file_does_not(survey, tmp_pat
     assert main([str(folder), "-o", str(tmp_path / "per_file"), "-q", "--dtype", dtype]) == EXIT_FAILED
     for i in (0, 4, 7):
         assert np.abs(read_cloud(tmp_path / "per_file" / f"t{i}.ply").points - expected[i]).max() > 1e-4 * scale
+
+
+def report_decisions(path):
+    """Each record's (k, passes, bias_correction, noise) from a --report file, by file name."""
+    records = [json.loads(line) for line in path.read_text().splitlines()]
+    return {Path(r["path"]).name: (r["k"], r["passes"], r["bias_correction"], r["noise"]) for r in records}
+
+
+@pytest.mark.parametrize("points", [9000, CROP_PATCHES * CROP_PATCH_POINTS + 3000])
+def test_seamless_preset_auto_chooses_once_what_the_merged_survey_gets(tmp_path, points):
+    """--preset auto: one size and pass count for the whole survey, the merged survey's own (on its crop past
+    CROP_PATCHES x CROP_PATCH_POINTS points, found tile by tile), so the outputs are the merged run's."""
+    cloud = terrain_scan(points, seed=5)
+    which = tile_index(cloud, 2)
+    tiles = [cloud[which == i] for i in range(4)]
+    folder = tmp_path / "tiles"
+    folder.mkdir()
+    for i, tile in enumerate(tiles):
+        save_ply(folder / f"t{i}.ply", torch.from_numpy(tile))
+    report = tmp_path / "merged.json"
+    expected = merged_run(tmp_path, tiles, "--preset", "auto", "--report", str(report))
+    (merged,) = report_decisions(report).values()
+    command = [str(folder), "-o", str(tmp_path / "seamless"), "--seamless", "-q", "--preset", "auto"]
+    assert main([*command, "--report", str(tmp_path / "seamless.json")]) == EXIT_OK
+    decisions = report_decisions(tmp_path / "seamless.json")
+    assert {d[:3] for d in decisions.values()} == {merged[:3]} and merged[0] in AUTO_K_CANDIDATES
+    scale = np.abs(cloud).max()
+    for got, want in zip(outputs(tmp_path / "seamless", len(tiles)), expected, strict=True):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * scale)
+
+
+def test_the_survey_crop_found_tile_by_tile_is_the_merged_clouds(tmp_path, monkeypatch):
+    """The trials see the crop rpca_torch.selection.crop takes of the merged survey, point for point."""
+    import rpca_torch.survey as survey_module
+    from rpca_torch.auto import padded_crops
+    from rpca_torch.survey import unit_frame
+
+    cloud = terrain_scan(CROP_PATCHES * CROP_PATCH_POINTS + 3000, seed=6)
+    which = tile_index(cloud, 3)
+    tiles = [cloud[which == i] for i in range(9)]
+    seen = []
+    monkeypatch.setattr(
+        survey_module, "settings_on_crops", lambda *args: seen.append(args) or (torch.tensor([16]), torch.tensor([1]))
+    )
+    tiles_io = [(tmp_path / f"t{i}.npy", tmp_path / "out" / f"t{i}.npy") for i in range(9)]
+    for (path, _), tile in zip(tiles_io, tiles, strict=True):
+        np.save(path, tile)
+    denoise_tiles(tiles_io, "auto", work_dir=tmp_path, iterations="auto")
+    merged = np.concatenate(tiles)
+    centre, radius = unit_frame(merged.min(0), merged.max(0))
+    x = torch.as_tensor((merged - centre) / radius, dtype=torch.float32)[None]
+    crops, lengths, counted = padded_crops(x, torch.tensor([len(merged)]))
+    got_crops, got_lengths, got_counted, whole, _ = seen[0]
+    assert torch.equal(got_crops, crops) and torch.equal(got_counted, counted) and torch.equal(got_lengths, lengths)
+    assert not bool(whole[0]) and int(lengths[0]) < len(merged)
 
 
 def test_seamless_normals_face_the_viewpoint_as_the_merged_survey_does(survey, tmp_path):
@@ -224,8 +283,8 @@ def test_skip_existing_tiles_still_lend_their_points(survey, tmp_path):
 @pytest.mark.parametrize(
     "flags, message",
     [
-        (["--preset", "auto"], "needs an integer --k and --iterations"),
-        (["--iterations", "auto"], "needs an integer --k and --iterations"),
+        (["--iterations", "auto"], "needs --k auto or an integer --iterations"),
+        (["--preset", "auto", "--k", "16"], "needs --k auto or an integer --iterations"),
         (["--preset", "sharp", "--k", "16"], "no --sharpness-angle"),
         (["--knn-backend", "grid"], "searches its halos with a k-d tree"),
         (["--batch-size", "4"], "--batch-size, --workers, --preview"),
