@@ -81,11 +81,15 @@ def noise_sigma(points: torch.Tensor) -> torch.Tensor:
     return _tangential_pairs(points)[0]
 
 
-def _tangential_pairs(points: torch.Tensor) -> tuple[torch.Tensor, int]:
-    """:func:`noise_sigma` (0-dim) of points (N, D) and the neighbourhood size it settled at (0 for too few points)."""
+def _tangential_pairs(points: torch.Tensor):
+    """:func:`noise_sigma` (0-dim) of points (N, D), the size it settled at (0: too few points), and its search.
+
+    The search of its queries is returned where it reached the widest size (a :class:`rpca_torch.neighbors.KNN`,
+    as :func:`sided_noise_sigma` asks for), else None.
+    """
     count, dim = points.shape
     if count <= dim:
-        return points.new_zeros(()), 0
+        return points.new_zeros(()), 0, None
     queries = _noise_queries(points)
     widest = min(NOISE_SIZES[-1], count)
     searched = 0
@@ -98,7 +102,7 @@ def _tangential_pairs(points: torch.Tensor) -> tuple[torch.Tensor, int]:
         sigma = _pair_sigma(offsets[:, :size])
         if radius[:, size - 1].median() >= NOISE_RADIUS * sigma:
             break
-    return sigma, size
+    return sigma, size, found if searched == widest else None
 
 
 def _noise_queries(points: torch.Tensor) -> torch.Tensor:
@@ -152,13 +156,14 @@ def sided_noise_sigma(points: torch.Tensor) -> torch.Tensor:
     k="auto" uses this estimate on whole clouds only.
     """
     dim = points.shape[-1]
-    plain, size = _tangential_pairs(points)
+    plain, size, found = _tangential_pairs(points)
     if dim not in (2, 3) or size == 0 or float(plain) == 0:
         return plain
     sigma = plain
     queries = _noise_queries(points)
     widest = min(NOISE_SIZES[-1], len(points))
-    found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
+    if found is None:  # noise_sigma stopped within its first search
+        found = knn_points(points[queries][None], points[None], K=widest, return_nn=True)
     local = found.knn[0] - points[queries][:, None]  # (S, widest, D)
     radii = found.dists[0].sqrt().median(0).values  # (widest,)
     sizes = [s for s in NOISE_SIZES if s < widest] + [widest]
