@@ -199,6 +199,11 @@ class DenoisePlan:
             return getattr(self.options, name)
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
+    def fixed_at(self, k: int, iterations: int) -> DenoisePlan:
+        """This plan with k and iterations fixed (a k="auto" choice's final run), every other option kept."""
+        given = {name: getattr(self.options, name) for name in OPTION_NAMES}
+        return DenoisePlan.validated(**{**given, "k": k, "iterations": iterations, "noise": None, "k_candidates": None})
+
     @classmethod
     def validated(cls, **given) -> DenoisePlan:
         """The plan of ``given`` options (names of :class:`DenoiseOptions`), each checked once."""

@@ -386,8 +386,7 @@ def _chosen(survey: Survey, frame: Frame, counts: Sequence[int]) -> Survey:
         noise = tuple(n / frame.radius for n in noise) if isinstance(noise, tuple) else noise / frame.radius
     plan = DenoisePlan.validated(**{**given, "noise": noise})
     size, passes = survey_settings(survey, frame, counts, plan)
-    options = DenoisePlan.validated(**{**given, "k": size, "iterations": passes, "noise": None, "k_candidates": None})
-    return replace(survey, k=size, options=options.options)
+    return replace(survey, k=size, options=plan.fixed_at(size, passes).options)
 
 
 def survey_settings(survey: Survey, frame: Frame, counts: Sequence[int], plan: DenoisePlan) -> tuple[int, int]:

@@ -20,7 +20,7 @@ from . import _checks
 from .auto import auto_settings
 from .batching import cloud_frame, compute_dtype
 from .neighbors import has_pykdtree, self_first, spatial_order, tree_query
-from .options import OPTION_NAMES, CloudDecision, DenoiseOptions, DenoisePlan, RPCAResult
+from .options import CloudDecision, DenoiseOptions, DenoisePlan, RPCAResult
 from .passes import bias_corrected, rpca_pass, stepped
 from .selection import noise_sigma
 
@@ -93,10 +93,7 @@ def chosen_plan(work: torch.Tensor, plan: DenoisePlan) -> DenoisePlan:
     is the fixed plan returned, every other option kept.
     """
     sizes, counts = auto_settings(work[None], torch.tensor([len(work)], device=work.device), plan)
-    given = {name: getattr(plan.options, name) for name in OPTION_NAMES}
-    return DenoisePlan.validated(
-        **{**given, "k": int(sizes[0]), "iterations": int(counts[0]), "noise": None, "k_candidates": None}
-    )
+    return plan.fixed_at(int(sizes[0]), int(counts[0]))
 
 
 def _log_decision(table: torch.Tensor, scale: torch.Tensor, plan: DenoisePlan, chosen: bool, noise) -> None:
