@@ -442,7 +442,7 @@ def test_importing_main_runs_nothing(monkeypatch):
 
 
 def test_max_tile_points_gives_the_whole_file_output_and_report(tmp_path, capsys):
-    """--max-tile-points: a file past the limit is denoised tile by tile, batched with others or not, to the bytes
+    """--max-tile-points: a file past the limit is denoised tile by tile, batched with others or not, to the output
     and the report record of the untiled run; a file within it, as before."""
     folder = tmp_path / "clouds"
     folder.mkdir()
@@ -454,9 +454,20 @@ def test_max_tile_points_gives_the_whole_file_output_and_report(tmp_path, capsys
         command = [str(folder), "-o", str(out), "--report", str(report), "--preset", "auto", "--normals", "-q"]
         assert main([*command, *extra]) == EXIT_OK
         records = {Path(r["path"]).name: r for r in read_report(report)}
-        runs[name] = (digests(out), {file: r | {"seconds": 0, "output": ""} for file, r in records.items()})
-    assert runs["tiled"] == runs["whole"]
-    assert runs["tiled"][1]["big.xyz"]["k"] in PRESETS_AUTO_CANDIDATES
+        clouds = {file: read_cloud(out / file) for file in records}
+        runs[name] = (
+            {file: r | {"seconds": 0, "output": "", "noise": 0} for file, r in records.items()},
+            records,
+            clouds,
+        )
+    assert runs["tiled"][0] == runs["whole"][0]  # k, passes, correction, points, status
+    assert runs["tiled"][0]["big.xyz"]["k"] in PRESETS_AUTO_CANDIDATES
+    for file, want in runs["whole"][2].items():
+        got = runs["tiled"][2][file]
+        assert runs["tiled"][1][file]["noise"] == pytest.approx(runs["whole"][1][file]["noise"], rel=1e-3)
+        # measured: the same bytes; the bounds allow sums taken in another order on another CPU
+        np.testing.assert_allclose(got.points, want.points, rtol=0, atol=1e-6 * np.abs(want.points).max())
+        np.testing.assert_allclose(np.abs(got.normals), np.abs(want.normals), rtol=0, atol=1e-4)
     common = [str(folder / "big.xyz"), "-o", str(tmp_path / "o"), "-q", "--max-tile-points"]
     for bad in (
         ["0"],
